@@ -1,0 +1,76 @@
+# dels3d: `make demo` runs the main job, `make test` runs ruff + pytest. Both set up first.
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+VENV := .venv
+PY := $(VENV)/bin/python
+PYTHON ?= python3.11
+APT_PACKAGES := libusb-1.0-0 cmake g++ make
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: setup demo test lint colcon-check clean
+setup: $(VENV)/.stamp-layout
+
+# Debian packages: installed only when one is missing, so a set-up machine skips apt entirely.
+$(VENV)/.stamp-apt: Makefile
+	@missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then echo "apt: installing $$missing"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); $$SUDO apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; fi
+	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	@touch $@
+
+$(VENV)/.stamp-pip: $(VENV)/.stamp-apt requirements.txt constraints.txt
+	$(PY) -m pip install -q -c constraints.txt -r requirements.txt
+	@touch $@
+
+# The ROS msgs wheels' cmake exports name the wheel build host's Python; repoint them to ours.
+MSG_SOURCES := $(wildcard dels3d_msgs/msg/*.msg dels3d_msgs/srv/*.srv) dels3d_msgs/CMakeLists.txt dels3d_msgs/package.xml
+$(VENV)/.stamp-msgs: $(VENV)/.stamp-pip $(MSG_SOURCES)
+	@pyinc=$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["include"])'); \
+	npinc=$$($(PY) -c 'import numpy; print(numpy.get_include())'); \
+	grep -rlZ --include='*.cmake' /opt/python/cp311-cp311 $(VENV)/share | xargs -0 -r sed -i \
+	  -e "s#/opt/python/cp311-cp311/include/python3.11#$$pyinc#g" \
+	  -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$$npinc#g"
+	cmake -S dels3d_msgs -B build/dels3d_msgs -DCMAKE_INSTALL_PREFIX=$(CURDIR)/$(VENV) \
+	  -DPython3_EXECUTABLE=$(CURDIR)/$(PY) -DBUILD_TESTING=OFF > build/dels3d_msgs.log 2>&1 \
+	  || { cat build/dels3d_msgs.log; exit 1; }
+	cmake --build build/dels3d_msgs -j2 >> build/dels3d_msgs.log 2>&1 || { tail -50 build/dels3d_msgs.log; exit 1; }
+	cmake --install build/dels3d_msgs >> build/dels3d_msgs.log 2>&1
+	@touch $@
+
+$(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	@touch $@
+
+# Where `ros2 run dels3d_ros <exe>` looks: the ament index marker and <prefix>/lib/dels3d_ros/<exe>.
+# (An editable pip install does not install setup.py's data_files, so they are linked here.)
+$(VENV)/.stamp-layout: $(VENV)/.stamp-package package.xml
+	@share=$(VENV)/share; mkdir -p $$share/ament_index/resource_index/packages $$share/dels3d_ros $(VENV)/lib/dels3d_ros
+	@touch $(VENV)/share/ament_index/resource_index/packages/dels3d_ros
+	@ln -sfn $(CURDIR)/package.xml $(VENV)/share/dels3d_ros/package.xml
+	@ln -sfn $(CURDIR)/params $(VENV)/share/dels3d_ros/params
+	@for exe in $$($(PY) -c "from importlib.metadata import entry_points as e; \
+	  print(*[x.name for x in e(group='console_scripts') if x.value.startswith('dels3d_ros.nodes.')])"); do \
+	  ln -sfn ../../bin/$$exe $(VENV)/lib/dels3d_ros/$$exe; done
+	@touch $@
+	@echo "setup done: $(VENV) (activate with: source $(VENV)/bin/activate; export AMENT_PREFIX_PATH=$$PWD/$(VENV))"
+
+demo: setup
+	$(VENV)/bin/dels3d demo
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: lint
+	$(VENV)/bin/pytest
+
+# colcon build of this repo with the venv as underlay (dels3d_msgs comes from the underlay).
+colcon-check: setup
+	source $(VENV)/bin/activate && rm -rf build/colcon install log && \
+	  colcon build --build-base build/colcon --install-base install --symlink-install && \
+	  test -x install/dels3d_ros/lib/dels3d_ros/map_server && echo "colcon: ok"
+
+clean:
+	rm -rf $(VENV) build install log

@@ -1,0 +1,10 @@
+# Description of the loaded semantic map (latched by map_server).
+std_msgs/Header header   # frame_id is the map frame
+string map_path
+ClassInfo[] classes
+float64 tile_size        # metres, edge of the square XY tile cells
+TileInfo[] tiles
+geometry_msgs/Point min  # bounds of all points
+geometry_msgs/Point max
+uint64 num_points        # points in the full map
+uint64 num_points_published   # points in the downsampled viewer cloud

@@ -1,0 +1,117 @@
+"""Road prior (paper Sec. 4.2): a raster of road cells and the offset of every cell to the nearest one.
+
+A coarse GPS/IMU translation that falls off the road is moved onto the nearest road cell before
+rendering, because the vehicle carrying the camera drives on the road.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from .labels import DEFAULT_TABLE, ClassTable
+
+FORMAT = "dels3d-road-grid-1"
+
+
+@dataclass(eq=False)
+class RoadGrid:
+    """Cell (row, col) covers x in [x0 + col*res, +res), y in [y0 + row*res, +res)."""
+
+    origin: tuple[float, float]
+    resolution: float
+    mask: np.ndarray                      # (H, W) bool, True on road cells
+    road_classes: tuple[int, ...] = ()
+    _nearest: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.mask.ndim != 2 or self.mask.dtype != bool:
+            raise ValueError(f"road grid mask must be a 2D bool array, got {self.mask.dtype} {self.mask.shape}")
+        if not self.mask.any():
+            raise ValueError("road grid has no road cell")
+        if not (np.isfinite(self.resolution) and self.resolution > 0):
+            raise ValueError(f"road grid resolution must be > 0, got {self.resolution}")
+
+    @classmethod
+    def build(cls, xyz: np.ndarray, labels: np.ndarray, table: ClassTable = DEFAULT_TABLE,
+              resolution: float = 0.05, margin: float = 10.0) -> RoadGrid:
+        """Rasterise the road-class points; the grid spans their XY bounds plus margin metres."""
+        road = table.road_mask(labels)
+        if not road.any():
+            raise ValueError("map has no road points: the road prior needs at least one")
+        xy = xyz[road, :2].astype(np.float64)
+        lo = np.floor((xy.min(axis=0) - margin) / resolution) * resolution
+        hi = xy.max(axis=0) + margin
+        width, height = (np.ceil((hi - lo) / resolution).astype(np.int64) + 1).tolist()
+        col, row = np.floor((xy - lo) / resolution).astype(np.int64).T
+        mask = np.zeros((height, width), dtype=bool)
+        mask[row, col] = True
+        road_ids = tuple(int(c.id) for c in table.classes if c.is_road)
+        return cls((float(lo[0]), float(lo[1])), float(resolution), mask, road_ids)
+
+    @property
+    def nearest_road_cell(self) -> np.ndarray:
+        """(2, H, W) int32: (row, col) of the nearest road cell of every cell, exact Euclidean."""
+        if self._nearest is None:
+            self._nearest = ndimage.distance_transform_edt(
+                ~self.mask, return_distances=False, return_indices=True).astype(np.int32)
+        return self._nearest
+
+    def offsets(self) -> np.ndarray:
+        """(2, H, W) float32: (dx, dy) in metres from every cell centre to its nearest road cell's."""
+        rows, cols = np.indices(self.mask.shape, dtype=np.int32)
+        near = self.nearest_road_cell
+        return np.stack([near[1] - cols, near[0] - rows]).astype(np.float32) * self.resolution
+
+    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Row, col (clamped into the grid) and an inside flag for (N, 2) points."""
+        rc = np.floor((np.asarray(xy, dtype=np.float64) - self.origin) / self.resolution).astype(np.int64)
+        h, w = self.mask.shape
+        inside = (rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < h)
+        return np.clip(rc[:, 1], 0, h - 1), np.clip(rc[:, 0], 0, w - 1), inside
+
+    def move_onto_road(self, t: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Road rectification (Sec. 4.2): t with x, y moved to the nearest road cell centre when off road."""
+        t = np.asarray(t, dtype=np.float64)
+        row, col, _ = self.cell_of(t[None, :2])
+        if self.mask[row[0], col[0]]:
+            return t.copy(), False
+        near_row, near_col = self.nearest_road_cell[:, row[0], col[0]]
+        out = t.copy()
+        out[0] = self.origin[0] + (near_col + 0.5) * self.resolution
+        out[1] = self.origin[1] + (near_row + 0.5) * self.resolution
+        return out, True
+
+    def packed_mask(self) -> np.ndarray:
+        return np.packbits(self.mask, axis=None)
+
+    @classmethod
+    def from_packed(cls, origin, resolution: float, width: int, height: int, bits: np.ndarray,
+                    road_classes=()) -> RoadGrid:
+        bits = np.asarray(bits, dtype=np.uint8)
+        if bits.size != (width * height + 7) // 8:
+            raise ValueError(f"road grid: {bits.size} mask bytes do not fit {width}x{height} cells")
+        mask = np.unpackbits(bits, count=width * height).astype(bool).reshape(height, width)
+        return cls((float(origin[0]), float(origin[1])), float(resolution), mask, tuple(road_classes))
+
+    def save(self, path: Path) -> None:
+        h, w = self.mask.shape
+        np.savez_compressed(path, format=np.array(FORMAT), origin=np.array(self.origin),
+                            resolution=np.array(self.resolution), shape=np.array([h, w]),
+                            road_bits=self.packed_mask(), road_classes=np.array(self.road_classes, np.uint8))
+
+    @classmethod
+    def load(cls, path: Path) -> RoadGrid:
+        """Read a road grid .npz (never unpickles); ValueError naming the file on bad content."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["format"]) != FORMAT:
+                    raise ValueError(f"format is {str(z['format'])!r}, expected {FORMAT!r}")
+                h, w = (int(v) for v in z["shape"])
+                return cls.from_packed(z["origin"], float(z["resolution"]), w, h, z["road_bits"],
+                                       tuple(int(v) for v in z["road_classes"]))
+        except (KeyError, ValueError, OSError) as e:
+            raise ValueError(f"{path}: invalid road grid: {e}") from None

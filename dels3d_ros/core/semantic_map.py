@@ -1,0 +1,332 @@
+"""The semantic 3D map: labelled points in square XY tiles, stored as a folder.
+
+    MAP/map.yaml            frame, class table, tile size, splat sizes, road grid file, tile index
+    MAP/tiles/<id>.ply      binary PLY, x y z float32 + label uint8 (Open3D, PCL, CloudCompare read it)
+    MAP/road_grid.npz       the road prior (road_prior.RoadGrid)
+
+Tile ids are "<ix>_<iy>", the tile cell covering x in [ix*size, (ix+1)*size), same for y.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import plyfile
+import yaml
+from scipy.spatial import cKDTree
+
+from .labels import DEFAULT_TABLE, ClassTable
+from .road_prior import RoadGrid
+
+FORMAT = "dels3d-map"
+VERSION = 1
+SPLAT_RANGE = (0.025, 0.05)   # metres, the paper's absolute range of splat sizes (Sec. 4.1)
+PLY_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "u1")])
+
+
+class MapFormatError(ValueError):
+    """A map folder that cannot be used; the message names the file and the field."""
+
+
+@dataclass(eq=False)
+class Tile:
+    id: str
+    xyz: np.ndarray       # (N, 3) float32
+    labels: np.ndarray    # (N,) uint8
+
+    @property
+    def index(self) -> tuple[int, int]:
+        ix, iy = self.id.split("_")
+        return int(ix), int(iy)
+
+    def cell_bounds(self, tile_size: float) -> tuple[float, float, float, float]:
+        ix, iy = self.index
+        return ix * tile_size, iy * tile_size, (ix + 1) * tile_size, (iy + 1) * tile_size
+
+    def bounds(self, tile_size: float) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners: the tile cell in x, y and the points' extent in z."""
+        x0, y0, x1, y1 = self.cell_bounds(tile_size)
+        z = self.xyz[:, 2]
+        z0, z1 = (float(z.min()), float(z.max())) if len(z) else (0.0, 0.0)
+        return np.array([x0, y0, z0]), np.array([x1, y1, z1])
+
+
+def tile_id(ix: int, iy: int) -> str:
+    return f"{ix}_{iy}"
+
+
+def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> dict[str, Tile]:
+    """Group points into square XY tiles: one sort, no per-point Python."""
+    cell = np.floor(xyz[:, :2] / tile_size).astype(np.int64)
+    lo = cell.min(axis=0)
+    ny = int(cell[:, 1].max() - lo[1]) + 1
+    key = (cell[:, 0] - lo[0]) * ny + (cell[:, 1] - lo[1])
+    order = np.argsort(key, kind="stable")
+    key_sorted = key[order]
+    starts = np.flatnonzero(np.r_[True, key_sorted[1:] != key_sorted[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    xyz32 = np.ascontiguousarray(xyz, dtype=np.float32)
+    tiles = {}
+    for s, e in zip(starts.tolist(), ends.tolist()):
+        idx = order[s:e]
+        k = int(key_sorted[s])
+        tid = tile_id(int(lo[0]) + k // ny, int(lo[1]) + k % ny)
+        tiles[tid] = Tile(tid, xyz32[idx], labels[idx])
+    return tiles
+
+
+def splat_sizes(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarray,
+                size_range: tuple[float, float] = SPLAT_RANGE, max_samples: int = 200_000) -> dict[int, float]:
+    """Class splat sizes, paper Eq. 2: s_c grows with the mean distance of class c's points to
+    the nearest ground-truth camera centre, mapped linearly onto size_range (metres)."""
+    tree = cKDTree(np.asarray(camera_positions, dtype=np.float64))
+    mean_dist = {}
+    for c in np.unique(labels).tolist():
+        idx = np.flatnonzero(labels == c)
+        idx = idx[:: max(1, len(idx) // max_samples)]   # an even subsample estimates the mean
+        mean_dist[c] = float(tree.query(xyz[idx].astype(np.float64))[0].mean())
+    d = np.array(list(mean_dist.values()))
+    lo, hi = size_range
+    span = d.max() - d.min() if len(d) else 0.0
+    scale = (d - d.min()) / span if span > 0 else np.full_like(d, 0.5)
+    return {c: float(lo + s * (hi - lo)) for c, s in zip(mean_dist, scale)}
+
+
+@dataclass(eq=False)
+class SemanticMap:
+    tiles: dict[str, Tile]
+    tile_size: float
+    classes: ClassTable = DEFAULT_TABLE
+    splat_sizes: dict[int, float] = field(default_factory=dict)
+    road_grid: RoadGrid | None = None
+    frame_id: str = "map"
+
+    @classmethod
+    def from_points(cls, xyz: np.ndarray, labels: np.ndarray, tile_size: float = 50.0,
+                    classes: ClassTable = DEFAULT_TABLE, camera_positions: np.ndarray | None = None,
+                    road_resolution: float = 0.05) -> SemanticMap:
+        """Tile a labelled cloud, build its road grid and (given camera centres) its splat sizes."""
+        check_points(xyz, labels, classes, "points")
+        sizes = splat_sizes(xyz, labels, camera_positions) if camera_positions is not None else {}
+        grid = RoadGrid.build(xyz, labels, classes, road_resolution)
+        return cls(split_into_tiles(xyz, labels, tile_size), float(tile_size), classes, sizes, grid)
+
+    @property
+    def num_points(self) -> int:
+        return sum(len(t.labels) for t in self.tiles.values())
+
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        """All points, concatenated in tile-id order."""
+        tiles = [self.tiles[k] for k in sorted(self.tiles)]
+        return np.concatenate([t.xyz for t in tiles]), np.concatenate([t.labels for t in tiles])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        xyz_lo = np.min([t.xyz.min(axis=0) for t in self.tiles.values()], axis=0)
+        xyz_hi = np.max([t.xyz.max(axis=0) for t in self.tiles.values()], axis=0)
+        return xyz_lo.astype(np.float64), xyz_hi.astype(np.float64)
+
+    def tiles_in_radius(self, center_xy, radius: float) -> list[str]:
+        """Ids of the tiles whose XY cell intersects the disc (center, radius), sorted."""
+        cx, cy = (float(v) for v in center_xy[:2])
+        if not (np.isfinite(cx) and np.isfinite(cy)):
+            raise ValueError(f"tile query: center must be finite, got ({cx}, {cy})")
+        if not (np.isfinite(radius) and radius >= 0):
+            raise ValueError(f"tile query: radius must be finite and >= 0, got {radius}")
+        ids = sorted(self.tiles)
+        idx = np.array([self.tiles[k].index for k in ids], dtype=np.float64).reshape(-1, 2)
+        lo, hi = idx * self.tile_size, (idx + 1) * self.tile_size
+        c = np.array([cx, cy])
+        gap = np.maximum(np.maximum(lo - c, c - hi), 0.0)
+        inside = np.einsum("ij,ij->i", gap, gap) <= radius * radius
+        return [k for k, keep in zip(ids, inside) if keep]
+
+    def save(self, path: Path) -> None:
+        path = Path(path)
+        (path / "tiles").mkdir(parents=True, exist_ok=True)
+        index = []
+        for tid in sorted(self.tiles):
+            t = self.tiles[tid]
+            write_ply(path / "tiles" / f"{tid}.ply", t.xyz, t.labels)
+            lo, hi = t.bounds(self.tile_size)
+            index.append({"id": tid, "file": f"tiles/{tid}.ply", "points": len(t.labels),
+                          "bounds": [round(float(v), 4) for v in (*lo, *hi)]})
+        if self.road_grid is not None:
+            self.road_grid.save(path / "road_grid.npz")
+        doc = {
+            "format": FORMAT, "version": VERSION, "frame_id": self.frame_id,
+            "tile_size": self.tile_size, "classes": self.classes.to_records(),
+            "splat_sizes": {int(k): round(float(v), 6) for k, v in sorted(self.splat_sizes.items())},
+            "road_grid": "road_grid.npz" if self.road_grid is not None else None,
+            "tiles": index,
+        }
+        (path / "map.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+
+    @classmethod
+    def load(cls, path: Path) -> SemanticMap:
+        """Read and validate a whole map folder; MapFormatError names the file and field at fault."""
+        return _load_map(Path(path))
+
+
+def check_points(xyz: np.ndarray, labels: np.ndarray, classes: ClassTable, where: str) -> None:
+    """Reject NaN/inf coordinates and labels outside the class table, naming `where`."""
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or labels.shape != (len(xyz),):
+        raise MapFormatError(f"{where}: expected (N, 3) coordinates and (N,) labels, "
+                             f"got {xyz.shape} and {labels.shape}")
+    bad = ~np.isfinite(xyz).all(axis=1)
+    if bad.any():
+        raise MapFormatError(f"{where}: field x/y/z: {int(bad.sum())} points have NaN or inf "
+                             f"coordinates (first at index {int(np.argmax(bad))})")
+    unknown = ~classes.valid_mask(labels)
+    if unknown.any():
+        raise MapFormatError(f"{where}: field label: ids {sorted(set(labels[unknown].tolist()))[:10]} "
+                             "are not in the class table")
+
+
+def write_ply(path: Path, xyz: np.ndarray, labels: np.ndarray) -> None:
+    v = np.empty(len(labels), dtype=PLY_DTYPE)
+    v["x"], v["y"], v["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    v["label"] = labels
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")], text=False, byte_order="<").write(str(path))
+
+
+def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """x, y, z float32 and label uint8 from a PLY; MapFormatError when the fields differ."""
+    try:
+        ply = plyfile.PlyData.read(str(path))
+        v = ply["vertex"].data
+    except (OSError, ValueError, KeyError, plyfile.PlyParseError) as e:
+        raise MapFormatError(f"{path}: not a readable PLY point cloud: {e}") from None
+    for name, dt in PLY_DTYPE.fields.items():
+        if name not in v.dtype.names:
+            raise MapFormatError(f"{path}: field {name}: missing (has {list(v.dtype.names)})")
+        if v.dtype[name].base != dt[0].base:
+            raise MapFormatError(f"{path}: field {name}: type {v.dtype[name].base}, expected {dt[0].base}")
+    xyz = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float32)
+    return xyz, np.asarray(v["label"], dtype=np.uint8)
+
+
+_KEYS = {"format", "version", "frame_id", "tile_size", "classes", "splat_sizes", "road_grid", "tiles"}
+_TILE_KEYS = {"id", "file", "points", "bounds"}
+
+
+def _field(doc: dict, key: str, types, where: str):
+    if key not in doc:
+        raise MapFormatError(f"{where}: field {key}: missing")
+    value = doc[key]
+    types = types if isinstance(types, tuple) else (types,)
+    # YAML's true/false load as bool, a subclass of int: never accept them as numbers.
+    if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+        names = "/".join(t.__name__ for t in types)
+        raise MapFormatError(f"{where}: field {key}: expected {names}, got {type(value).__name__} {value!r:.60}")
+    return value
+
+
+def _check_keys(doc: dict, allowed: Iterable[str], where: str) -> None:
+    unknown = sorted(set(doc) - set(allowed))
+    if unknown:
+        raise MapFormatError(f"{where}: unknown keys {unknown} (allowed: {sorted(allowed)})")
+
+
+def _load_map(path: Path) -> SemanticMap:
+    meta = path / "map.yaml"
+    if not path.is_dir():
+        raise MapFormatError(f"{path}: map folder does not exist")
+    if not meta.is_file():
+        raise MapFormatError(f"{meta}: missing (a map folder holds map.yaml and tiles/)")
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except yaml.YAMLError as e:
+        raise MapFormatError(f"{meta}: not valid YAML: {e}") from None
+    if not isinstance(doc, dict):
+        raise MapFormatError(f"{meta}: expected a mapping at the top level")
+    where = str(meta)
+    _check_keys(doc, _KEYS, where)
+    if _field(doc, "format", str, where) != FORMAT:
+        raise MapFormatError(f"{where}: field format: expected {FORMAT!r}, got {doc['format']!r}")
+    if _field(doc, "version", int, where) != VERSION:
+        raise MapFormatError(f"{where}: field version: {doc['version']} is not supported (expected {VERSION})")
+    frame_id = _field(doc, "frame_id", str, where)
+    tile_size = float(_field(doc, "tile_size", (int, float), where))
+    if not tile_size > 0:
+        raise MapFormatError(f"{where}: field tile_size: must be > 0, got {tile_size}")
+    try:
+        classes = ClassTable.from_records(_field(doc, "classes", list, where))
+    except ValueError as e:
+        raise MapFormatError(f"{where}: field {e}") from None
+    sizes_doc = _field(doc, "splat_sizes", dict, where)
+    try:
+        sizes = {int(k): float(v) for k, v in sizes_doc.items()}
+    except (TypeError, ValueError):
+        raise MapFormatError(f"{where}: field splat_sizes: expected class id -> metres") from None
+    tiles_doc = _field(doc, "tiles", list, where)
+    if not tiles_doc:
+        raise MapFormatError(f"{where}: field tiles: the map has no tile")
+    tiles = {}
+    for i, entry in enumerate(tiles_doc):
+        tw = f"{where}: tiles[{i}]"
+        if not isinstance(entry, dict):
+            raise MapFormatError(f"{tw}: expected a mapping")
+        _check_keys(entry, _TILE_KEYS, tw)
+        tid = _field(entry, "id", str, tw)
+        try:
+            ix, iy = (int(v) for v in tid.split("_"))
+        except ValueError:
+            raise MapFormatError(f"{tw}: field id: {tid!r} is not '<ix>_<iy>'") from None
+        if tid in tiles or tile_id(ix, iy) != tid:
+            raise MapFormatError(f"{tw}: field id: {tid!r} is duplicated or not canonical")
+        file = path / _field(entry, "file", str, tw)
+        if not file.is_file():
+            raise MapFormatError(f"{file}: tile file missing (listed in {tw})")
+        count = _field(entry, "points", int, tw)
+        _field(entry, "bounds", list, tw)
+        xyz, labels = read_ply(file)
+        if len(labels) != count:
+            raise MapFormatError(f"{file}: field points: index says {count}, file has {len(labels)}")
+        check_points(xyz, labels, classes, str(file))
+        x0, y0, x1, y1 = Tile(tid, xyz, labels).cell_bounds(tile_size)
+        slack = 1e-3 * max(1.0, tile_size)
+        outside = ((xyz[:, 0] < x0 - slack) | (xyz[:, 0] > x1 + slack)
+                   | (xyz[:, 1] < y0 - slack) | (xyz[:, 1] > y1 + slack))
+        if outside.any():
+            raise MapFormatError(f"{file}: field x/y: {int(outside.sum())} points lie outside tile {tid}")
+        tiles[tid] = Tile(tid, xyz, labels)
+    grid = None
+    grid_file = doc["road_grid"] if "road_grid" in doc else None
+    if grid_file is not None:
+        if not isinstance(grid_file, str):
+            raise MapFormatError(f"{where}: field road_grid: expected a file name or null")
+        if not (path / grid_file).is_file():
+            raise MapFormatError(f"{path / grid_file}: road grid file missing (field road_grid)")
+        try:
+            grid = RoadGrid.load(path / grid_file)
+        except ValueError as e:
+            raise MapFormatError(str(e)) from None
+    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id)
+
+
+def differential_tiles(smap: SemanticMap, center_xy, radius: float,
+                       cached_ids: Iterable[str]) -> tuple[list[str], list[str]]:
+    """Differential loading (after Autoware): tiles in the disc the caller lacks, and cached ids
+    to drop (outside the disc or unknown to this map)."""
+    wanted = smap.tiles_in_radius(center_xy, radius)
+    cached = set(cached_ids)
+    return [t for t in wanted if t not in cached], sorted(cached - set(wanted))
+
+
+def voxel_downsample(xyz: np.ndarray, labels: np.ndarray, voxel: float,
+                     max_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One point per occupied voxel (the first in input order), then an even stride down to max_points."""
+    if voxel > 0 and len(xyz):
+        cell = np.floor(xyz / voxel).astype(np.int64)
+        cell -= cell.min(axis=0)
+        dims = cell.max(axis=0) + 1
+        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        keep = np.sort(np.unique(key, return_index=True)[1])
+        xyz, labels = xyz[keep], labels[keep]
+    if max_points is not None and len(xyz) > max_points:
+        keep = np.linspace(0, len(xyz) - 1, max_points).astype(np.int64)
+        xyz, labels = xyz[keep], labels[keep]
+    return xyz, labels

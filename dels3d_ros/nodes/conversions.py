@@ -1,0 +1,150 @@
+"""Every numpy <-> ROS message conversion of the stack, in one place (cv_bridge and ros2_numpy
+do not exist on this platform). Buffers are copied with one tobytes/frombuffer, never per element."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, RoadGrid as RoadGridMsg, TileInfo
+from geometry_msgs.msg import Point, Pose as PoseMsg
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from std_msgs.msg import Header
+
+from ..core.camera import PinholeCamera
+from ..core.geometry import Pose
+from ..core.road_prior import RoadGrid
+from ..core.semantic_map import SemanticMap, Tile
+
+# PointField datatype -> numpy base type (sensor_msgs/PointField constants 1..8).
+_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_CLOUD_DTYPE = np.dtype({"names": ["x", "y", "z", "label"], "formats": ["<f4", "<f4", "<f4", "u1"],
+                         "offsets": [0, 4, 8, 12], "itemsize": 13})
+_CLOUD_FIELDS = [PointField(name="x", offset=0, datatype=PointField.FLOAT32, count=1),
+                 PointField(name="y", offset=4, datatype=PointField.FLOAT32, count=1),
+                 PointField(name="z", offset=8, datatype=PointField.FLOAT32, count=1),
+                 PointField(name="label", offset=12, datatype=PointField.UINT8, count=1)]
+_IMAGE_ENCODINGS = {"mono8": (np.uint8, 1), "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3),
+                    "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
+
+
+def header(stamp: Time | None = None, frame_id: str = "") -> Header:
+    return Header(stamp=stamp if stamp is not None else Time(), frame_id=frame_id)
+
+
+def cloud_to_msg(xyz: np.ndarray, labels: np.ndarray, hdr: Header) -> PointCloud2:
+    """x, y, z float32 + label uint8, unordered (height 1), little endian."""
+    buf = np.empty(len(labels), dtype=_CLOUD_DTYPE)
+    buf["x"], buf["y"], buf["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    buf["label"] = labels
+    return PointCloud2(header=hdr, height=1, width=len(labels), fields=_CLOUD_FIELDS, is_bigendian=False,
+                       point_step=_CLOUD_DTYPE.itemsize, row_step=_CLOUD_DTYPE.itemsize * len(labels),
+                       data=buf.tobytes(), is_dense=True)
+
+
+def msg_to_cloud(msg: PointCloud2) -> tuple[np.ndarray, np.ndarray]:
+    """Any PointCloud2 with x, y, z and label fields -> (N, 3) float32, (N,) uint8."""
+    order = ">" if msg.is_bigendian else "<"
+    fields = {f.name: f for f in msg.fields}
+    missing = [n for n in ("x", "y", "z", "label") if n not in fields]
+    if missing:
+        raise ValueError(f"PointCloud2: fields {missing} missing (has {sorted(fields)})")
+    dtype = np.dtype({"names": ["x", "y", "z", "label"],
+                      "formats": [order + _FIELD_TYPES[fields[n].datatype] for n in ("x", "y", "z", "label")],
+                      "offsets": [fields[n].offset for n in ("x", "y", "z", "label")],
+                      "itemsize": msg.point_step})
+    raw = np.frombuffer(msg.data, dtype=np.uint8)
+    if raw.size < msg.row_step * msg.height or msg.row_step < msg.point_step * msg.width:
+        raise ValueError(f"PointCloud2: {raw.size} data bytes do not hold {msg.width}x{msg.height} points")
+    rows = raw[: msg.row_step * msg.height].reshape(msg.height, msg.row_step)[:, : msg.point_step * msg.width]
+    pts = np.ascontiguousarray(rows).view(dtype).reshape(-1)
+    xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)
+    return xyz, pts["label"].astype(np.uint8)
+
+
+def image_to_msg(array: np.ndarray, encoding: str, hdr: Header) -> Image:
+    dtype, channels = _IMAGE_ENCODINGS[encoding]
+    a = np.ascontiguousarray(array, dtype=dtype)
+    if (a.ndim == 3 and a.shape[2] != channels) or (a.ndim == 2 and channels != 1):
+        raise ValueError(f"image of shape {a.shape} does not fit encoding {encoding}")
+    h, w = a.shape[:2]
+    return Image(header=hdr, height=h, width=w, encoding=encoding,
+                 is_bigendian=sys.byteorder == "big", step=w * channels * a.itemsize, data=a.tobytes())
+
+
+def msg_to_image(msg: Image) -> np.ndarray:
+    """Image -> (H, W) or (H, W, C) array, honouring step and endianness."""
+    if msg.encoding not in _IMAGE_ENCODINGS:
+        raise ValueError(f"Image: encoding {msg.encoding!r} not supported (use one of {sorted(_IMAGE_ENCODINGS)})")
+    base, channels = _IMAGE_ENCODINGS[msg.encoding]
+    dtype = np.dtype(base).newbyteorder(">" if msg.is_bigendian else "<")
+    row_bytes = msg.width * channels * dtype.itemsize
+    raw = np.frombuffer(msg.data, dtype=np.uint8)
+    if msg.step < row_bytes or raw.size < msg.step * msg.height:
+        raise ValueError(f"Image: {raw.size} bytes with step {msg.step} do not hold "
+                         f"{msg.width}x{msg.height} {msg.encoding}")
+    rows = raw[: msg.step * msg.height].reshape(msg.height, msg.step)[:, :row_bytes]
+    out = np.ascontiguousarray(rows).view(dtype).astype(base, copy=False)
+    return out.reshape(msg.height, msg.width) if channels == 1 else out.reshape(msg.height, msg.width, channels)
+
+
+def pose_to_msg(pose: Pose) -> PoseMsg:
+    m = PoseMsg()
+    m.position.x, m.position.y, m.position.z = (float(v) for v in pose.t)
+    m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(v) for v in pose.q)
+    return m
+
+
+def msg_to_pose(msg: PoseMsg) -> Pose:
+    """ValueError for NaN/inf or a quaternion far from unit length."""
+    p, o = msg.position, msg.orientation
+    return Pose(np.array([o.x, o.y, o.z, o.w]), np.array([p.x, p.y, p.z]))
+
+
+def camera_to_msg(cam: PinholeCamera, hdr: Header) -> CameraInfo:
+    k = cam.matrix
+    p = np.zeros((3, 4))
+    p[:, :3] = k
+    return CameraInfo(header=hdr, height=cam.height, width=cam.width, distortion_model="plumb_bob",
+                      d=[0.0] * 5, k=k.ravel().tolist(), r=np.eye(3).ravel().tolist(), p=p.ravel().tolist())
+
+
+def msg_to_camera(msg: CameraInfo) -> PinholeCamera:
+    """ValueError for a zero focal length or size."""
+    return PinholeCamera.from_matrix(np.asarray(msg.k), msg.width, msg.height)
+
+
+def point(v) -> Point:
+    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]) if len(v) > 2 else 0.0)
+
+
+def road_grid_to_msg(grid: RoadGrid, hdr: Header) -> RoadGridMsg:
+    h, w = grid.mask.shape
+    return RoadGridMsg(header=hdr, resolution=float(grid.resolution), origin=point((*grid.origin, 0.0)),
+                       width=w, height=h, road_bits=grid.packed_mask().tobytes(),
+                       road_classes=bytes(grid.road_classes))
+
+
+def msg_to_road_grid(msg: RoadGridMsg) -> RoadGrid:
+    return RoadGrid.from_packed((msg.origin.x, msg.origin.y), msg.resolution, msg.width, msg.height,
+                                np.frombuffer(msg.road_bits, dtype=np.uint8),
+                                tuple(np.frombuffer(msg.road_classes, dtype=np.uint8).tolist()))
+
+
+def tile_to_msg(tile: Tile, tile_size: float, hdr: Header) -> MapTile:
+    lo, hi = tile.bounds(tile_size)
+    return MapTile(id=tile.id, min=point(lo), max=point(hi), cloud=cloud_to_msg(tile.xyz, tile.labels, hdr))
+
+
+def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: Header) -> MapInfo:
+    classes = [ClassInfo(id=c.id, name=c.name, color=list(c.color), is_static=c.is_static, is_road=c.is_road,
+                         loss_weight=float(c.loss_weight), splat_size=float(smap.splat_sizes.get(c.id, 0.0)))
+               for c in smap.classes.classes]
+    tiles = []
+    for tid in sorted(smap.tiles):
+        lo, hi = smap.tiles[tid].bounds(smap.tile_size)
+        tiles.append(TileInfo(id=tid, min=point(lo), max=point(hi), num_points=len(smap.tiles[tid].labels)))
+    lo, hi = smap.bounds()
+    return MapInfo(header=hdr, map_path=map_path, classes=classes, tile_size=float(smap.tile_size), tiles=tiles,
+                   min=point(lo), max=point(hi), num_points=smap.num_points, num_points_published=num_published)

@@ -1,0 +1,60 @@
+"""/diagnostics for every node: named groups of counters, after Autoware's status groups."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+
+@dataclass
+class DiagnosticGroup:
+    """One concern of a node (e.g. "tile_service"): counters, recent latencies, the last error."""
+
+    name: str
+    values: dict[str, object] = field(default_factory=dict)
+    errors: int = 0
+    last_error: str = ""
+    latencies_ms: deque = field(default_factory=lambda: deque(maxlen=200))
+    _errors_reported: int = 0
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.values[key] = int(self.values.get(key, 0)) + n
+
+    def error(self, message: str) -> None:
+        self.errors += 1
+        self.last_error = message
+
+    def status(self, node_name: str) -> DiagnosticStatus:
+        fresh = self.errors > self._errors_reported
+        self._errors_reported = self.errors
+        kv = dict(self.values, errors=self.errors, last_error=self.last_error)
+        if self.latencies_ms:
+            kv["latency_median_ms"] = round(float(np.median(self.latencies_ms)), 3)
+        return DiagnosticStatus(
+            level=DiagnosticStatus.WARN if fresh else DiagnosticStatus.OK,
+            name=f"{node_name}: {self.name}", hardware_id=node_name,
+            message=self.last_error if fresh else "ok",
+            values=[KeyValue(key=k, value=str(v)) for k, v in kv.items()])
+
+
+class Diagnostics:
+    """Publishes the node's groups on /diagnostics at a fixed period."""
+
+    def __init__(self, node: Node, period_s: float = 1.0) -> None:
+        self._node = node
+        self._groups: dict[str, DiagnosticGroup] = {}
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        node.create_timer(period_s, self.publish)
+
+    def group(self, name: str) -> DiagnosticGroup:
+        return self._groups.setdefault(name, DiagnosticGroup(name))
+
+    def publish(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [g.status(self._node.get_name()) for g in self._groups.values()]
+        self._pub.publish(msg)

@@ -1,0 +1,93 @@
+"""map_server: loads a semantic map folder, latches a viewer cloud, the road grid and the map info,
+and serves tiles differentially."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from dels3d_msgs.msg import MapInfo, RoadGrid
+from dels3d_msgs.srv import GetTiles
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+
+from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .runner import StartupError, run_node
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class MapServer(Node):
+    def __init__(self) -> None:
+        super().__init__("map_server")
+        map_path = self.declare_parameter("map_path", "", ParameterDescriptor(
+            description="Map folder (map.yaml + tiles/) to serve")).value
+        voxel = self.declare_parameter("viewer_voxel_size", 0.5, ParameterDescriptor(
+            description="Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")).value
+        max_points = self.declare_parameter("viewer_max_points", 1_000_000, ParameterDescriptor(
+            description="Upper bound on points published on /dels3d/map/points")).value
+
+        t0 = time.perf_counter()
+        try:
+            self.map = SemanticMap.load(map_path)
+        except MapFormatError as e:
+            raise StartupError(f"map_server: parameter map_path={map_path!r}: {e}") from None
+        if self.map.road_grid is None:
+            raise StartupError(f"map_server: {map_path}: the map has no road grid (map.yaml field road_grid)")
+        self.diag = Diagnostics(self)
+        stats = self.diag.group("map")
+        self.service_stats = self.diag.group("tile_service")
+
+        hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
+        xyz, labels = voxel_downsample(*self.map.points(), voxel, max_points)
+        self._latched = [
+            (self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED), conv.cloud_to_msg(xyz, labels, hdr)),
+            (self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
+             conv.road_grid_to_msg(self.map.road_grid, hdr)),
+            (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
+             conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
+        ]
+        for pub, msg in self._latched:
+            pub.publish(msg)
+        self._tile_msgs: dict[str, object] = {}
+        self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
+        stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles), published_points=len(labels),
+                            load_s=round(time.perf_counter() - t0, 3))
+        self.get_logger().info(f"serving {map_path}: {self.map.num_points} points in {len(self.map.tiles)} tiles, "
+                               f"{len(labels)} on /dels3d/map/points")
+
+    def on_get_tiles(self, request: GetTiles.Request, response: GetTiles.Response) -> GetTiles.Response:
+        t0 = time.perf_counter()
+        self.service_stats.count("requests")
+        try:
+            new, drop = differential_tiles(self.map, (request.center.x, request.center.y), request.radius,
+                                           request.cached_ids)
+        except ValueError as e:
+            self.service_stats.error(str(e))
+            self.get_logger().warning(f"rejected tile request: {e}", throttle_duration_sec=5.0)
+            response.success, response.message = False, str(e)
+            return response
+        response.new_tiles = [self._tile_msg(t) for t in new]
+        response.ids_to_remove = drop
+        response.success = True
+        self.service_stats.count("tiles_sent", len(new))
+        self.service_stats.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+        return response
+
+    def _tile_msg(self, tid: str):
+        if tid not in self._tile_msgs:
+            hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
+            self._tile_msgs[tid] = conv.tile_to_msg(self.map.tiles[tid], self.map.tile_size, hdr)
+        return self._tile_msgs[tid]
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(MapServer, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "dels3d_ros"
+# Node executables: installed where `ros2 run dels3d_ros <name>` looks (<prefix>/lib/dels3d_ros/).
+NODES = {
+    "map_server": "dels3d_ros.nodes.map_server:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/params", glob("params/*.yaml")),
+    ],
+    python_requires=">=3.11",
+    zip_safe=True,
+    maintainer="dels3d developers",
+    maintainer_email="dels3d@example.com",
+    description="DeLS-3D localization and segmentation against a semantic 3D map, as ROS 2 nodes",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": ["dels3d = dels3d_ros.cli.main:main"]
+        + [f"{name} = {target}" for name, target in NODES.items()],
+    },
+)
