@@ -1,2 +1,28 @@
-def main():
-    print("hi")
+"""The `dels3d` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import bench, demo, map_cmd
+
+COMMANDS = (map_cmd, bench, demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dels3d", description="DeLS-3D: localize a camera against a semantic 3D map and segment its images.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    try:
+        code = args.func(args)
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code or 0)

@@ -96,7 +96,7 @@ class ClassTable:
 
     def _lut(self, values: Sequence, dtype, fill) -> np.ndarray:
         lut = np.full((256,) + np.shape(values[0]), fill, dtype=dtype)
-        for c, v in zip(self.classes, values):
+        for c, v in zip(self.classes, values, strict=False):
             lut[c.id] = v
         return lut
 

@@ -37,8 +37,11 @@ class RoadGrid:
 
     @classmethod
     def build(cls, xyz: np.ndarray, labels: np.ndarray, table: ClassTable = DEFAULT_TABLE,
-              resolution: float = 0.05, margin: float = 10.0) -> RoadGrid:
-        """Rasterise the road-class points; the grid spans their XY bounds plus margin metres."""
+              resolution: float = 0.05, margin: float = 10.0, fill_gaps: float = 0.3) -> RoadGrid:
+        """Rasterise the road-class points over their XY bounds plus margin metres.
+
+        LiDAR points lie sparser than 0.05 m, so gaps up to fill_gaps metres between road cells are
+        closed (a separable max-then-min filter) rather than left as holes in the road."""
         road = table.road_mask(labels)
         if not road.any():
             raise ValueError("map has no road points: the road prior needs at least one")
@@ -49,6 +52,9 @@ class RoadGrid:
         col, row = np.floor((xy - lo) / resolution).astype(np.int64).T
         mask = np.zeros((height, width), dtype=bool)
         mask[row, col] = True
+        size = 2 * int(round(fill_gaps / resolution / 2)) + 1
+        if size > 1:
+            mask = ndimage.minimum_filter(ndimage.maximum_filter(mask, size=size), size=size)
         road_ids = tuple(int(c.id) for c in table.classes if c.is_road)
         return cls((float(lo[0]), float(lo[1])), float(resolution), mask, road_ids)
 
@@ -57,7 +63,7 @@ class RoadGrid:
         """(2, H, W) int32: (row, col) of the nearest road cell of every cell, exact Euclidean."""
         if self._nearest is None:
             self._nearest = ndimage.distance_transform_edt(
-                ~self.mask, return_distances=False, return_indices=True).astype(np.int32)
+                ~self.mask, return_distances=False, return_indices=True).astype(np.int32, copy=False)
         return self._nearest
 
     def offsets(self) -> np.ndarray:

@@ -70,7 +70,7 @@ def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> d
     ends = np.r_[starts[1:], len(order)]
     xyz32 = np.ascontiguousarray(xyz, dtype=np.float32)
     tiles = {}
-    for s, e in zip(starts.tolist(), ends.tolist()):
+    for s, e in zip(starts.tolist(), ends.tolist(), strict=False):
         idx = order[s:e]
         k = int(key_sorted[s])
         tid = tile_id(int(lo[0]) + k // ny, int(lo[1]) + k % ny)
@@ -92,7 +92,7 @@ def splat_sizes(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarra
     lo, hi = size_range
     span = d.max() - d.min() if len(d) else 0.0
     scale = (d - d.min()) / span if span > 0 else np.full_like(d, 0.5)
-    return {c: float(lo + s * (hi - lo)) for c, s in zip(mean_dist, scale)}
+    return {c: float(lo + s * (hi - lo)) for c, s in zip(mean_dist, scale, strict=False)}
 
 
 @dataclass(eq=False)
@@ -140,8 +140,8 @@ class SemanticMap:
         lo, hi = idx * self.tile_size, (idx + 1) * self.tile_size
         c = np.array([cx, cy])
         gap = np.maximum(np.maximum(lo - c, c - hi), 0.0)
-        inside = np.einsum("ij,ij->i", gap, gap) <= radius * radius
-        return [k for k, keep in zip(ids, inside) if keep]
+        inside = np.hypot(gap[:, 0], gap[:, 1]) <= radius
+        return [k for k, keep in zip(ids, inside, strict=False) if keep]
 
     def save(self, path: Path) -> None:
         path = Path(path)
@@ -294,7 +294,7 @@ def _load_map(path: Path) -> SemanticMap:
             raise MapFormatError(f"{file}: field x/y: {int(outside.sum())} points lie outside tile {tid}")
         tiles[tid] = Tile(tid, xyz, labels)
     grid = None
-    grid_file = doc["road_grid"] if "road_grid" in doc else None
+    grid_file = doc.get("road_grid", None)
     if grid_file is not None:
         if not isinstance(grid_file, str):
             raise MapFormatError(f"{where}: field road_grid: expected a file name or null")

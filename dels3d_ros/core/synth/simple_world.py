@@ -27,8 +27,8 @@ class SimpleWorld:
     camera_height: float = 1.5
 
     def road_centres(self) -> np.ndarray:
-        n = int(self.extent // self.block) + 1
-        return np.arange(n) * self.block
+        """Road centre lines (the same for x and y), half a block in from the edges."""
+        return np.arange(self.block / 2, self.extent, self.block)
 
     def sample(self, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) float32 points and (N,) uint8 labels; deterministic for a seed."""
@@ -49,8 +49,8 @@ class SimpleWorld:
                 rects.append((building, "v", (off, 0.0, off, e, 0.0, 12.0)))
         areas = np.array([_area(kind, p) for _, kind, p in rects])
         counts = rng.multinomial(int(self.num_points * 0.97), areas / areas.sum())
-        pts = [_sample_rect(kind, p, n, rng) for (_, kind, p), n in zip(rects, counts)]
-        labels = [np.full(n, cid, np.uint8) for (cid, _, _), n in zip(rects, counts)]
+        pts = [_sample_rect(kind, p, n, rng) for (_, kind, p), n in zip(rects, counts, strict=False)]
+        labels = [np.full(n, cid, np.uint8) for (cid, _, _), n in zip(rects, counts, strict=False)]
         poles = self._poles(self.num_points - int(counts.sum()), rng)
         xyz = np.concatenate(pts + [poles])
         lab = np.concatenate(labels + [np.full(len(poles), DEFAULT_TABLE.by_name("light-pole").id, np.uint8)])

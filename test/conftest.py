@@ -1,0 +1,18 @@
+import os
+import random
+
+import pytest
+
+# Keep DDS traffic on loopback and apart from other test runs on this machine.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(1, 100)))
+
+
+@pytest.fixture(scope="session")
+def small_map(tmp_path_factory):
+    """A 120 m street-grid map in 30 m tiles, written once per test session."""
+    from dels3d_ros.cli.map_cmd import write_simple_map
+
+    path = tmp_path_factory.mktemp("maps") / "small"
+    write_simple_map(path, points=60_000, extent=120.0, tile_size=30.0, seed=1)
+    return path

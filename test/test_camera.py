@@ -1,0 +1,40 @@
+import numpy as np
+import pytest
+
+from dels3d_ros.core.camera import PinholeCamera
+from dels3d_ros.core.geometry import Pose
+
+CAM = PinholeCamera(fx=500.0, fy=480.0, cx=303.5, cy=255.5, width=608, height=512)
+
+
+def test_projection_follows_the_optical_frame():
+    uv, z = CAM.project(np.array([[0.0, 0.0, 10.0], [1.0, -2.0, 4.0], [0.0, 0.0, -1.0]]))
+    np.testing.assert_allclose(uv[0], [CAM.cx, CAM.cy])
+    np.testing.assert_allclose(uv[1], [CAM.cx + 500.0 / 4, CAM.cy - 480.0 * 2 / 4])
+    assert np.isnan(uv[2]).all() and z[2] == -1.0
+    assert CAM.in_image(uv).tolist() == [True, True, False]
+
+
+def test_scaled_intrinsics_see_the_same_rays():
+    pts = np.random.default_rng(0).uniform([-5, -3, 2], [5, 3, 30], (100, 3))
+    half = CAM.scaled(304, 256)
+    uv_full, _ = CAM.project(pts)
+    uv_half, _ = half.project(pts)
+    # Pixel centres at integers: pixel i of the full image spans [i-0.5, i+0.5).
+    np.testing.assert_allclose((uv_full + 0.5) / 2 - 0.5, uv_half, atol=1e-9)
+    assert (half.width, half.height) == (304, 256)
+
+
+def test_project_world_uses_the_camera_to_map_pose():
+    pose = Pose.from_euler(0.0, 0.0, 0.5, [3.0, 4.0, 1.5])
+    point_cam = np.array([[0.5, -0.2, 12.0]])
+    uv_w, z_w = CAM.project_world(pose.transform(point_cam), pose)
+    uv_c, z_c = CAM.project(point_cam)
+    np.testing.assert_allclose(uv_w, uv_c, atol=1e-9)
+    np.testing.assert_allclose(z_w, z_c)
+
+
+@pytest.mark.parametrize("fx,w", [(0.0, 608), (np.nan, 608), (500.0, 0)])
+def test_invalid_intrinsics_are_rejected(fx, w):
+    with pytest.raises(ValueError, match="camera"):
+        PinholeCamera(fx, 480.0, 300.0, 250.0, w, 512)

@@ -1,0 +1,194 @@
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.core.semantic_map import (
+    MapFormatError,
+    SemanticMap,
+    differential_tiles,
+    read_ply,
+    splat_sizes,
+    split_into_tiles,
+    voxel_downsample,
+    write_ply,
+)
+
+
+def random_cloud(n=5000, seed=0, extent=100.0):
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform([-extent, -extent, 0], [extent, extent, 10], (n, 3)).astype(np.float32)
+    labels = rng.choice(DEFAULT_TABLE.ids[1:], n).astype(np.uint8)
+    labels[:50] = DEFAULT_TABLE.by_name("car-lane").id
+    return xyz, labels
+
+
+def test_every_point_lands_in_the_tile_whose_cell_holds_it():
+    xyz, labels = random_cloud()
+    tiles = split_into_tiles(xyz, labels, 25.0)
+    assert sum(len(t.labels) for t in tiles.values()) == len(labels)
+    for t in tiles.values():
+        x0, y0, x1, y1 = t.cell_bounds(25.0)
+        assert np.all((t.xyz[:, 0] >= x0) & (t.xyz[:, 0] < x1) & (t.xyz[:, 1] >= y0) & (t.xyz[:, 1] < y1))
+    got = np.concatenate([np.c_[t.xyz, t.labels] for t in tiles.values()])
+    want = np.c_[xyz, labels]
+    assert np.array_equal(got[np.lexsort(got.T)], want[np.lexsort(want.T)])
+
+
+def test_map_folder_round_trips_exactly(tmp_path):
+    xyz, labels = random_cloud()
+    smap = SemanticMap.from_points(xyz, labels, 40.0, camera_positions=np.zeros((1, 3)))
+    smap.save(tmp_path / "m")
+    loaded = SemanticMap.load(tmp_path / "m")
+    assert sorted(loaded.tiles) == sorted(smap.tiles)
+    for tid, t in smap.tiles.items():
+        assert np.array_equal(loaded.tiles[tid].xyz, t.xyz) and np.array_equal(loaded.tiles[tid].labels, t.labels)
+    assert loaded.splat_sizes == pytest.approx(smap.splat_sizes, abs=1e-6)
+    assert np.array_equal(loaded.road_grid.mask, smap.road_grid.mask)
+
+
+def test_tiles_open_in_open3d_with_their_points(tmp_path):
+    o3d = pytest.importorskip("open3d")
+    xyz, labels = random_cloud(1000)
+    write_ply(tmp_path / "t.ply", xyz, labels)
+    pcd = o3d.io.read_point_cloud(str(tmp_path / "t.ply"))
+    np.testing.assert_allclose(np.asarray(pcd.points), xyz, atol=1e-6)
+    tpcd = o3d.t.io.read_point_cloud(str(tmp_path / "t.ply"))
+    assert np.array_equal(tpcd.point["label"].numpy().ravel().astype(np.uint8), labels)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-150, 150), st.floats(-150, 150), st.floats(0, 120))
+def test_tile_query_returns_exactly_the_cells_that_meet_the_disc(cx, cy, r):
+    xyz, labels = random_cloud(3000, seed=2)
+    smap = SemanticMap(split_into_tiles(xyz, labels, 20.0), 20.0)
+    got = set(smap.tiles_in_radius((cx, cy), r))
+    for tid, t in smap.tiles.items():
+        x0, y0, x1, y1 = t.cell_bounds(20.0)
+        # brute force: the closest point of the cell to the centre
+        px, py = min(max(cx, x0), x1), min(max(cy, y0), y1)
+        assert (tid in got) == (np.hypot(px - cx, py - cy) <= r)
+
+
+def test_differential_tiles_as_the_centre_moves():
+    xyz, labels = random_cloud(3000, seed=3)
+    smap = SemanticMap(split_into_tiles(xyz, labels, 20.0), 20.0)
+    held: set[str] = set()
+    for cx in np.linspace(-80, 80, 9):
+        new, drop = differential_tiles(smap, (cx, 0.0), 30.0, sorted(held) + ["not_a_tile"])
+        want = set(smap.tiles_in_radius((cx, 0.0), 30.0))
+        assert set(new) == want - held and not set(new) & held
+        assert set(drop) == (held - want) | {"not_a_tile"}
+        held = (held - set(drop)) | set(new)
+        assert held == want
+
+
+@pytest.mark.parametrize("center,radius", [((np.nan, 0.0), 10.0), ((0.0, 0.0), -1.0), ((0.0, 0.0), np.inf)])
+def test_bad_tile_queries_are_rejected(center, radius):
+    xyz, labels = random_cloud(500)
+    smap = SemanticMap(split_into_tiles(xyz, labels, 20.0), 20.0)
+    with pytest.raises(ValueError, match="tile query"):
+        smap.tiles_in_radius(center, radius)
+
+
+def test_splat_sizes_grow_with_distance_to_the_cameras_within_the_paper_range():
+    near = np.c_[np.random.default_rng(0).uniform(-1, 1, (100, 2)), np.zeros(100)]
+    mid, far = near + [20, 0, 0], near + [60, 0, 0]
+    xyz = np.r_[near, mid, far]
+    labels = np.repeat(np.array([2, 9, 15], np.uint8), 100)
+    sizes = splat_sizes(xyz, labels, np.zeros((1, 3)))
+    assert sizes[2] == pytest.approx(0.025) and sizes[15] == pytest.approx(0.05)
+    assert 0.025 < sizes[9] < 0.05
+    assert sizes[9] == pytest.approx(0.025 + 0.025 * (20 / 60), abs=1e-3)
+
+
+def test_voxel_downsample_keeps_one_point_per_voxel():
+    xyz, labels = random_cloud(20000)
+    d_xyz, d_lab = voxel_downsample(xyz, labels, 10.0)
+    keys = np.floor(d_xyz / 10.0).astype(int)
+    assert len(np.unique(keys, axis=0)) == len(d_xyz) == len(np.unique(np.floor(xyz / 10.0), axis=0))
+    assert len(voxel_downsample(xyz, labels, 0.0, max_points=123)[0]) == 123
+
+
+# --- bad input: every error names the file and the field, and nothing is returned half-loaded ---
+
+@pytest.fixture
+def saved(tmp_path):
+    xyz, labels = random_cloud(2000)
+    SemanticMap.from_points(xyz, labels, 50.0).save(tmp_path / "m")
+    return tmp_path / "m"
+
+
+def edit_yaml(path, fn):
+    doc = yaml.safe_load((path / "map.yaml").read_text())
+    fn(doc)
+    (path / "map.yaml").write_text(yaml.safe_dump(doc))
+
+
+def test_missing_map_folder(tmp_path):
+    with pytest.raises(MapFormatError, match="does not exist"):
+        SemanticMap.load(tmp_path / "nope")
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda d: d.update(colour="red"), r"map.yaml: unknown keys \['colour'\]"),
+    (lambda d: d.update(tile_size="big"), "field tile_size: expected int/float"),
+    (lambda d: d.update(tile_size=True), "field tile_size"),
+    (lambda d: d.pop("tiles"), "field tiles: missing"),
+    (lambda d: d["tiles"][0].update(points="many"), r"tiles\[0\]: field points"),
+    (lambda d: d["tiles"][0].update(extra=1), r"tiles\[0\]: unknown keys"),
+    (lambda d: d.update(version=99), "field version"),
+    (lambda d: d["classes"][2].pop("road"), r"classes\[2\]"),
+])
+def test_invalid_map_yaml_names_the_field(saved, edit, match):
+    edit_yaml(saved, edit)
+    with pytest.raises(MapFormatError, match=match):
+        SemanticMap.load(saved)
+
+
+def test_missing_tile_file_is_named(saved):
+    doc = yaml.safe_load((saved / "map.yaml").read_text())
+    (saved / doc["tiles"][1]["file"]).unlink()
+    with pytest.raises(MapFormatError, match=r"\.ply: tile file missing"):
+        SemanticMap.load(saved)
+
+
+def test_tile_whose_point_count_disagrees_with_the_index(saved):
+    edit_yaml(saved, lambda d: d["tiles"][0].update(points=d["tiles"][0]["points"] + 1))
+    with pytest.raises(MapFormatError, match=r"\.ply: field points: index says"):
+        SemanticMap.load(saved)
+
+
+def test_tile_with_wrong_fields(saved):
+    doc = yaml.safe_load((saved / "map.yaml").read_text())
+    import plyfile
+    v = np.zeros(doc["tiles"][0]["points"], dtype=[("x", "f8"), ("y", "f4"), ("z", "f4"), ("label", "u1")])
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")]).write(str(saved / doc["tiles"][0]["file"]))
+    with pytest.raises(MapFormatError, match="field x: type float64, expected float32"):
+        SemanticMap.load(saved)
+
+
+@pytest.mark.parametrize("corrupt,match", [
+    (lambda xyz, lab: lab.__setitem__(5, 200), "field label: ids \\[200\\]"),
+    (lambda xyz, lab: xyz.__setitem__((7, 1), np.nan), "field x/y/z: 1 points have NaN"),
+])
+def test_bad_points_in_a_tile_are_named(saved, corrupt, match):
+    doc = yaml.safe_load((saved / "map.yaml").read_text())
+    f = saved / doc["tiles"][0]["file"]
+    xyz, labels = read_ply(f)
+    corrupt(xyz, labels)
+    write_ply(f, xyz, labels)
+    with pytest.raises(MapFormatError, match=match):
+        SemanticMap.load(saved)
+
+
+def test_points_outside_their_tile_are_rejected(saved):
+    doc = yaml.safe_load((saved / "map.yaml").read_text())
+    f = saved / doc["tiles"][0]["file"]
+    xyz, labels = read_ply(f)
+    xyz[0, 0] += 500.0
+    write_ply(f, xyz, labels)
+    with pytest.raises(MapFormatError, match="outside tile"):
+        SemanticMap.load(saved)
