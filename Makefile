@@ -67,12 +67,13 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 test: lint
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -q
 
-# colcon build of this repo with the venv as underlay (dels3d_msgs comes from the underlay).
+# colcon build of this repo (both packages) with the venv as underlay, as on a full ROS 2 install.
 colcon-check: setup
 	source $(VENV)/bin/activate && rm -rf build/colcon install log && \
-	  colcon build --build-base build/colcon --install-base install --symlink-install && \
+	  colcon build --base-paths . dels3d_msgs --build-base build/colcon --install-base install \
+	    --cmake-args -DBUILD_TESTING=OFF && \
 	  test -x install/dels3d_ros/lib/dels3d_ros/map_server && echo "colcon: ok"
 
 clean:

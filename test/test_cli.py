@@ -1,0 +1,36 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+DELS3D = [sys.executable, "-m", "dels3d_ros.cli"]
+
+
+def run(*args, **kw):
+    return subprocess.run([*DELS3D, *args], capture_output=True, text=True, timeout=300, **kw)
+
+
+def test_bench_map_prints_one_json_object_on_the_last_line():
+    res = run("bench", "map", "--points", "200000", "--extent", "120", "--repeats", "1", "--queries", "50",
+              "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "map" and out["points"] == 200000
+    for key in ("tiling_s", "road_grid_build_s", "tile_query_median_ms", "peak_rss_mb"):
+        assert out[key] > 0
+    assert out["cpus"] >= 1 and out["versions"]["numpy"]
+
+
+def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
+    ok = run("map", "info", str(small_map))
+    assert ok.returncode == 0 and "road grid" in ok.stdout
+    bad = run("map", "info", str(tmp_path / "missing"))
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+@pytest.mark.parametrize("args", [["--help"], ["map", "simple", "--help"], ["bench", "map", "--help"],
+                                  ["demo", "--help"]])
+def test_help_explains_each_command(args):
+    res = run(*args)
+    assert res.returncode == 0 and "usage: dels3d" in res.stdout

@@ -1,0 +1,142 @@
+"""map_server as a real process, talking over real DDS on loopback to this test process."""
+
+import math
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+
+from dels3d_ros.cli.processes import node_executable, ros_env, start_node, stop
+from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.nodes.map_client import MapClient
+
+
+class Proc:
+    """A node process whose merged output is collected by a thread."""
+
+    def __init__(self, name, params):
+        self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True).start()
+
+    def wait_for(self, text, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in line for line in self.lines):
+                return True
+            if self.p.poll() is not None:
+                time.sleep(0.2)
+                return any(text in line for line in self.lines)
+            time.sleep(0.05)
+        return False
+
+
+@pytest.fixture(scope="module")
+def ros():
+    rclpy.init()
+    yield
+    rclpy.shutdown()
+
+
+@pytest.fixture(scope="module")
+def server(ros, small_map):
+    proc = Proc("map_server", {"map_path": str(small_map), "viewer_voxel_size": 1.0})
+    assert proc.wait_for("serving"), "".join(proc.lines)
+    yield proc
+    assert stop(proc.p) == 0, "".join(proc.lines)
+
+
+@pytest.fixture
+def client(server):
+    node = MapClient("test_map_client")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    yield node, ex
+    ex.shutdown()
+    node.destroy_node()
+
+
+def test_executables_resolve_like_ros2_run(monkeypatch):
+    # ros2 run: ament index -> <prefix>/lib/<package>/<executable>
+    monkeypatch.setenv("AMENT_PREFIX_PATH", ros_env()["AMENT_PREFIX_PATH"])
+    prefix = Path(get_package_prefix("dels3d_ros"))
+    exe = node_executable("map_server")
+    assert exe == prefix / "lib/dels3d_ros/map_server" and os.access(exe, os.X_OK)
+    assert (prefix / "share/dels3d_ros/package.xml").is_file()
+    with pytest.raises(FileNotFoundError, match="no_such_node"):
+        node_executable("no_such_node")
+
+
+def test_late_subscriber_still_receives_the_latched_map(server, client, small_map):
+    node, ex = client
+    time.sleep(1.0)   # the server published well before this subscriber existed
+    assert node.wait_for_map(ex, 20.0)
+    smap = SemanticMap.load(small_map)
+    assert node.info.num_points == smap.num_points
+    assert sorted(t.id for t in node.info.tiles) == sorted(smap.tiles)
+    assert node.cloud.width == node.info.num_points_published and 0 < node.cloud.width < smap.num_points
+    assert (node.road_grid.width, node.road_grid.height) == smap.road_grid.mask.shape[::-1]
+    by_id = {c.id: c for c in node.info.classes}
+    assert by_id[9].name == "light-pole" and by_id[9].loss_weight == 100.0
+    assert by_id[9].splat_size == pytest.approx(smap.splat_sizes[9], abs=1e-6)
+
+
+def test_tile_service_returns_exactly_the_tiles_in_the_radius_and_the_drop_list(server, client, small_map):
+    node, ex = client
+    smap = SemanticMap.load(small_map)
+    held: set[str] = set()
+    for cx, cy, r in [(10, 10, 15), (60, 30, 25), (110, 100, 30), (110, 100, 0), (60, 60, 200)]:
+        res = node.fetch_tiles(ex, (cx, cy), r)
+        want = set(smap.tiles_in_radius((cx, cy), r))
+        assert res.success, res.message
+        assert {t.id for t in res.new_tiles} == want - held
+        assert set(res.ids_to_remove) == held - want
+        held = set(node.tiles)
+        assert held == want
+    for tid, (xyz, labels) in node.tiles.items():
+        assert np.array_equal(xyz, smap.tiles[tid].xyz) and np.array_equal(labels, smap.tiles[tid].labels)
+
+
+def test_bad_tile_requests_get_an_error_and_the_server_keeps_serving(server, client):
+    node, ex = client
+    diag = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    for center, radius, why in [((math.nan, 0.0), 10.0, "finite"), ((0.0, 0.0), -5.0, "radius")]:
+        res = node.fetch_tiles(ex, center, radius)
+        assert not res.success and why in res.message and not res.new_tiles
+    assert node.fetch_tiles(ex, (60.0, 60.0), 10.0).success
+    assert server.p.poll() is None
+    deadline = time.monotonic() + 10
+    errors = 0
+    while time.monotonic() < deadline and errors < 2:
+        ex.spin_once(timeout_sec=0.1)
+        for arr in diag:
+            for s in arr.status:
+                if s.name == "map_server: tile_service":
+                    errors = int({kv.key: kv.value for kv in s.values}["errors"])
+    assert errors >= 2
+
+
+def test_unusable_map_stops_the_server_with_a_clear_error(ros, small_map, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(small_map, bad)
+    doc = yaml.safe_load((bad / "map.yaml").read_text())
+    doc["tiles"][0]["points"] += 1
+    (bad / "map.yaml").write_text(yaml.safe_dump(doc))
+    proc = Proc("map_server", {"map_path": str(bad)})
+    assert proc.p.wait(30) == 2
+    out = "".join(proc.lines)
+    assert f"{doc['tiles'][0]['file']}: field points" in out and "Traceback" not in out
+    missing = Proc("map_server", {"map_path": str(tmp_path / "nowhere")})
+    assert missing.p.wait(30) == 2
+    assert "does not exist" in "".join(missing.lines)
