@@ -1,0 +1,75 @@
+"""Map fusion with the temporal-consistency filter of paper Eq. 1: a point seen in one scan round
+is kept only if at least a fraction delta of all rounds (its own included) has a point within
+eps_d of it. Moving objects are at different places in different rounds, so they drop out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .labels import DEFAULT_TABLE, ClassTable
+
+
+@dataclass(frozen=True)
+class ConsistencyFilter:
+    delta: float = 0.6     # fraction of rounds that must see a point (Eq. 1)
+    eps_d: float = 0.025   # metres (Eq. 1)
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.delta <= 1.0 and self.eps_d > 0):
+            raise ValueError(f"need 0 < delta <= 1 and eps_d > 0, got delta={self.delta} eps_d={self.eps_d}")
+
+
+@dataclass
+class FusionReport:
+    rounds: int
+    points_in: int
+    points_kept: int
+    mover_points_in: int
+    mover_points_removed: int
+    static_points_in: int
+    static_points_lost: int
+    per_round_kept: list[int] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    def summary(self) -> str:
+        mover = self.mover_points_removed / max(1, self.mover_points_in)
+        lost = self.static_points_lost / max(1, self.static_points_in)
+        return (f"Eq. 1 over {self.rounds} rounds: kept {self.points_kept} of {self.points_in} points; "
+                f"removed {self.mover_points_removed} of {self.mover_points_in} mover points ({mover:.1%}); "
+                f"lost {self.static_points_lost} of {self.static_points_in} static points ({lost:.1%})")
+
+
+def temporal_consistency(scans: list[tuple[np.ndarray, np.ndarray]], filt: ConsistencyFilter = ConsistencyFilter(),
+                         table: ClassTable = DEFAULT_TABLE) -> tuple[np.ndarray, np.ndarray, FusionReport]:
+    """Eq. 1 over labelled scan rounds; returns the kept points of all rounds and a report."""
+    if len(scans) < 2:
+        raise ValueError(f"Eq. 1 needs at least 2 scan rounds, got {len(scans)}")
+    trees = [cKDTree(np.asarray(xyz, np.float64), balanced_tree=False, compact_nodes=False) for xyz, _ in scans]
+    n = len(scans)
+    kept_xyz, kept_labels, per_round = [], [], []
+    points_in = movers_in = movers_removed = static_in = static_lost = 0
+    for i, (xyz, labels) in enumerate(scans):
+        seen = np.ones(len(xyz), np.int32)                       # its own round
+        for j, tree in enumerate(trees):
+            if j != i:
+                d, _ = tree.query(xyz, k=1, distance_upper_bound=filt.eps_d, workers=-1)
+                seen += d < filt.eps_d
+        keep = seen >= filt.delta * n - 1e-9
+        static = table.static_mask(labels)
+        points_in += len(xyz)
+        movers_in += int((~static).sum())
+        movers_removed += int((~static & ~keep).sum())
+        static_in += int(static.sum())
+        static_lost += int((static & ~keep).sum())
+        kept_xyz.append(xyz[keep])
+        kept_labels.append(labels[keep])
+        per_round.append(int(keep.sum()))
+    xyz = np.concatenate(kept_xyz).astype(np.float32)
+    labels = np.concatenate(kept_labels)
+    return xyz, labels, FusionReport(n, points_in, len(labels), movers_in, movers_removed, static_in, static_lost,
+                                     per_round)
