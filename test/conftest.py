@@ -16,3 +16,11 @@ def small_map(tmp_path_factory):
     path = tmp_path_factory.mktemp("maps") / "small"
     write_simple_map(path, points=60_000, extent=120.0, tile_size=30.0, seed=1)
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """SynthTown `tiny`, seed 0, generated once per test session (about 7 s)."""
+    from dels3d_ros.cli.synth_cmd import ensure_dataset
+
+    return ensure_dataset("tiny", 0, tmp_path_factory.mktemp("synth") / "tiny", quiet=True)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import bench, demo, map_cmd
+from . import bag_cmd, bench, demo, map_cmd, synth_cmd
 
-COMMANDS = (map_cmd, bench, demo)
+COMMANDS = (synth_cmd, map_cmd, bag_cmd, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,6 +27,21 @@ def add_parser(sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_simple)
 
+    b = msub.add_parser("build", help="fuse LiDAR scan rounds into a semantic map (paper Eq. 1)",
+                        description="Keep a point of one round only if at least a fraction DELTA of all rounds has a "
+                                    "point within EPS_D of it (paper Eq. 1), thin the result to one point per voxel, "
+                                    "tile it and build its road grid. Reports mover points removed and static "
+                                    "points lost.")
+    b.add_argument("scans", type=Path, nargs="+", help="one PLY per round (x, y, z float32 + label uint8)")
+    b.add_argument("--out", type=Path, required=True, help="map folder to write")
+    b.add_argument("--delta", type=float, default=0.6, help="Eq. 1 fraction of rounds (default %(default)s)")
+    b.add_argument("--eps-d", type=float, default=0.025, help="Eq. 1 distance, metres (default %(default)s; "
+                   "must exceed the scans' sample spacing)")
+    b.add_argument("--voxel", type=float, default=0.05, help="output thinning voxel, metres; 0 keeps all")
+    b.add_argument("--tile-size", type=float, default=40.0)
+    b.add_argument("--json", action="store_true", help="print the fusion report as JSON on the last line")
+    b.set_defaults(func=cmd_build)
+
     i = msub.add_parser("info", help="validate a map folder and print a summary")
     i.add_argument("map", type=Path)
     i.set_defaults(func=cmd_info)
@@ -46,6 +61,36 @@ def cmd_simple(args: argparse.Namespace) -> int:
     smap = write_simple_map(args.out, args.points, args.extent, args.tile_size, args.seed)
     print(f"wrote {args.out}: {smap.num_points} points in {len(smap.tiles)} tiles "
           f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    import json
+
+    from ..core.fusion import ConsistencyFilter, temporal_consistency
+    from ..core.labels import DEFAULT_TABLE
+    from ..core.semantic_map import check_points, read_ply, voxel_downsample
+
+    try:
+        filt = ConsistencyFilter(args.delta, args.eps_d)
+        scans = []
+        for path in args.scans:
+            xyz, labels = read_ply(path)
+            check_points(xyz, labels, DEFAULT_TABLE, str(path))
+            scans.append((xyz, labels))
+        xyz, labels, report = temporal_consistency(scans, filt)
+        if not len(labels):
+            raise MapFormatError("Eq. 1 kept no point: are the rounds aligned, and eps_d above their spacing?")
+        xyz, labels = voxel_downsample(xyz, labels, args.voxel)
+        smap = SemanticMap.from_points(xyz, labels, args.tile_size)
+    except (MapFormatError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    smap.save(args.out)
+    print(report.summary())
+    print(f"wrote {args.out}: {smap.num_points} points in {len(smap.tiles)} tiles")
+    if args.json:
+        print(json.dumps(report.as_dict()))
     return 0
 
 

@@ -1,0 +1,41 @@
+"""`dels3d bag ...`: drive bags from datasets."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bag", help="write drive bags (rosbag2 + MCAP)")
+    bsub = p.add_subparsers(dest="bag_command", required=True, metavar="BAG_COMMAND")
+    e = bsub.add_parser(
+        "export", help="export one dataset round as a rosbag2/MCAP drive bag",
+        description="Write /camera/image_raw, /camera/camera_info, /gnss_imu/pose (ground truth plus the paper's "
+                    "simulated GPS/IMU noise, seeded, with the covariance it implies), /ground_truth/pose and "
+                    "/ground_truth/labels for every frame of a round.")
+    e.add_argument("dataset", type=Path)
+    e.add_argument("--round", help="round name (default: the first test round)")
+    e.add_argument("--out", type=Path, required=True, help="bag directory to create")
+    e.add_argument("--seed", type=int, default=0, help="seed of the GPS/IMU noise (default %(default)s)")
+    e.add_argument("--max-translation", type=float, default=7.5, help="noise bound, metres (default %(default)s)")
+    e.add_argument("--max-rotation-deg", type=float, default=15.0, help="noise bound, degrees (default %(default)s)")
+    e.set_defaults(func=cmd_export)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ..core.datasets.bag_export import export_round
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.noise import GpsImuNoise
+
+    try:
+        dataset = Dataset.load(args.dataset)
+        name = args.round or (dataset.split("test") or list(dataset.rounds))[0]
+        report = export_round(dataset, name, args.out, args.seed, GpsImuNoise(args.max_translation,
+                                                                              args.max_rotation_deg))
+    except (DatasetError, FileExistsError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {report.path}: {report.frames} frames of {name}, {sum(report.topics.values())} messages")
+    return 0

@@ -1,0 +1,70 @@
+"""`dels3d synth`: generate a SynthTown dataset."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_OUT = "data/synthtown-{preset}"
+
+
+def add_parser(sub) -> None:
+    from ..core.synth.synthtown import PRESETS
+
+    p = sub.add_parser(
+        "synth", help="generate a SynthTown dataset (map, drives, images, labels)",
+        description="Generate SynthTown, the embedded default world: LiDAR rounds fused into a semantic map "
+                    "(paper Eq. 1) and camera drives with exact poses, RGB images and ground-truth labels. "
+                    "Deterministic for a seed. Presets: tiny (unit tests), small (CI, demo, shipped weights), "
+                    "zpark (paper-sized).")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, help=f"dataset folder (default {DEFAULT_OUT})")
+    p.add_argument("--preview", action="store_true", help="also write OUT/preview.png, a contact sheet")
+    p.add_argument("--force", action="store_true", help="regenerate even if OUT already holds a dataset")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_synth)
+
+
+def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None, quiet: bool = False) -> Path:
+    """The dataset folder, generated first unless a complete one is already there."""
+    from ..core.synth.synthtown import PRESETS, generate
+
+    out = Path(out or DEFAULT_OUT.format(preset=preset))
+    if (out / "dataset.yaml").is_file():
+        return out
+    if out.exists():
+        shutil.rmtree(out)   # a half-written folder from an interrupted run
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    t0 = time.perf_counter()
+    summary = generate(PRESETS[preset], seed, tmp, show_progress=not quiet)
+    tmp.rename(out)
+    fusion = summary["map"]["fusion"]
+    print(f"wrote {out} in {time.perf_counter() - t0:.1f} s: map {summary['map']['points']} points; Eq. 1 removed "
+          f"{fusion['mover_points_removed']}/{fusion['mover_points_in']} mover points, lost "
+          f"{fusion['static_points_lost']}/{fusion['static_points_in']} static points", file=sys.stderr)
+    return out
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    out = Path(args.out or DEFAULT_OUT.format(preset=args.preset))
+    if args.force and out.exists():
+        shutil.rmtree(out)
+    elif (out / "dataset.yaml").is_file():
+        print(f"{out} already holds a dataset (use --force to regenerate)", file=sys.stderr)
+    ensure_dataset(args.preset, args.seed, out, args.quiet)
+    if args.preview:
+        import cv2
+
+        from ..core.datasets.format import Dataset
+        from ..core.synth.preview import contact_sheet
+
+        sheet = contact_sheet(Dataset.load(out))
+        cv2.imwrite(str(out / "preview.png"), sheet[..., ::-1])
+        print(f"wrote {out / 'preview.png'}", file=sys.stderr)
+    print(out)
+    return 0

@@ -1,0 +1,105 @@
+"""A dataset round as a drive bag: a rosbag2 directory (metadata.yaml + MCAP) with the topics that
+bag_replay publishes. Written with `rosbags` (no ROS needed); `ros2 bag play`, Foxglove, rosbags
+and the mcap readers open it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from tqdm import tqdm
+
+from ..camera import PinholeCamera
+from ..geometry import Pose
+from ..noise import GpsImuNoise
+from .format import Dataset, DatasetError
+
+TOPICS = {
+    "/camera/image_raw": "sensor_msgs/msg/Image",
+    "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/gnss_imu/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
+    "/ground_truth/labels": "sensor_msgs/msg/Image",
+}
+CAMERA_FRAME = "camera_optical"
+MAP_FRAME = "map"
+
+
+@dataclass(frozen=True)
+class ExportReport:
+    path: Path
+    frames: int
+    topics: dict[str, int]
+
+
+class _Messages:
+    """Builders for the typestore's message classes."""
+
+    def __init__(self) -> None:
+        self.ts = get_typestore(Stores.ROS2_KILTED)
+        self.t = self.ts.types
+
+    def header(self, stamp_ns: int, frame_id: str):
+        sec, nsec = divmod(int(stamp_ns), 10**9)
+        return self.t["std_msgs/msg/Header"](stamp=self.t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
+                                             frame_id=frame_id)
+
+    def image(self, hdr, array: np.ndarray, encoding: str):
+        h, w = array.shape[:2]
+        channels = 1 if array.ndim == 2 else array.shape[2]
+        return self.t["sensor_msgs/msg/Image"](header=hdr, height=h, width=w, encoding=encoding, is_bigendian=0,
+                                               step=w * channels, data=np.ascontiguousarray(array).reshape(-1))
+
+    def camera_info(self, hdr, cam: PinholeCamera):
+        p = np.zeros((3, 4))
+        p[:, :3] = cam.matrix
+        roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        return self.t["sensor_msgs/msg/CameraInfo"](
+            header=hdr, height=cam.height, width=cam.width, distortion_model="plumb_bob", d=np.zeros(5),
+            k=cam.matrix.ravel(), r=np.eye(3).ravel(), p=p.ravel(), binning_x=0, binning_y=0, roi=roi)
+
+    def pose(self, pose: Pose):
+        return self.t["geometry_msgs/msg/Pose"](
+            position=self.t["geometry_msgs/msg/Point"](x=float(pose.t[0]), y=float(pose.t[1]), z=float(pose.t[2])),
+            orientation=self.t["geometry_msgs/msg/Quaternion"](x=float(pose.q[0]), y=float(pose.q[1]),
+                                                               z=float(pose.q[2]), w=float(pose.q[3])))
+
+    def serialize(self, msg, topic: str) -> bytes:
+        return self.ts.serialize_cdr(msg, TOPICS[topic])
+
+
+def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
+                 noise: GpsImuNoise = GpsImuNoise(), show_progress: bool = True) -> ExportReport:
+    """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise."""
+    if round_name not in dataset.rounds:
+        raise DatasetError(f"{dataset.root}: no round {round_name!r} (has {sorted(dataset.rounds)})")
+    out = Path(out)
+    if out.exists():
+        raise FileExistsError(f"{out}: already exists; choose another --out or remove it")
+    r = dataset.rounds[round_name]
+    m = _Messages()
+    rng = np.random.default_rng(seed)
+    covariance = noise.covariance().ravel()
+    counts = dict.fromkeys(TOPICS, 0)
+    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=m.ts) for topic, msgtype in TOPICS.items()}
+
+        def write(topic: str, stamp: int, msg) -> None:
+            writer.write(conns[topic], stamp, m.serialize(msg, topic))
+            counts[topic] += 1
+
+        for frame, stamp, gt in tqdm(list(zip(r.frames, r.stamps_ns, r.poses, strict=True)), desc=f"bag {round_name}",
+                                     unit="frame", disable=not show_progress):
+            cam_hdr = m.header(stamp, CAMERA_FRAME)
+            map_hdr = m.header(stamp, MAP_FRAME)
+            write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))
+            write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
+            noisy = noise.perturb(gt, rng)
+            pwc = m.t["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(noisy), covariance=covariance)
+            write("/gnss_imu/pose", stamp, m.t["geometry_msgs/msg/PoseWithCovarianceStamped"](header=map_hdr, pose=pwc))
+            write("/ground_truth/pose", stamp, m.t["geometry_msgs/msg/PoseStamped"](header=map_hdr, pose=m.pose(gt)))
+            write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
+    return ExportReport(out, len(r.frames), counts)

@@ -1,0 +1,66 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dels3d_ros.core.fusion import ConsistencyFilter, temporal_consistency
+from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.core.semantic_map import SemanticMap, write_ply
+
+POLE, ROAD, CAR = (DEFAULT_TABLE.by_name(n).id for n in ("light-pole", "car-lane", "car"))
+
+
+def round_scan(rng, car_at):
+    """Dense samples (well under eps_d apart) of a road patch, a 6 cm thin pole, and a car roof."""
+    ground = np.c_[rng.uniform(0, 4, (30000, 2)), np.zeros(30000)]
+    a, z = rng.uniform(0, 2 * np.pi, 6000), rng.uniform(0, 5, 6000)
+    pole = np.c_[2 + 0.03 * np.cos(a), 2 + 0.03 * np.sin(a), z]
+    car = np.c_[rng.uniform([car_at, 0.5], [car_at + 1.0, 1.5], (4000, 2)), np.full(4000, 1.3)]   # its roof
+    xyz = np.r_[ground, pole, car].astype(np.float32)
+    labels = np.r_[np.full(30000, ROAD), np.full(6000, POLE), np.full(4000, CAR)].astype(np.uint8)
+    return xyz, labels
+
+
+def test_eq1_removes_a_planted_mover_and_keeps_a_thin_static_pole():
+    rng = np.random.default_rng(0)
+    scans = [round_scan(rng, car_at) for car_at in (0.0, 5.0, 10.0)]   # the car moves between rounds
+    xyz, labels, report = temporal_consistency(scans, ConsistencyFilter(delta=0.6, eps_d=0.025))
+    assert report.mover_points_removed == report.mover_points_in == 12000
+    assert (labels == CAR).sum() == 0
+    assert (labels == POLE).sum() > 0.97 * 18000
+    assert report.static_points_lost < 0.03 * report.static_points_in
+
+
+def test_a_mover_parked_in_most_rounds_is_kept_as_eq1_says():
+    rng = np.random.default_rng(1)
+    scans = [round_scan(rng, car_at) for car_at in (0.0, 0.0, 10.0)]
+    _, labels, _ = temporal_consistency(scans, ConsistencyFilter(delta=0.6, eps_d=0.025))
+    assert (labels == CAR).sum() > 6000   # seen in 2 of 3 rounds >= 0.6
+
+
+def test_filter_parameters_are_checked():
+    with pytest.raises(ValueError):
+        ConsistencyFilter(delta=0.0)
+    with pytest.raises(ValueError, match="at least 2"):
+        temporal_consistency([round_scan(np.random.default_rng(0), 0.0)])
+
+
+def test_map_build_command_fuses_ply_rounds_into_a_map(tmp_path):
+    rng = np.random.default_rng(2)
+    files = []
+    for k, car_at in enumerate((0.0, 5.0, 10.0)):
+        files.append(tmp_path / f"r{k}.ply")
+        write_ply(files[-1], *round_scan(rng, car_at))
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "map", "build", *map(str, files),
+                          "--out", str(tmp_path / "map"), "--voxel", "0", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout.strip().splitlines()[-1])
+    assert report["mover_points_removed"] == 12000
+    smap = SemanticMap.load(tmp_path / "map")
+    assert CAR not in set(smap.points()[1].tolist()) and smap.road_grid is not None
+    bad = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "map", "build", str(files[0]),
+                          str(tmp_path / "nope.ply"), "--out", str(tmp_path / "m2")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "nope.ply" in bad.stderr
