@@ -1,5 +1,5 @@
 map_server:
   ros__parameters:
-    map_path: data/test-map
+    map_path: data/synthtown-small/map
     viewer_voxel_size: 0.5
     viewer_max_points: 1000000

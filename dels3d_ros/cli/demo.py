@@ -9,16 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .map_cmd import DEFAULT_TEST_MAP, write_simple_map
+from .synth_cmd import ensure_dataset
 from .processes import start_node, stop
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="run the demo: map_server + a client process, then print a summary",
-                       description="Start map_server on the default map (generated on first run), receive "
+                       description="Start map_server on the SynthTown small map (generated on first run, about "
+                                   "2 minutes, then reused), receive "
                                    "its latched cloud, road grid and info in this process, fetch tiles along a "
                                    "drive through the differential tile service, print a summary and exit.")
-    p.add_argument("--map", type=Path, default=DEFAULT_TEST_MAP, help="map folder (default %(default)s)")
+    p.add_argument("--map", type=Path, help="map folder (default: the map of data/synthtown-small)")
     p.add_argument("--params", type=Path, default=Path("params/map_server.yaml"), help="map_server params file")
     p.add_argument("--radius", type=float, default=40.0, help="tile request radius, metres (default %(default)s)")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the map (default %(default)s)")
@@ -31,9 +32,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     from ..nodes.map_client import MapClient
 
-    if not (args.map / "map.yaml").is_file():
-        print(f"generating the test map in {args.map} ...", flush=True)
-        write_simple_map(args.map)
+    if args.map is None:
+        args.map = ensure_dataset("small") / "map"
     server = start_node("map_server", {"map_path": str(args.map)}, args.params if args.params.is_file() else None)
     rclpy.init()
     client = MapClient("demo_map_client")

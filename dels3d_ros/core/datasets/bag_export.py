@@ -72,13 +72,14 @@ class _Messages:
 
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
-                 noise: GpsImuNoise = GpsImuNoise(), show_progress: bool = True) -> ExportReport:
+                 noise: GpsImuNoise | None = None, show_progress: bool = True) -> ExportReport:
     """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise."""
     if round_name not in dataset.rounds:
         raise DatasetError(f"{dataset.root}: no round {round_name!r} (has {sorted(dataset.rounds)})")
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out}: already exists; choose another --out or remove it")
+    noise = noise or GpsImuNoise()
     r = dataset.rounds[round_name]
     m = _Messages()
     rng = np.random.default_rng(seed)

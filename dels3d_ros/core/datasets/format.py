@@ -3,7 +3,7 @@
     DATASET/dataset.yaml                 format, camera intrinsics, rounds and their split, provenance
     DATASET/map/                         the semantic map (semantic_map.py)
     DATASET/scans/<round>.ply            optional raw LiDAR rounds (x y z float32 + label uint8)
-    DATASET/rounds/<round>/images/NNNNNN.jpg   RGB
+    DATASET/rounds/<round>/images/NNNNNN.jpg   RGB (or .png: dataset.yaml field image_format)
     DATASET/rounds/<round>/labels/NNNNNN.png   class ids (uint8 PNG, labels.py ids)
     DATASET/rounds/<round>/poses.txt     per line: frame stamp_ns r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz
                                          (camera-to-map, optical frame)
@@ -74,7 +74,8 @@ class Dataset:
     meta: dict
 
     def image_path(self, round_name: str, frame: int) -> Path:
-        return self.root / "rounds" / round_name / "images" / f"{frame:06d}.jpg"
+        ext = self.meta.get("image_format", "jpg")
+        return self.root / "rounds" / round_name / "images" / f"{frame:06d}.{ext}"
 
     def label_path(self, round_name: str, frame: int) -> Path:
         return self.root / "rounds" / round_name / "labels" / f"{frame:06d}.png"

@@ -1,0 +1,93 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from mcap_ros2.reader import read_ros2_messages
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from dels3d_ros.core.datasets.bag_export import TOPICS
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
+from dels3d_ros.core.noise import GpsImuNoise
+
+
+@pytest.fixture(scope="module")
+def bag(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bags") / "round_02"
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset),
+                          "--round", "round_02", "--out", str(out), "--seed", "5"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def pose_of(p) -> Pose:
+    return Pose(np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]),
+                np.array([p.position.x, p.position.y, p.position.z]))
+
+
+def read_rosbags(path):
+    ts = get_typestore(Stores.ROS2_KILTED)
+    out = {t: [] for t in TOPICS}
+    with Reader(path) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == TOPICS
+        for conn, stamp, raw in reader.messages():
+            out[conn.topic].append((stamp, ts.deserialize_cdr(raw, conn.msgtype)))
+    return out
+
+
+def read_mcap(path):
+    out = {t: [] for t in TOPICS}
+    for m in read_ros2_messages(str(next(path.glob("*.mcap")))):
+        out[m.channel.topic].append((m.log_time_ns, m.ros_msg))
+    return out
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_bag_round_trips_through_both_readers_with_identical_pixels_poses_and_stamps(tiny_dataset, bag):
+    ds = Dataset.load(tiny_dataset)
+    r = ds.rounds["round_02"]
+    a, b = read_rosbags(bag), read_mcap(bag)
+    for topic in TOPICS:
+        assert len(a[topic]) == len(b[topic]) == len(r.frames), topic
+    for k, frame in enumerate(r.frames):
+        for reader in (a, b):
+            t_img, img = reader["/camera/image_raw"][k]
+            assert t_img == stamp_ns(img) == r.stamps_ns[k]
+            pixels = np.frombuffer(bytes(img.data), np.uint8).reshape(img.height, img.width, 3)
+            assert img.encoding == "rgb8" and np.array_equal(pixels, ds.image("round_02", frame))
+            _, lab = reader["/ground_truth/labels"][k]
+            assert np.array_equal(np.frombuffer(bytes(lab.data), np.uint8).reshape(lab.height, lab.width),
+                                  ds.labels("round_02", frame))
+            _, gt = reader["/ground_truth/pose"][k]
+            np.testing.assert_allclose(pose_of(gt.pose).as_matrix(), r.poses[k].as_matrix(), atol=1e-12)
+            _, info = reader["/camera/camera_info"][k]
+            np.testing.assert_allclose(np.asarray(info.k).reshape(3, 3), ds.camera.matrix)
+        _, na = a["/gnss_imu/pose"][k]
+        _, nb = b["/gnss_imu/pose"][k]
+        np.testing.assert_array_equal(pose_of(na.pose.pose).as_matrix(), pose_of(nb.pose.pose).as_matrix())
+
+
+def test_gnss_imu_pose_carries_the_paper_noise_and_its_covariance(tiny_dataset, bag):
+    ds = Dataset.load(tiny_dataset)
+    r = ds.rounds["round_02"]
+    msgs = read_rosbags(bag)["/gnss_imu/pose"]
+    t_err = [translation_error(pose_of(m.pose.pose), gt) for (_, m), gt in zip(msgs, r.poses, strict=True)]
+    r_err = [rotation_error(pose_of(m.pose.pose), gt) for (_, m), gt in zip(msgs, r.poses, strict=True)]
+    assert max(t_err) <= 7.5 and max(r_err) <= np.deg2rad(15.0) + 1e-9
+    assert 2.0 < np.mean(t_err) < 5.5 and min(t_err) > 0.0      # U(0, 7.5): mean 3.75, 31 samples
+    np.testing.assert_allclose(np.asarray(msgs[0][1].pose.covariance).reshape(6, 6), GpsImuNoise().covariance())
+    assert msgs[0][1].header.frame_id == "map"
+
+
+def test_export_refuses_an_unknown_round_and_an_existing_output(tiny_dataset, bag):
+    cmd = [sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset)]
+    bad = subprocess.run(cmd + ["--round", "round_99", "--out", str(bag.parent / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "round_99" in bad.stderr
+    again = subprocess.run(cmd + ["--out", str(bag)], capture_output=True, text=True)
+    assert again.returncode == 2 and "already exists" in again.stderr

@@ -1,0 +1,155 @@
+"""Importers on fixtures that follow each dataset's published layout exactly."""
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import plyfile
+import pytest
+
+from dels3d_ros.core.datasets.format import Dataset, DatasetError
+from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360
+from dels3d_ros.core.geometry import Pose
+from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.core.semantic_map import SemanticMap
+
+SEQ = "2013_05_28_drive_0003_sync"
+NAME = {c.name: c.id for c in DEFAULT_TABLE.classes}
+# The KITTI-360 semantic PLY record: '=fffBBBiiBf' (x y z, rgb, semantic, instanceId, isVisible, confidence)
+KITTI_PLY = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+             ("semantic", "<i4"), ("instanceId", "<i4"), ("isVisible", "u1"), ("confidence", "<f4")]
+
+
+def kitti_window(path, xyz, semantic):
+    v = np.zeros(len(xyz), KITTI_PLY)
+    v["x"], v["y"], v["z"] = xyz.T
+    v["semantic"] = semantic
+    v["isVisible"] = 1
+    v["confidence"] = 1.0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")], byte_order="<").write(str(path))
+
+
+@pytest.fixture
+def kitti_root(tmp_path):
+    root = tmp_path / "KITTI-360"
+    (root / "calibration").mkdir(parents=True)
+    (root / "calibration/perspective.txt").write_text(
+        "image_00: kitti360_rect\nS_rect_00: 6.400000e+01 3.200000e+01\n"
+        "P_rect_00: 4.000000e+01 0.000000e+00 3.150000e+01 0.000000e+00 0.000000e+00 4.000000e+01 "
+        "1.550000e+01 0.000000e+00 0.000000e+00 0.000000e+00 1.000000e+00 0.000000e+00\n"
+        "R_rect_00: 1 0 0 0 1 0 0 0 1\n")
+    poses = root / "data_poses" / SEQ
+    poses.mkdir(parents=True)
+    lines = []
+    for f in (3, 4, 5, 6):
+        m = Pose.from_euler(0.0, 0.0, 0.1 * f, [f * 1.0, 2.0, 1.7]).as_matrix()
+        lines.append(f"{f} " + " ".join(f"{v:.9f}" for v in m.ravel()))
+    (poses / "cam0_to_world.txt").write_text("\n".join(lines) + "\n")
+    rng = np.random.default_rng(0)
+    road = np.c_[rng.uniform(0, 10, (500, 2)), np.zeros(500)]
+    car = rng.uniform([4, 4, 0], [6, 5, 1.5], (200, 3))
+    static = root / "data_3d_semantics/train" / SEQ / "static"
+    kitti_window(static / "0000000000_0000000004.ply", np.r_[road[:300], car], np.r_[np.full(300, 7), np.full(200, 26)])
+    kitti_window(static / "0000000004_0000000006.ply", road[200:], np.full(300, 7))    # 100 points overlap
+    raw = root / "data_2d_raw" / SEQ / "image_00"
+    (raw / "data_rect").mkdir(parents=True)
+    sem = root / "data_2d_semantics/train" / SEQ / "image_00/semantic"
+    sem.mkdir(parents=True)
+    for f in (3, 4, 5):   # frame 6 has a pose but no image
+        cv2.imwrite(str(raw / "data_rect" / f"{f:010d}.png"), np.full((32, 64, 3), 20 * f, np.uint8))
+        ids = np.full((32, 64), 23, np.uint8)
+        ids[16:] = 7
+        ids[20:, 10:20] = 26
+        cv2.imwrite(str(sem / f"{f:010d}.png"), ids)
+    (raw / "timestamps.txt").write_text("".join(f"2013-05-28 08:46:{f:02d}.904295167\n" for f in range(8)))
+    return root
+
+
+def test_kitti360_import_maps_poses_intrinsics_labels_and_dedups_windows(kitti_root, tmp_path):
+    summary = import_kitti360(kitti_root, 3, tmp_path / "out", ImportOptions(map_voxel=0.0, show_progress=False))
+    ds = Dataset.load(tmp_path / "out")
+    r = ds.rounds[SEQ]
+    assert r.frames == [3, 4, 5]
+    np.testing.assert_allclose(r.poses[1].as_matrix(), Pose.from_euler(0, 0, 0.4, [4.0, 2.0, 1.7]).as_matrix(),
+                               atol=1e-8)
+    assert (ds.camera.fx, ds.camera.cx, ds.camera.width, ds.camera.height) == (40.0, 31.5, 64, 32)
+    assert r.stamps_ns[0] == 1369730763 * 10**9 + 904295167
+    lab = ds.labels(SEQ, 4)
+    assert lab[0, 0] == NAME["sky"] and lab[17, 0] == NAME["car-lane"] and lab[25, 15] == NAME["car"]
+    assert np.array_equal(ds.image(SEQ, 5), np.full((32, 64, 3), 100, np.uint8))
+    smap = SemanticMap.load(tmp_path / "out/map")
+    assert smap.num_points == 700 == summary["map"]["points"]          # 800 points, 100 duplicated
+    assert set(np.unique(smap.points()[1]).tolist()) == {NAME["car-lane"], NAME["car"]}
+
+
+def test_kitti360_bad_pose_line_is_named(kitti_root, tmp_path):
+    path = kitti_root / "data_poses" / SEQ / "cam0_to_world.txt"
+    path.write_text(path.read_text() + "7 1 2 3\n")
+    with pytest.raises(DatasetError, match=r"cam0_to_world.txt:5: expected frame \+ 16 values"):
+        import_kitti360(kitti_root, 3, tmp_path / "out", ImportOptions(show_progress=False))
+
+
+def write_pcd(path, xyz, labels, binary):
+    header = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z label\nSIZE 4 4 4 4\n"
+              f"TYPE F F F U\nCOUNT 1 1 1 1\nWIDTH {len(xyz)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\n"
+              f"POINTS {len(xyz)}\nDATA {'binary' if binary else 'ascii'}\n")
+    if binary:
+        rec = np.zeros(len(xyz), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "<u4")])
+        rec["x"], rec["y"], rec["z"] = xyz.T
+        rec["label"] = labels
+        path.write_bytes(header.encode() + rec.tobytes())
+    else:
+        path.write_text(header + "".join(f"{x:.4f} {y:.4f} {z:.4f} {int(lab)}\n"
+                                         for (x, y, z), lab in zip(xyz, labels, strict=True)))
+
+
+@pytest.fixture
+def apollo_root(tmp_path):
+    road = tmp_path / "apollo" / "Road11"
+    pose_dir = road / "pose/Record001/Camera_5"
+    img_dir = road / "image/Record001/Camera_5"
+    lab_dir = road / "label/Record001/Camera_5"
+    for d in (pose_dir, img_dir, lab_dir, road / "pcd"):
+        d.mkdir(parents=True)
+    names = [f"170908_0615{s:02d}408_Camera_5.jpg" for s in (2, 3, 4)]
+    (pose_dir / "pose.txt").write_text("".join(f"{n} 0.01,-0.02,{1.5 + 0.1 * k},{10.0 + k},20.0,1.5\n"
+                                               for k, n in enumerate(names)))
+    for n in names:
+        cv2.imwrite(str(img_dir / n), np.full((40, 48, 3), 128, np.uint8))
+    ids = np.full((40, 48), 17, np.uint8)
+    ids[20:] = 49
+    ids[30:, :8] = 161                       # a car group
+    cv2.imwrite(str(lab_dir / (names[0][:-4] + ".png")), ids)
+    rng = np.random.default_rng(1)
+    write_pcd(road / "pcd/Part01.pcd", np.c_[rng.uniform(0, 20, (300, 2)), np.zeros(300)], np.full(300, 49), False)
+    write_pcd(road / "pcd/Part02.pcd", rng.uniform(0, 20, (200, 3)), np.full(200, 97), True)
+    return tmp_path / "apollo"
+
+
+def test_apolloscape_import_reads_euler_poses_pcd_labels_and_stamps(apollo_root, tmp_path):
+    import_apolloscape(apollo_root, 11, tmp_path / "out", (50.0, 51.0, 23.5, 19.5),
+                       opts=ImportOptions(map_voxel=0.0, show_progress=False))
+    ds = Dataset.load(tmp_path / "out")
+    r = ds.rounds["Record001_Camera_5"]
+    assert len(r.frames) == 3 and (ds.camera.width, ds.camera.height, ds.camera.fy) == (48, 40, 51.0)
+    roll, pitch, yaw = 0.01, -0.02, 1.6
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    np.testing.assert_allclose(r.poses[1].as_matrix()[:3, :3], rz @ ry @ rx, atol=1e-9)
+    np.testing.assert_allclose(r.poses[1].t, [11.0, 20.0, 1.5])
+    assert r.stamps_ns[1] - r.stamps_ns[0] == 10**9
+    lab = ds.labels("Record001_Camera_5", 0)
+    assert lab[0, 0] == NAME["sky"] and lab[25, 20] == NAME["car-lane"] and lab[35, 2] == NAME["car"]
+    pts, labels = SemanticMap.load(tmp_path / "out/map").points()
+    assert len(pts) == 500 and set(np.unique(labels).tolist()) == {NAME["car-lane"], NAME["building"]}
+
+
+def test_import_command_reports_a_missing_road_clearly(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "import", "apolloscape", str(tmp_path),
+                          "--road", "7", "--intrinsics", "1 1 1 1", "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Road07: missing" in res.stderr
