@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .synth_cmd import ensure_dataset
 from .processes import start_node, stop
+from .synth_cmd import ensure_dataset
 
 
 def add_parser(sub) -> None:

@@ -134,7 +134,7 @@ def _kitti_stamps(path: Path, frames: list[int]) -> list[int]:
     for f in frames:
         date, time = lines[f].strip().split()
         whole, frac = time.split(".")
-        t = dt.datetime.fromisoformat(f"{date}T{whole}").replace(tzinfo=dt.timezone.utc)
+        t = dt.datetime.fromisoformat(f"{date}T{whole}").replace(tzinfo=dt.UTC)
         out.append(int(t.timestamp()) * 10**9 + int(frac.ljust(9, "0")[:9]))
     return out
 
@@ -188,7 +188,7 @@ def _apollo_stamp(image_name: str, fallback: int) -> int:
     """ApolloScape names start with yymmdd_hhmmssmmm (e.g. 170908_061502408_Camera_5.jpg)."""
     try:
         day, clock = image_name.split("_")[:2]
-        t = dt.datetime.strptime(day + clock[:6], "%y%m%d%H%M%S").replace(tzinfo=dt.timezone.utc)
+        t = dt.datetime.strptime(day + clock[:6], "%y%m%d%H%M%S").replace(tzinfo=dt.UTC)
         return int(t.timestamp()) * 10**9 + int(clock[6:9]) * 10**6
     except (ValueError, IndexError):
         return fallback
