@@ -12,7 +12,7 @@ import numpy as np
 
 from ..camera import PinholeCamera
 from ..geometry import Pose
-from ..gl import create_context
+from ..gl import create_context, gl_projection
 from ..labels import DEFAULT_TABLE
 from .mesh import Mesh
 
@@ -102,16 +102,6 @@ class Lighting:
                    float(rng.uniform(0.5, 1.1)), float(rng.uniform(1.0, 3.0)))
 
 
-def projection_matrix(cam: PinholeCamera, near: float = 0.3, far: float = 500.0) -> np.ndarray:
-    """OpenGL clip matrix for the optical frame; image row 0 lands on framebuffer row 0."""
-    w, h = cam.width, cam.height
-    return np.array([
-        [2 * cam.fx / w, 0.0, 2 * (cam.cx + 0.5) / w - 1, 0.0],
-        [0.0, 2 * cam.fy / h, 2 * (cam.cy + 0.5) / h - 1, 0.0],
-        [0.0, 0.0, (far + near) / (far - near), -2 * far * near / (far - near)],
-        [0.0, 0.0, 1.0, 0.0]])
-
-
 def vertex_data(mesh: Mesh) -> np.ndarray:
     """Flat-shaded interleaved vertices: position, normal, colour, label, pattern (11 float32)."""
     tri = mesh.vertices[mesh.triangles]                       # (T, 3, 3)
@@ -138,7 +128,7 @@ class CameraRenderer:
         self.labels = self.ctx.texture(size, 1, dtype="u1")
         self.depth = self.ctx.depth_renderbuffer(size)
         self.fbo = self.ctx.framebuffer([self.color, self.labels], self.depth)
-        self.proj = projection_matrix(camera)
+        self.proj = gl_projection(camera, near=0.3, far=500.0)
 
     def _vao(self, data: np.ndarray) -> moderngl.VertexArray:
         return self.ctx.vertex_array(self.prog, [(self.ctx.buffer(data.tobytes()), *_LAYOUT)])

@@ -295,21 +295,24 @@ def movers_for_round(layout: TownLayout, counts: MoverCounts, seed: int,
     segs = layout.segments()
     out = []
 
-    def pick(kind, lateral_of_side, speed, avoid_ego=False):
+    def pick(kind, lateral_of_side, speed, avoid_ego=False, weave=0.0):
         for _ in range(100):
             i = int(rng.integers(len(segs)))
             side = int(rng.choice([1, -1]))
             if not (avoid_ego and (i, side) in ego_lanes):
                 break
         heading = -side   # right-hand traffic: the lane right of the direction of travel
-        out.append(Mover(mover_template(kind, rng), segs[i], side * lateral_of_side, heading, speed,
+        # Without the weave every vehicle in a lane would share the same side planes, which
+        # Eq. 1 would then see as consistent between rounds.
+        lateral = side * lateral_of_side + float(rng.uniform(-weave, weave))
+        out.append(Mover(mover_template(kind, rng), segs[i], lateral, heading, speed,
                          float(rng.uniform(0, segs[i].length))))
 
     for _ in range(counts.vehicles):
         kind = str(rng.choice(["car", "car", "car", "truck", "bus"]))
-        pick(kind, LANE_OFFSET, float(rng.uniform(5.0, 11.0)), avoid_ego=True)
+        pick(kind, LANE_OFFSET, float(rng.uniform(5.0, 11.0)), avoid_ego=True, weave=0.35)
     for _ in range(counts.parked):
-        pick("car", BIKE_HALF - 0.9, 0.0)
+        pick("car", BIKE_HALF - 0.9, 0.0, weave=0.2)
     for _ in range(counts.cyclists):
         pick("cyclist", (CAR_HALF + BIKE_HALF) / 2, float(rng.uniform(3.0, 6.0)))
     for _ in range(counts.pedestrians):

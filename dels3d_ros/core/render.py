@@ -1,0 +1,220 @@
+"""Label and depth maps rendered from the semantic map at a camera pose (paper Sec. 4.1).
+
+Every map point is splatted as a camera-facing square whose world size is its class's splat size
+(Eq. 2), z-buffered. `LabelRenderer` does it with OpenGL points on a headless EGL context (tiles
+uploaded once, culled by tile); `render_reference` is the small numpy version the tests compare
+it with, and the fallback where no EGL context can be created.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from .camera import PinholeCamera
+from .geometry import Pose
+from .gl import GLUnavailable, create_context, gl_projection
+from .road_prior import RoadGrid
+from .semantic_map import SPLAT_RANGE, SemanticMap
+
+log = logging.getLogger(__name__)
+NEAR, FAR = 0.3, 200.0     # metres; points outside are not drawn
+
+
+@dataclass
+class RenderResult:
+    labels: np.ndarray               # (H, W) uint8, 0 = no point
+    depth: np.ndarray | None         # (H, W) float32 metres along the optical axis, 0 = no point
+    pose: Pose                       # the pose rendered from
+    moved_to_road: bool = False
+
+    @property
+    def coverage(self) -> float:
+        return float((self.labels > 0).mean())
+
+
+def splat_table(sizes: dict[int, float], default: float = SPLAT_RANGE[1]) -> np.ndarray:
+    """(256,) float32 world splat size per class id; classes without a size get `default`."""
+    table = np.full(256, default, np.float32)
+    for cid, s in sizes.items():
+        table[int(cid)] = s
+    return table
+
+
+def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
+    """Road prior (Sec. 4.2): the pose with its translation moved onto the nearest road cell."""
+    if grid is None:
+        return pose, False
+    t, moved = grid.move_onto_road(pose.t)
+    return (Pose(pose.q, t), True) if moved else (pose, False)
+
+
+def render_reference(xyz: np.ndarray, labels: np.ndarray, splat: np.ndarray, cam: PinholeCamera,
+                     camera_to_map: Pose, with_depth: bool = False) -> RenderResult:
+    """The numpy reference: square splats of round(s f / z) pixels, nearest point wins."""
+    uv, z = cam.project_world(xyz, camera_to_map)
+    ok = (z > NEAR) & (z < FAR) & np.isfinite(uv).all(axis=1)
+    uv, z, lab = uv[ok], z[ok], labels[ok]
+    size = np.maximum(1, np.rint(splat[lab] * cam.fx / z)).astype(np.int64)
+    pix, dep, lbl = [], [], []
+    for k in np.unique(size).tolist():
+        sel = np.flatnonzero(size == k)
+        # pixels whose centres lie within the k x k square centred on the projection
+        du, dv = (a.ravel() for a in np.meshgrid(np.arange(k), np.arange(k)))
+        u = np.ceil(uv[sel, 0] - k / 2).astype(np.int64)[:, None] + du
+        v = np.ceil(uv[sel, 1] - k / 2).astype(np.int64)[:, None] + dv
+        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        rows = np.nonzero(inside)[0]
+        pix.append(v[inside] * cam.width + u[inside])
+        dep.append(z[sel][rows])
+        lbl.append(lab[sel][rows])
+    out_l = np.zeros(cam.width * cam.height, np.uint8)
+    out_d = np.zeros(cam.width * cam.height, np.float32)
+    if pix:
+        pix, dep, lbl = np.concatenate(pix), np.concatenate(dep), np.concatenate(lbl)
+        order = np.lexsort((dep, pix))
+        first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]]
+        out_l[pix[first]] = lbl[first]
+        out_d[pix[first]] = dep[first]
+    shape = (cam.height, cam.width)
+    return RenderResult(out_l.reshape(shape), out_d.reshape(shape) if with_depth else None, camera_to_map)
+
+
+_VERTEX = """
+#version 330
+uniform mat4 model_view;     // tile-local -> camera optical frame
+uniform mat4 projection;
+uniform float focal;
+uniform float splat[256];
+in vec3 in_pos; in float in_label;
+flat out uint v_label; flat out float v_depth;
+void main() {
+    vec4 p = model_view * vec4(in_pos, 1.0);
+    uint label = uint(in_label + 0.5);
+    v_label = label; v_depth = p.z;
+    gl_Position = projection * p;
+    gl_PointSize = max(1.0, floor(splat[label] * focal / max(p.z, 1e-3) + 0.5));
+}
+"""
+
+_FRAGMENT = """
+#version 330
+flat in uint v_label; flat in float v_depth;
+layout(location = 0) out uint f_label;
+layout(location = 1) out float f_depth;
+void main() { f_label = v_label; f_depth = v_depth; }
+"""
+
+
+@dataclass(eq=False)
+class _GLTile:
+    origin: np.ndarray          # tile-local coordinates are relative to this (float32 precision far from 0)
+    corners: np.ndarray         # (8, 3) bounding box corners in map coordinates
+    vao: moderngl.VertexArray
+    buffer: moderngl.Buffer
+    count: int
+
+
+class LabelRenderer:
+    """GL splat renderer over a set of tiles; add and drop tiles as the vehicle moves."""
+
+    def __init__(self, splat: np.ndarray, ctx: moderngl.Context | None = None) -> None:
+        self.ctx = ctx or create_context()
+        self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        self.prog["splat"].write(np.asarray(splat, np.float32).tobytes())
+        self.tiles: dict[str, _GLTile] = {}
+        self._targets: dict[tuple[int, int], tuple] = {}
+
+    @classmethod
+    def for_map(cls, smap: SemanticMap, ctx: moderngl.Context | None = None) -> LabelRenderer:
+        r = cls(splat_table(smap.splat_sizes), ctx)
+        for tid, tile in smap.tiles.items():
+            r.add_tile(tid, tile.xyz, tile.labels)
+        return r
+
+    def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
+        self.drop_tile(tile_id)
+        if not len(labels):
+            return
+        origin = np.floor(xyz.min(axis=0).astype(np.float64))
+        local = (xyz.astype(np.float64) - origin).astype(np.float32)
+        data = np.c_[local, labels.astype(np.float32)].astype(np.float32)
+        buf = self.ctx.buffer(data.tobytes())
+        vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
+        lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels))
+
+    def drop_tile(self, tile_id: str) -> None:
+        tile = self.tiles.pop(tile_id, None)
+        if tile is not None:
+            tile.vao.release()
+            tile.buffer.release()
+
+    def _target(self, w: int, h: int):
+        if (w, h) not in self._targets:
+            labels = self.ctx.texture((w, h), 1, dtype="u1")
+            depth = self.ctx.texture((w, h), 1, dtype="f4")
+            zbuf = self.ctx.depth_renderbuffer((w, h))
+            self._targets[(w, h)] = (self.ctx.framebuffer([labels, depth], zbuf), labels, depth)
+        return self._targets[(w, h)]
+
+    def visible_tiles(self, cam: PinholeCamera, camera_to_map: Pose) -> list[str]:
+        """Tiles whose box is not entirely outside one frustum plane (near, far, four sides)."""
+        world_to_cam = camera_to_map.inverse()
+        out = []
+        for tid, tile in self.tiles.items():
+            c = world_to_cam.transform(tile.corners)
+            z = c[:, 2]
+            if (z < NEAR).all() or (z > FAR).all():
+                continue
+            x_lo, x_hi = -(cam.cx + 0.5) / cam.fx, (cam.width - cam.cx - 0.5) / cam.fx
+            y_lo, y_hi = -(cam.cy + 0.5) / cam.fy, (cam.height - cam.cy - 0.5) / cam.fy
+            if ((c[:, 0] < x_lo * z).all() or (c[:, 0] > x_hi * z).all()
+                    or (c[:, 1] < y_lo * z).all() or (c[:, 1] > y_hi * z).all()):
+                continue
+            out.append(tid)
+        return out
+
+    def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False) -> RenderResult:
+        fbo, labels_tex, depth_tex = self._target(cam.width, cam.height)
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
+        self.prog["projection"].write(gl_projection(cam, NEAR, FAR).astype(np.float32).T.tobytes())
+        self.prog["focal"].value = float(cam.fx)
+        view = camera_to_map.inverse().as_matrix()
+        for tid in self.visible_tiles(cam, camera_to_map):
+            tile = self.tiles[tid]
+            model = np.eye(4)
+            model[:3, 3] = tile.origin
+            self.prog["model_view"].write((view @ model).astype(np.float32).T.tobytes())
+            tile.vao.render(moderngl.POINTS, vertices=tile.count)
+        shape = (cam.height, cam.width)
+        labels = np.frombuffer(fbo.read(components=1, attachment=0, dtype="u1"), np.uint8).reshape(shape)
+        depth = None
+        if with_depth:
+            depth = np.frombuffer(fbo.read(components=1, attachment=1, dtype="f4"), np.float32).reshape(shape)
+            depth = np.where(labels > 0, depth, 0.0).astype(np.float32)
+        return RenderResult(labels.copy(), depth, camera_to_map)
+
+    def release(self) -> None:
+        for tid in list(self.tiles):
+            self.drop_tile(tid)
+        for fbo, a, b in self._targets.values():
+            fbo.release()
+            a.release()
+            b.release()
+        self.ctx.release()
+
+
+def make_renderer(smap: SemanticMap) -> LabelRenderer | None:
+    """The GL renderer for a map, or None (with a warning) where EGL is unavailable."""
+    try:
+        return LabelRenderer.for_map(smap)
+    except GLUnavailable as e:
+        log.warning("%s; falling back to the numpy reference renderer (slow)", e)
+        return None
