@@ -54,11 +54,11 @@ def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
 
 def render_reference(xyz: np.ndarray, labels: np.ndarray, splat: np.ndarray, cam: PinholeCamera,
                      camera_to_map: Pose, with_depth: bool = False) -> RenderResult:
-    """The numpy reference: square splats of round(s f / z) pixels, nearest point wins."""
+    """The numpy reference: square splats of floor(s f / z + 0.5) pixels, nearest point wins."""
     uv, z = cam.project_world(xyz, camera_to_map)
     ok = (z > NEAR) & (z < FAR) & np.isfinite(uv).all(axis=1)
     uv, z, lab = uv[ok], z[ok], labels[ok]
-    size = np.maximum(1, np.rint(splat[lab] * cam.fx / z)).astype(np.int64)
+    size = np.maximum(1, np.floor(splat[lab] * cam.fx / z + 0.5)).astype(np.int64)   # as gl_PointSize
     pix, dep, lbl = [], [], []
     for k in np.unique(size).tolist():
         sel = np.flatnonzero(size == k)

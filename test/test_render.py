@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from dels3d_ros.core.camera import PinholeCamera
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.geometry import Pose
+from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.core.render import LabelRenderer, rectify_pose, render_reference, splat_table
+from dels3d_ros.core.road_prior import RoadGrid
+from dels3d_ros.core.semantic_map import SemanticMap
+
+CAM = PinholeCamera(200.0, 200.0, 79.5, 59.5, 160, 120)
+LOOK_X = Pose.from_matrix(np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.5], [0, 0, 0, 1.0]]))  # z along +x
+
+
+@pytest.fixture(scope="module")
+def gl():
+    r = LabelRenderer(splat_table({9: 0.05, 15: 0.1}))
+    yield r
+    r.release()
+
+
+def test_gl_renderer_agrees_with_the_numpy_reference(tiny_dataset):
+    ds = Dataset.load(tiny_dataset)
+    smap = SemanticMap.load(ds.map_path)
+    renderer = LabelRenderer.for_map(smap)
+    xyz, labels = smap.points()
+    splat = splat_table(smap.splat_sizes)
+    r = ds.rounds["round_02"]
+    try:
+        for k in (3, 17, 28):
+            got = renderer.render(r.poses[k], ds.camera, with_depth=True)
+            ref = render_reference(xyz, labels, splat, ds.camera, r.poses[k], with_depth=True)
+            both = (got.labels > 0) & (ref.labels > 0)
+            assert both.sum() > 0.1 * both.size
+            assert (got.labels[both] == ref.labels[both]).mean() > 0.99
+            assert ((got.labels > 0) != (ref.labels > 0)).mean() < 0.01      # edges may differ
+            assert np.median(np.abs(got.depth[both] - ref.depth[both])) < 1e-3
+            assert set(renderer.visible_tiles(ds.camera, r.poses[k])) < set(smap.tiles)
+    finally:
+        renderer.release()
+
+
+@pytest.mark.parametrize("distance", [4.0, 10.0])
+def test_splats_are_squares_of_the_class_size_in_pixels(gl, distance):
+    for label, size in ((9, 0.05), (15, 0.1)):
+        gl.add_tile("t", np.array([[distance, 0.0, 1.5]], np.float32), np.array([label], np.uint8))
+        out = gl.render(LOOK_X, CAM, with_depth=True)
+        side = max(1, int(np.floor(size * CAM.fx / distance + 0.5)))
+        assert (out.labels == label).sum() == side * side
+        assert out.depth[out.labels == label] == pytest.approx(distance, abs=1e-4)
+    gl.drop_tile("t")
+
+
+def test_nearest_point_wins_and_points_behind_the_camera_are_not_drawn(gl):
+    xyz = np.array([[8.0, 0.0, 1.5], [5.0, 0.0, 1.5], [-5.0, 0.0, 1.5]], np.float32)
+    gl.add_tile("t", xyz, np.array([15, 9, 15], np.uint8))
+    out = gl.render(LOOK_X, CAM)
+    assert out.labels[59, 79] == 9 and (out.labels == 15).sum() > 0     # the far one shows around the near one
+    ref = render_reference(xyz, np.array([15, 9, 15], np.uint8), splat_table({9: 0.05, 15: 0.1}), CAM, LOOK_X)
+    assert np.array_equal(ref.labels, out.labels)
+    gl.drop_tile("t")
+    assert gl.render(LOOK_X, CAM).coverage == 0.0
+
+
+def test_road_prior_moves_an_off_road_pose_and_keeps_an_on_road_one():
+    xs, ys = np.meshgrid(np.arange(0, 20, 0.02), np.arange(0, 4, 0.02))
+    road = np.c_[xs.ravel(), ys.ravel(), np.zeros(xs.size)]
+    grid = RoadGrid.build(road, np.full(len(road), DEFAULT_TABLE.by_name("car-lane").id, np.uint8))
+    off = Pose(LOOK_X.q, [10.0, 7.0, 1.5])
+    moved, was_moved = rectify_pose(off, grid)
+    assert was_moved and moved.t[1] == pytest.approx(4.0, abs=0.06) and np.array_equal(moved.q, off.q)
+    on = Pose(LOOK_X.q, [10.0, 2.0, 1.5])
+    same, was_moved = rectify_pose(on, grid)
+    assert not was_moved and same is on
