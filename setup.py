@@ -6,6 +6,7 @@ PACKAGE = "dels3d_ros"
 # Node executables: installed where `ros2 run dels3d_ros <name>` looks (<prefix>/lib/dels3d_ros/).
 NODES = {
     "map_server": "dels3d_ros.nodes.map_server:main",
+    "renderer": "dels3d_ros.nodes.renderer:main",
 }
 
 setup(

@@ -31,6 +31,17 @@ def add_parser(sub) -> None:
     m.add_argument("--json", action="store_true", help="print only progress to stderr and the JSON object")
     m.set_defaults(func=cmd_bench_map)
 
+    r = bsub.add_parser("render", help="label / depth rendering along a SynthTown drive",
+                        description="Render the map at the ground-truth poses of the dataset's first test round "
+                                    "(the map folder must sit inside a dataset) and report per case the median and "
+                                    "p95 over --frames frames after --warmup frames.")
+    r.add_argument("--map", type=Path, default=Path("data/synthtown-small/map"))
+    r.add_argument("--frames", type=int, default=60)
+    r.add_argument("--warmup", type=int, default=5)
+    r.add_argument("--reference-frames", type=int, default=10, help="frames for the (slow) numpy reference case")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_bench_render)
+
 
 def machine_info() -> dict:
     versions = {}
@@ -130,4 +141,62 @@ def cmd_bench_map(args: argparse.Namespace) -> int:
             if k != "versions":
                 print(f"{k:>28}: {v}")
     print(json.dumps(result))
+    return 0
+
+
+def _stats(case: str, times_s: list[float]) -> dict:
+    ms = np.array(times_s) * 1e3
+    return {"case": case, "median_ms": round(float(np.median(ms)), 3),
+            "p95_ms": round(float(np.percentile(ms, 95)), 3), "frames": len(ms)}
+
+
+def cmd_bench_render(args: argparse.Namespace) -> int:
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.render import LabelRenderer, render_reference, splat_table
+    from ..core.semantic_map import SemanticMap
+
+    try:
+        dataset = Dataset.load(args.map.parent)
+    except DatasetError as e:
+        print(f"error: bench render needs a map inside a dataset folder (for its drive): {e}", file=sys.stderr)
+        return 2
+    smap = SemanticMap.load(args.map)
+    rnd = dataset.rounds[(dataset.split("test") or list(dataset.rounds))[0]]
+    poses = [rnd.poses[k % len(rnd.poses)] for k in range(args.warmup + args.frames)]
+    _progress(f"bench render: {smap.num_points} points in {len(smap.tiles)} tiles, {len(rnd.poses)} poses ...")
+    t0 = time.perf_counter()
+    renderer = LabelRenderer.for_map(smap)
+    upload_s = time.perf_counter() - t0
+    results, visible = [], []
+    for case, (w, h), depth in (("label_304x256", (304, 256), False), ("label_608x512", (608, 512), False),
+                                ("label_depth_608x512", (608, 512), True)):
+        cam = dataset.camera.scaled(w, h)
+        times = []
+        for k, pose in enumerate(poses):
+            t = time.perf_counter()
+            renderer.render(pose, cam, with_depth=depth)
+            if k >= args.warmup:
+                times.append(time.perf_counter() - t)
+        results.append(_stats(case, times))
+    cam = dataset.camera
+    for pose in poses[args.warmup:]:
+        tiles = renderer.visible_tiles(cam, pose)
+        visible.append(sum(renderer.tiles[t].count for t in tiles))
+    renderer.release()
+    xyz, labels = smap.points()
+    splat = splat_table(smap.splat_sizes)
+    times = []
+    for pose in poses[: args.reference_frames]:
+        t = time.perf_counter()
+        render_reference(xyz, labels, splat, cam, pose)
+        times.append(time.perf_counter() - t)
+    results.append(_stats("numpy_label_608x512", times))
+    out = {"bench": "render", "results": results, "map_points": smap.num_points, "tiles": len(smap.tiles),
+           "visible_points_median": int(np.median(visible)), "upload_s": round(upload_s, 3),
+           "peak_rss_mb": round(peak_rss_mb(), 1), **machine_info()}
+    out["versions"]["moderngl"] = version("moderngl")
+    if not args.json:
+        for r in results:
+            print(f"{r['case']:>22}: median {r['median_ms']:8.2f} ms   p95 {r['p95_ms']:8.2f} ms")
+    print(json.dumps(out))
     return 0

@@ -7,13 +7,12 @@ import sys
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, TileInfo
+from dels3d_msgs.msg import RoadGrid as RoadGridMsg
 from geometry_msgs.msg import Point
 from geometry_msgs.msg import Pose as PoseMsg
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
-
-from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, TileInfo
-from dels3d_msgs.msg import RoadGrid as RoadGridMsg
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose

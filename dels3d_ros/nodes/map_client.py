@@ -6,12 +6,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from dels3d_msgs.msg import MapInfo, RoadGrid
+from dels3d_msgs.srv import GetTiles
 from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-
-from dels3d_msgs.msg import MapInfo, RoadGrid
-from dels3d_msgs.srv import GetTiles
 
 from . import conversions as conv
 from .qos import LATCHED

@@ -6,12 +6,11 @@ from __future__ import annotations
 import sys
 import time
 
+from dels3d_msgs.msg import MapInfo, RoadGrid
+from dels3d_msgs.srv import GetTiles
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-
-from dels3d_msgs.msg import MapInfo, RoadGrid
-from dels3d_msgs.srv import GetTiles
 
 from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
 from . import conversions as conv

@@ -93,7 +93,7 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             counts[topic] += 1
 
         for frame, stamp, gt in tqdm(list(zip(r.frames, r.stamps_ns, r.poses, strict=True)), desc=f"bag {round_name}",
-                                     unit="frame", disable=not show_progress):
+                                     unit="frame", disable=None if show_progress else True):
             cam_hdr = m.header(stamp, CAMERA_FRAME)
             map_hdr = m.header(stamp, MAP_FRAME)
             write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))

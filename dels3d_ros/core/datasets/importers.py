@@ -59,7 +59,7 @@ def _write_dataset(out: Path, name: str, camera: PinholeCamera, frames: list[tup
     info = RoundInfo(name, opts.split)
     ext = frames[0][3].suffix.lower().lstrip(".")
     for frame, stamp, pose, image, label in tqdm(frames, desc=f"import {name}", unit="frame",
-                                                 disable=not opts.show_progress):
+                                                 disable=None if opts.show_progress else True):
         shutil.copyfile(image, out / "rounds" / name / "images" / f"{frame:06d}.{ext}")
         if label is not None and label.is_file():
             ids = cv2.imread(str(label), cv2.IMREAD_UNCHANGED)

@@ -95,7 +95,8 @@ def generate(preset: Preset, seed: int, out: Path, show_progress: bool = True) -
     (out / "scans").mkdir(parents=True, exist_ok=True)
     scans = []
     train = [p for p in plans if p.info.split == "train"]
-    for plan in tqdm(train, desc="lidar rounds", unit="round", disable=not show_progress):
+    # disable=None: tqdm shows bars on a terminal only, so CI logs stay readable
+    for plan in tqdm(train, desc="lidar rounds", unit="round", disable=None if show_progress else True):
         xyz, labels = scan_round(static, plan.movers, centerline, plan.style.speed, preset.scanner,
                                  _rng(seed, int(plan.info.name[-2:]), 3))
         write_ply(out / "scans" / f"{plan.info.name}.ply", xyz, labels)
@@ -109,7 +110,7 @@ def generate(preset: Preset, seed: int, out: Path, show_progress: bool = True) -
     renderer = CameraRenderer(static, CAMERA)
     try:
         total = sum(len(p.info.frames) for p in plans)
-        bar = tqdm(total=total, desc="camera frames", unit="frame", disable=not show_progress)
+        bar = tqdm(total=total, desc="camera frames", unit="frame", disable=None if show_progress else True)
         for plan in plans:
             prepare_round(out, plan.info.name)
             noise_rng = _rng(seed, int(plan.info.name[-2:]), 4)

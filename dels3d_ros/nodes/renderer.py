@@ -1,0 +1,175 @@
+"""renderer: label maps from the semantic map at the coarse GPS/IMU pose (moved onto the road first)
+and at the refined pose, stamped with the camera image they belong to. Tiles come from map_server's
+differential service as the vehicle moves; a render never waits for a tile request."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
+from dels3d_msgs.srv import GetTiles
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo
+
+from ..core.camera import PinholeCamera
+from ..core.geometry import Pose
+from ..core.gl import GLUnavailable
+from ..core.render import LabelRenderer, RenderResult, rectify_pose, splat_table
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .qos import LATCHED
+from .runner import StartupError, run_node
+
+REQUEST_TIMEOUT_S = 5.0
+
+
+def _param(node: Node, name: str, default, description: str):
+    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+
+class Renderer(Node):
+    def __init__(self) -> None:
+        super().__init__("renderer")
+        self.size = (int(_param(self, "output_width", 304, "label map width (network input), pixels")),
+                     int(_param(self, "output_height", 256, "label map height (network input), pixels")))
+        self.with_depth = bool(_param(self, "render_depth", False, "also fill the 32FC1 depth image"))
+        self.radius = float(_param(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
+        self.refetch = float(_param(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
+        self.splat_range = tuple(float(v) for v in _param(
+            self, "splat_range", [0.025, 0.05], "world size range (m) of the class splats (paper Eq. 2)"))
+        try:
+            self.gl = LabelRenderer(splat_table({}))
+        except GLUnavailable as e:
+            raise StartupError(f"renderer: {e}") from None
+
+        self.diag = Diagnostics(self)
+        self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs")}
+        self.camera: PinholeCamera | None = None
+        self.frame_id = "camera_optical"
+        self.road_grid = None
+        self.bounds: tuple[np.ndarray, np.ndarray] | None = None
+        self._pending = None        # (future, sent_at)
+        self._last_center: np.ndarray | None = None
+
+        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos_profile_sensor_data)
+        self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
+                                 lambda m: self.on_pose(m, "render_coarse", True), 10)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
+                                 lambda m: self.on_pose(m, "render_refined", False), 10)
+        self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
+        self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
+        self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 10),
+                     "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 10)}
+        self.tile_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
+
+    # --- inputs ----------------------------------------------------------------------
+
+    def on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            cam = conv.msg_to_camera(msg)
+        except ValueError as e:
+            return self._reject("inputs", f"camera_info dropped: {e}")
+        self.camera = cam.scaled(*self.size)
+        self.frame_id = msg.header.frame_id or self.frame_id
+
+    def on_map_info(self, msg: MapInfo) -> None:
+        lo, hi = self.splat_range
+        sizes = {c.id: lo + (c.splat_size - 0.025) / 0.025 * (hi - lo) for c in msg.classes if c.splat_size > 0}
+        self.gl.prog["splat"].write(splat_table(sizes, hi).tobytes())
+        self.bounds = (np.array([msg.min.x, msg.min.y]), np.array([msg.max.x, msg.max.y]))
+        self._last_center = None       # a (re)started map server: ask again for the tiles around us
+        self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")
+
+    def on_road_grid(self, msg: RoadGrid) -> None:
+        try:
+            self.road_grid = conv.msg_to_road_grid(msg)
+        except ValueError as e:
+            self._reject("inputs", f"road grid dropped: {e}")
+
+    def on_pose(self, msg: PoseWithCovarianceStamped, group: str, use_road_prior: bool) -> None:
+        t0 = time.perf_counter()
+        stats = self.stats[group]
+        if self.camera is None:
+            return self._reject(group, "pose dropped: no valid camera_info received yet")
+        try:
+            pose = conv.msg_to_pose(msg.pose.pose)
+        except ValueError as e:
+            return self._reject(group, f"pose dropped: {e}")
+        self._request_tiles(pose.t)
+        input_pose = pose
+        moved = False
+        if use_road_prior:
+            pose, moved = rectify_pose(pose, self.road_grid)
+        with self.gl.ctx:
+            result = self.gl.render(pose, self.camera, with_depth=self.with_depth)
+        result.moved_to_road = moved
+        xy = pose.t[:2]
+        outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
+        self.pubs[group].publish(self._to_msg(result, input_pose, msg.header.stamp, outside))
+        stats.count("rendered")
+        if outside:
+            stats.count("outside_map")
+        stats.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _to_msg(self, result: RenderResult, input_pose: Pose, stamp, outside: bool) -> LabelMap:
+        hdr = conv.header(stamp, self.frame_id)
+        msg = LabelMap(header=hdr, pose=conv.pose_to_msg(result.pose), input_pose=conv.pose_to_msg(input_pose),
+                       moved_to_road=result.moved_to_road, outside_map=outside, coverage=result.coverage,
+                       labels=conv.image_to_msg(result.labels, "mono8", hdr),
+                       camera_info=conv.camera_to_msg(self.camera, hdr))
+        if result.depth is not None:
+            msg.depth = conv.image_to_msg(result.depth, "32FC1", hdr)
+        return msg
+
+    def _reject(self, group: str, why: str) -> None:
+        self.stats[group].count("dropped")
+        self.stats[group].error(why)
+        self.get_logger().warning(why, throttle_duration_sec=5.0)
+
+    # --- tiles -----------------------------------------------------------------------
+
+    def _request_tiles(self, t: np.ndarray) -> None:
+        """Ask for the tiles around t when far enough from the last ask; never waits."""
+        if self._pending is not None:
+            if time.monotonic() - self._pending[1] < REQUEST_TIMEOUT_S:
+                return
+            self.stats["tiles"].error("tile request timed out (map_server gone?)")
+            self._pending = None
+        near = self._last_center is not None and np.linalg.norm(t[:2] - self._last_center) < self.refetch
+        if near or not self.tile_client.service_is_ready():
+            return
+        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self.gl.tiles))
+        req.center.x, req.center.y = float(t[0]), float(t[1])
+        future = self.tile_client.call_async(req)
+        center = t[:2].copy()
+        future.add_done_callback(lambda f: self._on_tiles(f, center))
+        self._pending = (future, time.monotonic())
+
+    def _on_tiles(self, future, center: np.ndarray) -> None:
+        self._pending = None
+        res = future.result()
+        if res is None or not res.success:
+            return self._reject("tiles", f"tile request failed: {res.message if res else 'no answer'}")
+        with self.gl.ctx:
+            for tid in res.ids_to_remove:
+                self.gl.drop_tile(tid)
+            for tile in res.new_tiles:
+                self.gl.add_tile(tile.id, *conv.msg_to_cloud(tile.cloud))
+        self._last_center = center
+        s = self.stats["tiles"]
+        s.count("received", len(res.new_tiles))
+        s.count("dropped_tiles", len(res.ids_to_remove))
+        s.values["held"] = len(self.gl.tiles)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(Renderer, args))
+
+
+if __name__ == "__main__":
+    main()

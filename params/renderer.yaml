@@ -1,0 +1,8 @@
+renderer:
+  ros__parameters:
+    output_width: 304          # the pose CNN's input size
+    output_height: 256
+    render_depth: false
+    tile_radius: 150.0         # m of map kept loaded around the vehicle
+    refetch_distance: 25.0     # m moved before asking map_server again
+    splat_range: [0.025, 0.05] # m, paper Sec. 4.1; Eq. 2 sizes are mapped into this range

@@ -1,0 +1,147 @@
+"""renderer and map_server as real processes over real DDS; this process plays the drive."""
+
+import math
+import subprocess
+import threading
+import time
+
+import pytest
+import rclpy
+from dels3d_msgs.msg import LabelMap
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
+
+from dels3d_ros.cli.processes import start_node, stop
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.nodes import conversions as conv
+
+
+class Proc:
+    def __init__(self, name, params):
+        self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True).start()
+
+
+class Drive(Node):
+    def __init__(self):
+        super().__init__("test_drive")
+        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", 10)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/gnss_imu/pose", 10)
+        self.out: dict[int, LabelMap] = {}
+        self.diag: list[DiagnosticArray] = []
+        self.create_subscription(LabelMap, "/dels3d/render/coarse", self.on_map, 50)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
+
+    def on_map(self, msg):
+        self.out[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
+
+    def send(self, ds, pose, stamp_ns):
+        sec, ns = divmod(stamp_ns, 10**9)
+        hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
+        self.info_pub.publish(conv.camera_to_msg(ds.camera, hdr))
+        m = PoseWithCovarianceStamped()
+        m.header = conv.header(hdr.stamp, "map")
+        m.pose.pose = pose if not hasattr(pose, "q") else conv.pose_to_msg(pose)
+        self.pose_pub.publish(m)
+
+
+@pytest.fixture(scope="module")
+def graph(tiny_dataset):
+    rclpy.init()
+    server = Proc("map_server", {"map_path": str(tiny_dataset / "map")})
+    renderer = Proc("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
+    node = Drive()
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    yield Dataset.load(tiny_dataset), node, ex, server, renderer
+    ex.shutdown()
+    node.destroy_node()
+    for proc in (renderer, server):
+        stop(proc.p)
+    rclpy.shutdown()
+
+
+def spin_until(ex, cond, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not cond():
+        ex.spin_once(timeout_sec=0.05)
+    return cond()
+
+
+def drive(ds, node, ex, frames, wait=2.0):
+    r = ds.rounds["round_02"]
+    for k in frames:
+        node.send(ds, r.poses[k], r.stamps_ns[k])
+        spin_until(ex, lambda s=r.stamps_ns[k]: s in node.out, wait)
+    return r
+
+
+def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_vehicle(graph):
+    ds, node, ex, _, renderer = graph
+    r = ds.rounds["round_02"]
+    assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20), "".join(renderer.lines)
+    # warm-up until the tiles around the start have arrived
+    assert spin_until(ex, lambda: (drive(ds, node, ex, [0], 1.0).stamps_ns[0] in node.out
+                                   and node.out[r.stamps_ns[0]].coverage > 0.05), 30), "".join(renderer.lines)
+    frames = list(range(len(r.frames)))
+    drive(ds, node, ex, frames)
+    got = [node.out.get(r.stamps_ns[k]) for k in frames]
+    assert all(m is not None for m in got)
+    assert all(m.labels.width == 304 and m.labels.height == 256 and m.labels.encoding == "mono8" for m in got)
+    # tiles were fetched as the pose moved around the loop: every frame of the drive sees the map
+    assert min(m.coverage for m in got) > 0.05
+    held = [kv for arr in node.diag for s in arr.status if s.name == "renderer: tiles" for kv in s.values]
+    assert any(kv.key == "received" and int(kv.value) > 0 for kv in held)
+
+
+def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
+    ds, node, ex, _, _ = graph
+    r = ds.rounds["round_02"]
+    pose = r.poses[5]
+    off = conv.pose_to_msg(pose)
+    off.position.y += 20.0      # from the first street into the middle of the block
+    node.send(ds, off, r.stamps_ns[5] + 1)
+    assert spin_until(ex, lambda: r.stamps_ns[5] + 1 in node.out, 10)
+    m = node.out[r.stamps_ns[5] + 1]
+    assert m.moved_to_road and m.input_pose.position.y == pytest.approx(off.position.y)
+    assert abs(m.pose.position.y - off.position.y) > 5.0
+
+
+def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
+    ds, node, ex, _, renderer = graph
+    r = ds.rounds["round_02"]
+    bad = conv.pose_to_msg(r.poses[3])
+    bad.position.y = math.nan
+    node.send(ds, bad, 7)
+    far_q = conv.pose_to_msg(r.poses[3])
+    far_q.orientation.w = 3.0
+    node.send(ds, far_q, 8)
+    node.send(ds, r.poses[3], r.stamps_ns[3] + 2)
+    assert spin_until(ex, lambda: r.stamps_ns[3] + 2 in node.out, 10)
+    assert 7 not in node.out and 8 not in node.out and renderer.p.poll() is None
+
+    def dropped():
+        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+                if s.name == "renderer: render_coarse"]
+        return vals and int(vals[-1].get("dropped", 0)) >= 2
+    assert spin_until(ex, dropped, 5)
+
+
+def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
+    ds, node, ex, server, renderer = graph
+    stop(server.p)
+    drive(ds, node, ex, [10, 11])               # renders go on from the tiles it holds
+    r = ds.rounds["round_02"]
+    assert r.stamps_ns[11] in node.out and renderer.p.poll() is None
+    again = Proc("map_server", {"map_path": str(tiny_dataset / "map")})
+    try:
+        node.out.clear()
+        assert spin_until(ex, lambda: bool(drive(ds, node, ex, [20], 1.0)) and r.stamps_ns[20] in node.out
+                          and node.out[r.stamps_ns[20]].coverage > 0.05, 30)
+        assert renderer.p.poll() is None
+    finally:
+        stop(again.p)
