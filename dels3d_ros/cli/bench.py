@@ -168,13 +168,16 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     renderer = LabelRenderer.for_map(smap)
     upload_s = time.perf_counter() - t0
     results, visible = [], []
-    for case, (w, h), depth in (("label_304x256", (304, 256), False), ("label_608x512", (608, 512), False),
-                                ("label_depth_608x512", (608, 512), True)):
+    for case, (w, h), depth, lod in (("label_304x256", (304, 256), False, None),
+                                     ("label_608x512", (608, 512), False, None),
+                                     ("label_depth_608x512", (608, 512), True, None),
+                                     ("label_304x256_lod20m", (304, 256), False, 20.0),
+                                     ("label_608x512_lod20m", (608, 512), False, 20.0)):
         cam = dataset.camera.scaled(w, h)
         times = []
         for k, pose in enumerate(poses):
             t = time.perf_counter()
-            renderer.render(pose, cam, with_depth=depth)
+            renderer.render(pose, cam, with_depth=depth, lod_distance=lod)
             if k >= args.warmup:
                 times.append(time.perf_counter() - t)
         results.append(_stats(case, times))

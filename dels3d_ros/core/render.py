@@ -22,6 +22,7 @@ from .semantic_map import SPLAT_RANGE, SemanticMap
 
 log = logging.getLogger(__name__)
 NEAR, FAR = 0.3, 200.0     # metres; points outside are not drawn
+LOD_FRACTIONS = np.array([1 / 256, 1 / 64, 1 / 16, 1 / 4, 1.0])   # subsample levels of a tile
 
 
 @dataclass
@@ -87,7 +88,7 @@ _VERTEX = """
 #version 330
 uniform mat4 model_view;     // tile-local -> camera optical frame
 uniform mat4 projection;
-uniform float focal;
+uniform float focal;         // fx, times the level-of-detail splat scale of the tile
 uniform float splat[256];
 in vec3 in_pos; in float in_label;
 flat out uint v_label; flat out float v_depth;
@@ -116,6 +117,7 @@ class _GLTile:
     vao: moderngl.VertexArray
     buffer: moderngl.Buffer
     count: int
+    lod_prefix: np.ndarray      # points in levels 0..k, for each k of LOD_FRACTIONS
 
 
 class LabelRenderer:
@@ -139,6 +141,13 @@ class LabelRenderer:
         self.drop_tile(tile_id)
         if not len(labels):
             return
+        # Level of detail: every point gets a random level; sorting by (level, input order) makes each
+        # level prefix an even subsample while keeping the scan order (memory locality) inside a level.
+        r = np.random.default_rng(len(labels)).random(len(labels))
+        level = np.searchsorted(LOD_FRACTIONS, r, side="right")
+        order = np.lexsort((np.arange(len(labels)), level))
+        xyz, labels = xyz[order], labels[order]
+        prefix = np.cumsum(np.bincount(level, minlength=len(LOD_FRACTIONS)))
         origin = np.floor(xyz.min(axis=0).astype(np.float64))
         local = (xyz.astype(np.float64) - origin).astype(np.float32)
         data = np.c_[local, labels.astype(np.float32)].astype(np.float32)
@@ -146,7 +155,7 @@ class LabelRenderer:
         vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
         lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels))
+        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels), prefix)
 
     def drop_tile(self, tile_id: str) -> None:
         tile = self.tiles.pop(tile_id, None)
@@ -179,20 +188,29 @@ class LabelRenderer:
             out.append(tid)
         return out
 
-    def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False) -> RenderResult:
+    def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
+               lod_distance: float | None = None) -> RenderResult:
+        """Render the visible tiles. With lod_distance, a tile d metres away (d > lod_distance) draws only
+        the fraction (lod_distance / d)^2 of its points, with splats grown to keep the covered area."""
         fbo, labels_tex, depth_tex = self._target(cam.width, cam.height)
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         self.prog["projection"].write(gl_projection(cam, NEAR, FAR).astype(np.float32).T.tobytes())
-        self.prog["focal"].value = float(cam.fx)
         view = camera_to_map.inverse().as_matrix()
         for tid in self.visible_tiles(cam, camera_to_map):
             tile = self.tiles[tid]
             model = np.eye(4)
             model[:3, 3] = tile.origin
             self.prog["model_view"].write((view @ model).astype(np.float32).T.tobytes())
-            tile.vao.render(moderngl.POINTS, vertices=tile.count)
+            level = len(LOD_FRACTIONS) - 1
+            if lod_distance is not None:
+                lo, hi = tile.corners[0], tile.corners[-1]
+                d = float(np.linalg.norm(np.maximum(np.maximum(lo - camera_to_map.t, camera_to_map.t - hi), 0.0)))
+                wanted = (lod_distance / d) ** 2 if d > 0 else 1.0
+                level = int(np.searchsorted(LOD_FRACTIONS, min(wanted, 1.0)))
+            self.prog["focal"].value = float(cam.fx) / np.sqrt(LOD_FRACTIONS[level])
+            tile.vao.render(moderngl.POINTS, vertices=int(tile.lod_prefix[level]))
         shape = (cam.height, cam.width)
         labels = np.frombuffer(fbo.read(components=1, attachment=0, dtype="u1"), np.uint8).reshape(shape)
         depth = None
