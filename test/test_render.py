@@ -73,3 +73,30 @@ def test_road_prior_moves_an_off_road_pose_and_keeps_an_on_road_one():
     on = Pose(LOOK_X.q, [10.0, 2.0, 1.5])
     same, was_moved = rectify_pose(on, grid)
     assert not was_moved and same is on
+
+
+def test_render_and_eval_commands_write_what_they_say(tiny_dataset, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    import cv2
+
+    ds = Dataset.load(tiny_dataset)
+    p = ds.rounds["round_02"].poses[10]
+    pose = " ".join(str(v) for v in (*p.t, *p.q))
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "render", "--map", str(ds.map_path), "--pose", pose,
+                          "--size", "304x256", "--depth", "--out", str(tmp_path / "l.png")], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert cv2.imread(str(tmp_path / "l.png")).shape == (256, 304, 3)
+    depth = cv2.imread(str(tmp_path / "l_depth.png"), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and 0 < depth.max() < 200_000
+    bad = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "render", "--map", str(ds.map_path), "--pose",
+                          "1 2 3 0 0 0 5", "--out", str(tmp_path / "x.png")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "quaternion norm" in bad.stderr
+    ev = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "eval", "render", "--dataset", str(tiny_dataset),
+                         "--every", "6", "--json"], capture_output=True, text=True, timeout=120)
+    out = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert out["frames"] == 6 and out["pixel_accuracy_where_rendered"] > 0.75
+    assert 0.05 < out["coverage_of_static_pixels"] < 1.0

@@ -1,0 +1,74 @@
+"""`dels3d eval ...`: accuracy on held-out data, with the commands' JSON on the last line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate on a dataset's test rounds")
+    esub = p.add_subparsers(dest="eval_command", required=True, metavar="WHAT")
+    r = esub.add_parser("render", help="label maps rendered at the ground-truth pose vs the ground-truth labels",
+                        description="Render the dataset's map at the ground-truth poses of its test rounds and "
+                                    "compare with the ground-truth labels on static classes: pixel accuracy over "
+                                    "the pixels the render labels, and the fraction of static pixels it labels.")
+    r.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    r.add_argument("--every", type=int, default=4, help="use every N-th frame (default %(default)s)")
+    r.add_argument("--size", default="608x512")
+    r.add_argument("--splat-range", type=float, nargs=2, default=(0.025, 0.05), metavar=("MIN", "MAX"),
+                   help="world splat sizes (m) the map's Eq. 2 sizes are mapped into (default 0.025 0.05)")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_eval_render)
+
+
+def cmd_eval_render(args: argparse.Namespace) -> int:
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.labels import DEFAULT_TABLE
+    from ..core.metrics import confusion, segmentation_scores
+    from ..core.render import LabelRenderer, splat_table
+    from ..core.semantic_map import SemanticMap
+    from .render_cmd import parse_size
+
+    try:
+        ds = Dataset.load(args.dataset)
+        w, h = parse_size(args.size)
+    except (DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    smap = SemanticMap.load(ds.map_path)
+    lo, hi = args.splat_range
+    sizes = {c: lo + (s - 0.025) / 0.025 * (hi - lo) for c, s in smap.splat_sizes.items()}
+    renderer = LabelRenderer.for_map(smap)
+    renderer.prog["splat"].write(splat_table(sizes, hi).tobytes())
+    cam = ds.camera.scaled(w, h)
+    conf = np.zeros((256, 256), np.int64)
+    labelled = static = frames = 0
+    for name in ds.split("test"):
+        r = ds.rounds[name]
+        for k in range(0, len(r.frames), args.every):
+            gt = ds.labels(name, r.frames[k])
+            if gt.shape != (h, w):
+                import cv2
+                gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_NEAREST)
+            out = renderer.render(r.poses[k], cam)
+            mask = DEFAULT_TABLE.static_mask(gt)
+            conf += confusion(out.labels, gt, mask & (out.labels > 0))
+            labelled += int((mask & (out.labels > 0)).sum())
+            static += int(mask.sum())
+            frames += 1
+    renderer.release()
+    scores = segmentation_scores(conf)
+    result = {"eval": "render", "dataset": str(args.dataset), "frames": frames, "size": [w, h],
+              "splat_range": [lo, hi], "pixel_accuracy_where_rendered": round(scores["pixel_accuracy"], 4),
+              "coverage_of_static_pixels": round(labelled / max(static, 1), 4),
+              "mean_iou_where_rendered": round(scores["mean_iou"], 4)}
+    if not args.json:
+        print(f"{frames} test frames at {w}x{h}: pixel accuracy {result['pixel_accuracy_where_rendered']:.1%} "
+              f"where the render has a label, covering {result['coverage_of_static_pixels']:.1%} of static pixels")
+    print(json.dumps(result))
+    return 0

@@ -1,0 +1,41 @@
+"""Evaluation metrics of the paper: pose errors (median translation / rotation) and segmentation
+pixel accuracy, mean class accuracy and mean IoU from a confusion matrix."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .geometry import Pose, rotation_error, translation_error
+
+
+def pose_errors(estimates: Sequence[Pose], truths: Sequence[Pose]) -> dict[str, float]:
+    """Median translation error (m) and median rotation angle (deg), the paper's Table 1 metrics."""
+    t = [translation_error(a, b) for a, b in zip(estimates, truths, strict=True)]
+    r = [np.rad2deg(rotation_error(a, b)) for a, b in zip(estimates, truths, strict=True)]
+    return {"median_translation_m": float(np.median(t)), "median_rotation_deg": float(np.median(r))}
+
+
+def confusion(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None,
+              num_classes: int = 256) -> np.ndarray:
+    """(num_classes, num_classes) counts, rows = truth, columns = prediction, over mask."""
+    p, t = pred.ravel().astype(np.int64), truth.ravel().astype(np.int64)
+    if mask is not None:
+        keep = mask.ravel()
+        p, t = p[keep], t[keep]
+    return np.bincount(t * num_classes + p, minlength=num_classes * num_classes).reshape(num_classes, num_classes)
+
+
+def segmentation_scores(conf: np.ndarray) -> dict[str, float]:
+    """Pixel accuracy, mean class accuracy and mean IoU over the classes present in the truth."""
+    tp = np.diag(conf).astype(np.float64)
+    truth = conf.sum(axis=1).astype(np.float64)
+    pred = conf.sum(axis=0).astype(np.float64)
+    present = truth > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = tp / truth
+        iou = tp / (truth + pred - tp)
+    return {"pixel_accuracy": float(tp.sum() / max(truth.sum(), 1)),
+            "mean_class_accuracy": float(np.mean(acc[present])) if present.any() else 0.0,
+            "mean_iou": float(np.mean(iou[present])) if present.any() else 0.0}
