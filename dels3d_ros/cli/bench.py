@@ -42,6 +42,14 @@ def add_parser(sub) -> None:
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_bench_render)
 
+    sc = bsub.add_parser("render-scale", help="render time and memory as the map grows (out-of-view tiles are free)",
+                         description="Street-grid maps of constant density and growing extent; the camera stays on "
+                                     "the same street, so only the culled, out-of-view part grows.")
+    sc.add_argument("--points", type=int, nargs="+", default=[1_000_000, 5_000_000, 10_000_000, 20_000_000])
+    sc.add_argument("--frames", type=int, default=20)
+    sc.add_argument("--json", action="store_true")
+    sc.set_defaults(func=cmd_bench_render_scale)
+
 
 def machine_info() -> dict:
     versions = {}
@@ -202,4 +210,46 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
         for r in results:
             print(f"{r['case']:>22}: median {r['median_ms']:8.2f} ms   p95 {r['p95_ms']:8.2f} ms")
     print(json.dumps(out))
+    return 0
+
+
+def cmd_bench_render_scale(args: argparse.Namespace) -> int:
+    from ..core.geometry import Pose
+    from ..core.render import LabelRenderer, splat_table
+    from ..core.semantic_map import split_into_tiles
+    from ..core.synth.simple_world import SimpleWorld
+    from ..core.synth.synthtown import CAMERA
+
+    cam = CAMERA.scaled(304, 256)
+    # on the first street (y = 30), looking along +x
+    look = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.5], [0, 0, 0, 1.0]])
+    rows = []
+    for n in args.points:
+        extent = 120.0 * np.sqrt(n / 1_000_000)
+        xyz, labels = SimpleWorld(extent=extent, block=60.0, num_points=n).sample(0)
+        tiles = split_into_tiles(xyz, labels, 40.0)
+        del xyz, labels
+        t0 = time.perf_counter()
+        renderer = LabelRenderer(splat_table({}))
+        for tid, tile in tiles.items():
+            renderer.add_tile(tid, tile.xyz, tile.labels)
+        upload = time.perf_counter() - t0
+        times, visible = [], 0
+        for k in range(args.frames + 3):
+            m = look.copy()
+            m[:3, 3] = [10.0 + k, 28.25, 1.5]
+            pose = Pose.from_matrix(m)
+            t = time.perf_counter()
+            renderer.render(pose, cam)
+            if k >= 3:
+                times.append(time.perf_counter() - t)
+            visible = sum(renderer.tiles[i].count for i in renderer.visible_tiles(cam, pose))
+        rows.append({"map_points": n, "extent_m": round(extent, 1), "tiles": len(tiles),
+                     "visible_points": int(visible), "upload_s": round(upload, 3),
+                     **{k: v for k, v in _stats("label_304x256", times).items() if k != "case"},
+                     "peak_rss_mb": round(peak_rss_mb(), 1)})
+        _progress(f"{n} points: {rows[-1]['median_ms']} ms, {rows[-1]['visible_points']} visible")
+        renderer.release()
+        del tiles
+    print(json.dumps({"bench": "render_scale", "results": rows, **machine_info()}))
     return 0
