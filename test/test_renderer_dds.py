@@ -120,15 +120,18 @@ def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
     far_q = conv.pose_to_msg(r.poses[3])
     far_q.orientation.w = 3.0
     node.send(ds, far_q, 8)
+    zero_focal = conv.camera_to_msg(ds.camera, conv.header(frame_id="camera_optical"))
+    zero_focal.k = [0.0] * 9
+    node.info_pub.publish(zero_focal)
     node.send(ds, r.poses[3], r.stamps_ns[3] + 2)
     assert spin_until(ex, lambda: r.stamps_ns[3] + 2 in node.out, 10)
     assert 7 not in node.out and 8 not in node.out and renderer.p.poll() is None
 
-    def dropped():
+    def dropped(group, n):
         vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                if s.name == "renderer: render_coarse"]
-        return vals and int(vals[-1].get("dropped", 0)) >= 2
-    assert spin_until(ex, dropped, 5)
+                if s.name == f"renderer: {group}"]
+        return bool(vals) and int(vals[-1].get("dropped", 0)) >= n
+    assert spin_until(ex, lambda: dropped("render_coarse", 2) and dropped("inputs", 1), 5)
 
 
 def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
