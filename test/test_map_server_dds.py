@@ -3,8 +3,6 @@
 import math
 import os
 import shutil
-import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -14,31 +12,12 @@ import rclpy
 import yaml
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
+from node_process import NodeProcess
 from rclpy.executors import SingleThreadedExecutor
 
-from dels3d_ros.cli.processes import node_executable, ros_env, start_node, stop
+from dels3d_ros.cli.processes import node_executable, ros_env, stop
 from dels3d_ros.core.semantic_map import SemanticMap
 from dels3d_ros.nodes.map_client import MapClient
-
-
-class Proc:
-    """A node process whose merged output is collected by a thread."""
-
-    def __init__(self, name, params):
-        self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True).start()
-
-    def wait_for(self, text, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(text in line for line in self.lines):
-                return True
-            if self.p.poll() is not None:
-                time.sleep(0.2)
-                return any(text in line for line in self.lines)
-            time.sleep(0.05)
-        return False
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +29,10 @@ def ros():
 
 @pytest.fixture(scope="module")
 def server(ros, small_map):
-    proc = Proc("map_server", {"map_path": str(small_map), "viewer_voxel_size": 1.0})
-    assert proc.wait_for("serving"), "".join(proc.lines)
+    proc = NodeProcess("map_server", {"map_path": str(small_map), "viewer_voxel_size": 1.0})
+    assert proc.wait_for("serving"), proc.output
     yield proc
-    assert stop(proc.p) == 0, "".join(proc.lines)
+    assert stop(proc.p) == 0, proc.output
 
 
 @pytest.fixture
@@ -133,10 +112,10 @@ def test_unusable_map_stops_the_server_with_a_clear_error(ros, small_map, tmp_pa
     doc = yaml.safe_load((bad / "map.yaml").read_text())
     doc["tiles"][0]["points"] += 1
     (bad / "map.yaml").write_text(yaml.safe_dump(doc))
-    proc = Proc("map_server", {"map_path": str(bad)})
+    proc = NodeProcess("map_server", {"map_path": str(bad)})
     assert proc.p.wait(30) == 2
-    out = "".join(proc.lines)
+    out = proc.output
     assert f"{doc['tiles'][0]['file']}: field points" in out and "Traceback" not in out
-    missing = Proc("map_server", {"map_path": str(tmp_path / "nowhere")})
+    missing = NodeProcess("map_server", {"map_path": str(tmp_path / "nowhere")})
     assert missing.p.wait(30) == 2
-    assert "does not exist" in "".join(missing.lines)
+    assert "does not exist" in missing.output

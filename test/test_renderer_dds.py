@@ -1,8 +1,6 @@
 """renderer and map_server as real processes over real DDS; this process plays the drive."""
 
 import math
-import subprocess
-import threading
 import time
 
 import pytest
@@ -10,20 +8,14 @@ import rclpy
 from dels3d_msgs.msg import LabelMap
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from node_process import NodeProcess
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 
-from dels3d_ros.cli.processes import start_node, stop
+from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.nodes import conversions as conv
-
-
-class Proc:
-    def __init__(self, name, params):
-        self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True).start()
 
 
 class Drive(Node):
@@ -52,8 +44,8 @@ class Drive(Node):
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):
     rclpy.init()
-    server = Proc("map_server", {"map_path": str(tiny_dataset / "map")})
-    renderer = Proc("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
+    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
+    renderer = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
     node = Drive()
     ex = SingleThreadedExecutor()
     ex.add_node(node)
@@ -83,10 +75,10 @@ def drive(ds, node, ex, frames, wait=2.0):
 def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_vehicle(graph):
     ds, node, ex, _, renderer = graph
     r = ds.rounds["round_02"]
-    assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20), "".join(renderer.lines)
+    assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20), renderer.output
     # warm-up until the tiles around the start have arrived
     assert spin_until(ex, lambda: (drive(ds, node, ex, [0], 1.0).stamps_ns[0] in node.out
-                                   and node.out[r.stamps_ns[0]].coverage > 0.05), 30), "".join(renderer.lines)
+                                   and node.out[r.stamps_ns[0]].coverage > 0.05), 30), renderer.output
     frames = list(range(len(r.frames)))
     drive(ds, node, ex, frames)
     got = [node.out.get(r.stamps_ns[k]) for k in frames]
@@ -140,7 +132,7 @@ def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
     drive(ds, node, ex, [10, 11])               # renders go on from the tiles it holds
     r = ds.rounds["round_02"]
     assert r.stamps_ns[11] in node.out and renderer.p.poll() is None
-    again = Proc("map_server", {"map_path": str(tiny_dataset / "map")})
+    again = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     try:
         node.out.clear()
         assert spin_until(ex, lambda: bool(drive(ds, node, ex, [20], 1.0)) and r.stamps_ns[20] in node.out
