@@ -39,6 +39,9 @@ def add_parser(sub) -> None:
     r.add_argument("--frames", type=int, default=60)
     r.add_argument("--warmup", type=int, default=5)
     r.add_argument("--reference-frames", type=int, default=10, help="frames for the (slow) numpy reference case")
+    r.add_argument("--lod-distance", type=float, default=3.0,
+                   help="level-of-detail distance (m) of the main cases, as the renderer node's default; "
+                        "the *_full cases draw every point")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_bench_render)
 
@@ -176,11 +179,12 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     renderer = LabelRenderer.for_map(smap)
     upload_s = time.perf_counter() - t0
     results, visible = [], []
-    for case, (w, h), depth, lod in (("label_304x256", (304, 256), False, None),
-                                     ("label_608x512", (608, 512), False, None),
-                                     ("label_depth_608x512", (608, 512), True, None),
-                                     ("label_304x256_lod20m", (304, 256), False, 20.0),
-                                     ("label_608x512_lod20m", (608, 512), False, 20.0)):
+    d = args.lod_distance
+    for case, (w, h), depth, lod in (("label_304x256", (304, 256), False, d),
+                                     ("label_608x512", (608, 512), False, d),
+                                     ("label_depth_608x512", (608, 512), True, d),
+                                     ("label_304x256_full", (304, 256), False, None),
+                                     ("label_608x512_full", (608, 512), False, None)):
         cam = dataset.camera.scaled(w, h)
         times = []
         for k, pose in enumerate(poses):
@@ -202,7 +206,8 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
         render_reference(xyz, labels, splat, cam, pose)
         times.append(time.perf_counter() - t)
     results.append(_stats("numpy_label_608x512", times))
-    out = {"bench": "render", "results": results, "map_points": smap.num_points, "tiles": len(smap.tiles),
+    out = {"bench": "render", "results": results, "lod_distance_m": args.lod_distance,
+           "map_points": smap.num_points, "tiles": len(smap.tiles),
            "visible_points_median": int(np.median(visible)), "upload_s": round(upload_s, 3),
            "peak_rss_mb": round(peak_rss_mb(), 1), **machine_info()}
     out["versions"]["moderngl"] = version("moderngl")

@@ -22,7 +22,8 @@ from .semantic_map import SPLAT_RANGE, SemanticMap
 
 log = logging.getLogger(__name__)
 NEAR, FAR = 0.3, 200.0     # metres; points outside are not drawn
-LOD_FRACTIONS = np.array([1 / 256, 1 / 64, 1 / 16, 1 / 4, 1.0])   # subsample levels of a tile
+LOD_FRACTIONS = np.array([1 / 256, 1 / 64, 1 / 16, 1 / 4, 1.0])   # subsample levels of a cell
+LOD_CELL = 4.0             # metres, edge of the level-of-detail cells inside a tile
 
 
 @dataclass
@@ -88,7 +89,8 @@ _VERTEX = """
 #version 330
 uniform mat4 model_view;     // tile-local -> camera optical frame
 uniform mat4 projection;
-uniform float focal;         // fx, times the level-of-detail splat scale of the tile
+uniform float focal;
+uniform float lod_distance;  // 0: no level of detail; else splats grow as z / lod_distance beyond it
 uniform float splat[256];
 in vec3 in_pos; in float in_label;
 flat out uint v_label; flat out float v_depth;
@@ -97,7 +99,10 @@ void main() {
     uint label = uint(in_label + 0.5);
     v_label = label; v_depth = p.z;
     gl_Position = projection * p;
-    gl_PointSize = max(1.0, floor(splat[label] * focal / max(p.z, 1e-3) + 0.5));
+    float z = max(p.z, 1e-3);
+    // beyond lod_distance only (lod_distance / z)^2 of the points are drawn, so each covers z / lod_distance more
+    float grow = lod_distance > 0.0 ? max(1.0, z / lod_distance) : 1.0;
+    gl_PointSize = max(1.0, floor(splat[label] * focal * grow / z + 0.5));
 }
 """
 
@@ -117,7 +122,10 @@ class _GLTile:
     vao: moderngl.VertexArray
     buffer: moderngl.Buffer
     count: int
-    lod_prefix: np.ndarray      # points in levels 0..k, for each k of LOD_FRACTIONS
+    cell_first: np.ndarray      # (C,) first vertex of each LOD cell
+    cell_prefix: np.ndarray     # (C, L) points of a cell in levels 0..k, for each k of LOD_FRACTIONS
+    cell_center: np.ndarray     # (C, 3) map coordinates
+    cell_radius: np.ndarray     # (C,) bounding sphere radius
 
 
 class LabelRenderer:
@@ -141,13 +149,23 @@ class LabelRenderer:
         self.drop_tile(tile_id)
         if not len(labels):
             return
-        # Level of detail: every point gets a random level; sorting by (level, input order) makes each
-        # level prefix an even subsample while keeping the scan order (memory locality) inside a level.
-        r = np.random.default_rng(len(labels)).random(len(labels))
-        level = np.searchsorted(LOD_FRACTIONS, r, side="right")
-        order = np.lexsort((np.arange(len(labels)), level))
-        xyz, labels = xyz[order], labels[order]
-        prefix = np.cumsum(np.bincount(level, minlength=len(LOD_FRACTIONS)))
+        # Level of detail: the tile is cut into LOD_CELL cells; inside a cell every point gets a random
+        # level and points are sorted by (cell, level, input order), so each level prefix of a cell is
+        # an even subsample of it and scan order (memory locality) survives inside a level.
+        cell = np.floor(xyz[:, :2] / LOD_CELL).astype(np.int64)
+        cell_id = np.unique(cell, axis=0, return_inverse=True)[1].ravel()
+        level = np.searchsorted(LOD_FRACTIONS, np.random.default_rng(len(labels)).random(len(labels)), side="right")
+        order = np.lexsort((np.arange(len(labels)), level, cell_id))
+        xyz, labels, cell_id, level = xyz[order], labels[order], cell_id[order], level[order]
+        n_cells = int(cell_id.max()) + 1
+        counts = np.zeros((n_cells, len(LOD_FRACTIONS)), np.int64)
+        np.add.at(counts, (cell_id, level), 1)
+        cell_prefix = np.cumsum(counts, axis=1)
+        cell_first = np.r_[0, np.cumsum(cell_prefix[:, -1])[:-1]]
+        lo_c = np.full((n_cells, 3), np.inf)
+        hi_c = np.full((n_cells, 3), -np.inf)
+        np.minimum.at(lo_c, cell_id, xyz.astype(np.float64))
+        np.maximum.at(hi_c, cell_id, xyz.astype(np.float64))
         origin = np.floor(xyz.min(axis=0).astype(np.float64))
         local = (xyz.astype(np.float64) - origin).astype(np.float32)
         data = np.c_[local, labels.astype(np.float32)].astype(np.float32)
@@ -155,7 +173,8 @@ class LabelRenderer:
         vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
         lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels), prefix)
+        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels), cell_first, cell_prefix,
+                                      (lo_c + hi_c) / 2, np.linalg.norm(hi_c - lo_c, axis=1) / 2)
 
     def drop_tile(self, tile_id: str) -> None:
         tile = self.tiles.pop(tile_id, None)
@@ -190,27 +209,25 @@ class LabelRenderer:
 
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
                lod_distance: float | None = None) -> RenderResult:
-        """Render the visible tiles. With lod_distance, a tile d metres away (d > lod_distance) draws only
-        the fraction (lod_distance / d)^2 of its points, with splats grown to keep the covered area."""
+        """Render the visible tiles. With lod_distance, a 4 m cell d metres away (d > lod_distance) draws only
+        the fraction (lod_distance / d)^2 of its points (rounded up to a level), with splats grown to match."""
         fbo, labels_tex, depth_tex = self._target(cam.width, cam.height)
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         self.prog["projection"].write(gl_projection(cam, NEAR, FAR).astype(np.float32).T.tobytes())
+        self.prog["focal"].value = float(cam.fx)
+        self.prog["lod_distance"].value = float(lod_distance or 0.0)
         view = camera_to_map.inverse().as_matrix()
         for tid in self.visible_tiles(cam, camera_to_map):
             tile = self.tiles[tid]
             model = np.eye(4)
             model[:3, 3] = tile.origin
             self.prog["model_view"].write((view @ model).astype(np.float32).T.tobytes())
-            level = len(LOD_FRACTIONS) - 1
-            if lod_distance is not None:
-                lo, hi = tile.corners[0], tile.corners[-1]
-                d = float(np.linalg.norm(np.maximum(np.maximum(lo - camera_to_map.t, camera_to_map.t - hi), 0.0)))
-                wanted = (lod_distance / d) ** 2 if d > 0 else 1.0
-                level = int(np.searchsorted(LOD_FRACTIONS, min(wanted, 1.0)))
-            self.prog["focal"].value = float(cam.fx) / np.sqrt(LOD_FRACTIONS[level])
-            tile.vao.render(moderngl.POINTS, vertices=int(tile.lod_prefix[level]))
+            if lod_distance is None:
+                tile.vao.render(moderngl.POINTS, vertices=tile.count)
+            else:
+                self._render_cells(tile, view, cam, float(lod_distance))
         shape = (cam.height, cam.width)
         labels = np.frombuffer(fbo.read(components=1, attachment=0, dtype="u1"), np.uint8).reshape(shape)
         depth = None
@@ -218,6 +235,28 @@ class LabelRenderer:
             depth = np.frombuffer(fbo.read(components=1, attachment=1, dtype="f4"), np.float32).reshape(shape)
             depth = np.where(labels > 0, depth, 0.0).astype(np.float32)
         return RenderResult(labels.copy(), depth, camera_to_map)
+
+    def _render_cells(self, tile: _GLTile, view: np.ndarray, cam: PinholeCamera, lod_distance: float) -> None:
+        """One indirect draw of every cell of a tile at its level; cells outside the frustum draw nothing."""
+        c = tile.cell_center @ view[:3, :3].T + view[:3, 3]
+        r = tile.cell_radius
+        dist = np.maximum(np.linalg.norm(c, axis=1) - r, 1e-3)
+        wanted = np.minimum(1.0, (lod_distance / dist) ** 2)
+        level = np.searchsorted(LOD_FRACTIONS, wanted)
+        count = tile.cell_prefix[np.arange(len(level)), level]
+        z = c[:, 2]
+        x_lo, x_hi = -(cam.cx + 0.5) / cam.fx, (cam.width - cam.cx - 0.5) / cam.fx
+        y_lo, y_hi = -(cam.cy + 0.5) / cam.fy, (cam.height - cam.cy - 0.5) / cam.fy
+        margin_x, margin_y = r * np.sqrt(1 + x_hi**2 + x_lo**2), r * np.sqrt(1 + y_hi**2 + y_lo**2)
+        out = ((z + r < NEAR) | (z - r > FAR) | (c[:, 0] + margin_x < x_lo * z) | (c[:, 0] - margin_x > x_hi * z)
+               | (c[:, 1] + margin_y < y_lo * z) | (c[:, 1] - margin_y > y_hi * z))
+        count[out] = 0
+        # moderngl's indirect commands are 5 integers: count, instances, first, base vertex, base instance
+        commands = np.zeros((len(count), 5), np.uint32)
+        commands[:, 0], commands[:, 1], commands[:, 2] = count, 1, tile.cell_first
+        buf = self.ctx.buffer(commands.tobytes())
+        tile.vao.render_indirect(buf, moderngl.POINTS, count=len(commands))
+        buf.release()
 
     def release(self) -> None:
         for tid in list(self.tiles):

@@ -40,7 +40,8 @@ class Renderer(Node):
         self.with_depth = bool(_param(self, "render_depth", False, "also fill the 32FC1 depth image"))
         self.radius = float(_param(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
         self.refetch = float(_param(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
-        lod = float(_param(self, "lod_distance", 20.0, "tiles farther than this (m) draw a thinned subsample; 0 = all"))
+        lod = float(_param(self, "lod_distance", 3.0, "map cells farther than this (m) draw a thinned subsample "
+                                                     "with larger splats; 0 draws every point"))
         self.lod_distance = lod if lod > 0 else None
         self.splat_range = tuple(float(v) for v in _param(
             self, "splat_range", [0.025, 0.05], "world size range (m) of the class splats (paper Eq. 2)"))
