@@ -6,4 +6,4 @@ renderer:
     tile_radius: 150.0         # m of map kept loaded around the vehicle
     refetch_distance: 25.0     # m moved before asking map_server again
     splat_range: [0.025, 0.05] # m, paper Sec. 4.1; Eq. 2 sizes are mapped into this range
-    lod_distance: 3.0          # m; farther 4 m cells draw a thinned subsample with larger splats (0 = all)
+    lod_pixels: 8.0            # cells where a 5 cm splat is under 8 px draw a thinned subsample (0 = all)

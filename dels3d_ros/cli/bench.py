@@ -39,9 +39,9 @@ def add_parser(sub) -> None:
     r.add_argument("--frames", type=int, default=60)
     r.add_argument("--warmup", type=int, default=5)
     r.add_argument("--reference-frames", type=int, default=10, help="frames for the (slow) numpy reference case")
-    r.add_argument("--lod-distance", type=float, default=3.0,
-                   help="level-of-detail distance (m) of the main cases, as the renderer node's default; "
-                        "the *_full cases draw every point")
+    r.add_argument("--lod-pixels", type=float, default=8.0,
+                   help="level of detail of the main cases, as the renderer node's default; the *_full cases draw "
+                        "every point")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_bench_render)
 
@@ -50,6 +50,7 @@ def add_parser(sub) -> None:
                                      "the same street, so only the culled, out-of-view part grows.")
     sc.add_argument("--points", type=int, nargs="+", default=[1_000_000, 5_000_000, 10_000_000, 20_000_000])
     sc.add_argument("--frames", type=int, default=20)
+    sc.add_argument("--lod-pixels", type=float, default=8.0, help="level of detail (0: every point)")
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_bench_render_scale)
 
@@ -179,7 +180,7 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     renderer = LabelRenderer.for_map(smap)
     upload_s = time.perf_counter() - t0
     results, visible = [], []
-    d = args.lod_distance
+    d = args.lod_pixels
     for case, (w, h), depth, lod in (("label_304x256", (304, 256), False, d),
                                      ("label_608x512", (608, 512), False, d),
                                      ("label_depth_608x512", (608, 512), True, d),
@@ -189,7 +190,7 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
         times = []
         for k, pose in enumerate(poses):
             t = time.perf_counter()
-            renderer.render(pose, cam, with_depth=depth, lod_distance=lod)
+            renderer.render(pose, cam, with_depth=depth, lod_pixels=lod)
             if k >= args.warmup:
                 times.append(time.perf_counter() - t)
         results.append(_stats(case, times))
@@ -206,7 +207,7 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
         render_reference(xyz, labels, splat, cam, pose)
         times.append(time.perf_counter() - t)
     results.append(_stats("numpy_label_608x512", times))
-    out = {"bench": "render", "results": results, "lod_distance_m": args.lod_distance,
+    out = {"bench": "render", "results": results, "lod_pixels": args.lod_pixels,
            "map_points": smap.num_points, "tiles": len(smap.tiles),
            "visible_points_median": int(np.median(visible)), "upload_s": round(upload_s, 3),
            "peak_rss_mb": round(peak_rss_mb(), 1), **machine_info()}
@@ -245,7 +246,7 @@ def cmd_bench_render_scale(args: argparse.Namespace) -> int:
             m[:3, 3] = [10.0 + k, 28.25, 1.5]
             pose = Pose.from_matrix(m)
             t = time.perf_counter()
-            renderer.render(pose, cam)
+            renderer.render(pose, cam, lod_pixels=args.lod_pixels or None)
             if k >= 3:
                 times.append(time.perf_counter() - t)
             visible = sum(renderer.tiles[i].count for i in renderer.visible_tiles(cam, pose))

@@ -22,8 +22,8 @@ def add_parser(sub) -> None:
     r.add_argument("--size", default="608x512")
     r.add_argument("--splat-range", type=float, nargs=2, default=(0.025, 0.05), metavar=("MIN", "MAX"),
                    help="world splat sizes (m) the map's Eq. 2 sizes are mapped into (default 0.025 0.05)")
-    r.add_argument("--lod-distance", type=float, default=3.0,
-                   help="level-of-detail distance (m), as the renderer node's default; 0 draws every point")
+    r.add_argument("--lod-pixels", type=float, default=8.0,
+                   help="level of detail, as the renderer node's default; 0 draws every point")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_eval_render)
 
@@ -57,7 +57,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
             if gt.shape != (h, w):
                 import cv2
                 gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_NEAREST)
-            out = renderer.render(r.poses[k], cam, lod_distance=args.lod_distance or None)
+            out = renderer.render(r.poses[k], cam, lod_pixels=args.lod_pixels or None)
             mask = DEFAULT_TABLE.static_mask(gt)
             conf += confusion(out.labels, gt, mask & (out.labels > 0))
             labelled += int((mask & (out.labels > 0)).sum())
@@ -66,7 +66,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     renderer.release()
     scores = segmentation_scores(conf)
     result = {"eval": "render", "dataset": str(args.dataset), "frames": frames, "size": [w, h],
-              "splat_range": [lo, hi], "lod_distance_m": args.lod_distance,
+              "splat_range": [lo, hi], "lod_pixels": args.lod_pixels,
               "pixel_accuracy_where_rendered": round(scores["pixel_accuracy"], 4),
               "coverage_of_static_pixels": round(labelled / max(static, 1), 4),
               "mean_iou_where_rendered": round(scores["mean_iou"], 4)}

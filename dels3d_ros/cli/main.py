@@ -25,4 +25,7 @@ def main(argv: list[str] | None = None) -> None:
         code = args.func(args)
     except KeyboardInterrupt:
         code = 130
+    except BrokenPipeError:   # stdout closed early (dels3d ... | head): not an error of ours
+        sys.stderr.close()
+        code = 0
     sys.exit(code or 0)

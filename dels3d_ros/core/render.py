@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 NEAR, FAR = 0.3, 200.0     # metres; points outside are not drawn
 LOD_FRACTIONS = np.array([1 / 256, 1 / 64, 1 / 16, 1 / 4, 1.0])   # subsample levels of a cell
 LOD_CELL = 4.0             # metres, edge of the level-of-detail cells inside a tile
+LOD_SPLAT = SPLAT_RANGE[1]   # metres, the splat size lod_pixels refers to
 
 
 @dataclass
@@ -208,9 +209,11 @@ class LabelRenderer:
         return out
 
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
-               lod_distance: float | None = None) -> RenderResult:
-        """Render the visible tiles. With lod_distance, a 4 m cell d metres away (d > lod_distance) draws only
-        the fraction (lod_distance / d)^2 of its points (rounded up to a level), with splats grown to match."""
+               lod_pixels: float | None = None) -> RenderResult:
+        """Render the visible tiles. With lod_pixels, beyond the distance d0 where a LOD_SPLAT splat shrinks to
+        lod_pixels pixels, a 4 m cell at distance d draws only (d0 / d)^2 of its points (rounded up to a level)
+        with splats grown by d / d0, so the cost follows the image resolution, not the map density."""
+        lod_distance = LOD_SPLAT * cam.fx / lod_pixels if lod_pixels else None
         fbo, labels_tex, depth_tex = self._target(cam.width, cam.height)
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)

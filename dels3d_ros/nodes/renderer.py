@@ -40,9 +40,9 @@ class Renderer(Node):
         self.with_depth = bool(_param(self, "render_depth", False, "also fill the 32FC1 depth image"))
         self.radius = float(_param(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
         self.refetch = float(_param(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
-        lod = float(_param(self, "lod_distance", 3.0, "map cells farther than this (m) draw a thinned subsample "
-                                                     "with larger splats; 0 draws every point"))
-        self.lod_distance = lod if lod > 0 else None
+        lod = float(_param(self, "lod_pixels", 8.0, "map cells where a 5 cm splat is smaller than this many "
+                                                   "pixels draw a thinned subsample with larger splats; 0: all"))
+        self.lod_pixels = lod if lod > 0 else None
         self.splat_range = tuple(float(v) for v in _param(
             self, "splat_range", [0.025, 0.05], "world size range (m) of the class splats (paper Eq. 2)"))
         try:
@@ -109,7 +109,7 @@ class Renderer(Node):
         if use_road_prior:
             pose, moved = rectify_pose(pose, self.road_grid)
         with self.gl.ctx:
-            result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_distance=self.lod_distance)
+            result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
         xy = pose.t[:2]
         outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
