@@ -100,3 +100,25 @@ def test_render_and_eval_commands_write_what_they_say(tiny_dataset, tmp_path):
     out = json.loads(ev.stdout.strip().splitlines()[-1])
     assert out["frames"] == 6 and out["pixel_accuracy_where_rendered"] > 0.75
     assert 0.05 < out["coverage_of_static_pixels"] < 1.0
+
+
+def test_without_egl_the_reference_renderer_stands_in_with_a_warning(monkeypatch, caplog, tiny_dataset):
+    from dels3d_ros.core import render
+    from dels3d_ros.core.gl import GLUnavailable
+
+    def no_egl():
+        raise GLUnavailable("no EGL here")
+
+    monkeypatch.setattr(render, "create_context", no_egl)
+    ds = Dataset.load(tiny_dataset)
+    smap = SemanticMap.load(ds.map_path)
+    with caplog.at_level("WARNING"):
+        fallback = render.renderer_for_map(smap)
+    assert isinstance(fallback, render.ReferenceRenderer) and "numpy reference" in caplog.text
+    monkeypatch.undo()
+    gl = render.renderer_for_map(smap)
+    pose = ds.rounds["round_02"].poses[9]
+    a, b = fallback.render(pose, ds.camera), gl.render(pose, ds.camera)
+    both = (a.labels > 0) & (b.labels > 0)
+    assert (a.labels[both] == b.labels[both]).mean() > 0.99 and abs(a.coverage - b.coverage) < 0.01
+    gl.release()

@@ -32,7 +32,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.labels import DEFAULT_TABLE
     from ..core.metrics import confusion, segmentation_scores
-    from ..core.render import LabelRenderer, splat_table
+    from ..core.render import renderer_for_map, splat_table
     from ..core.semantic_map import SemanticMap
     from .render_cmd import parse_size
 
@@ -45,8 +45,8 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     smap = SemanticMap.load(ds.map_path)
     lo, hi = args.splat_range
     sizes = {c: lo + (s - 0.025) / 0.025 * (hi - lo) for c, s in smap.splat_sizes.items()}
-    renderer = LabelRenderer.for_map(smap)
-    renderer.prog["splat"].write(splat_table(sizes, hi).tobytes())
+    renderer = renderer_for_map(smap)
+    renderer.set_splat(splat_table(sizes, hi))
     cam = ds.camera.scaled(w, h)
     conf = np.zeros((256, 256), np.int64)
     labelled = static = frames = 0

@@ -40,7 +40,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from ..core.camera import PinholeCamera
     from ..core.geometry import Pose
     from ..core.labels import DEFAULT_TABLE
-    from ..core.render import make_renderer, rectify_pose, render_reference, splat_table
+    from ..core.render import rectify_pose, renderer_for_map
     from ..core.semantic_map import MapFormatError, SemanticMap
     from ..core.synth.synthtown import CAMERA
 
@@ -62,12 +62,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     moved = False
     if args.road_prior:
         pose, moved = rectify_pose(pose, smap.road_grid)
-    renderer = make_renderer(smap)
-    if renderer is not None:
-        result = renderer.render(pose, cam, with_depth=args.depth)
-        renderer.release()
-    else:
-        result = render_reference(*smap.points(), splat_table(smap.splat_sizes), cam, pose, args.depth)
+    renderer = renderer_for_map(smap)
+    result = renderer.render(pose, cam, with_depth=args.depth)
+    renderer.release()
     cv2.imwrite(str(args.out), DEFAULT_TABLE.colorize(result.labels)[..., ::-1])
     print(f"wrote {args.out}: {w}x{h}, {result.coverage:.1%} of pixels labelled"
           + (f", pose moved onto the road to {np.round(pose.t, 3).tolist()}" if moved else ""))

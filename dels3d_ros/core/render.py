@@ -8,6 +8,7 @@ it with, and the fallback where no EGL context can be created.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass
 
@@ -53,6 +54,28 @@ def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
         return pose, False
     t, moved = grid.move_onto_road(pose.t)
     return (Pose(pose.q, t), True) if moved else (pose, False)
+
+
+def box_corners(xyz: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned box around the points."""
+    lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def visible_tiles(corners: dict[str, np.ndarray], cam: PinholeCamera, camera_to_map: Pose) -> list[str]:
+    """Tiles whose box is not entirely outside one frustum plane (near, far, four sides)."""
+    world_to_cam = camera_to_map.inverse()
+    x_lo, x_hi = -(cam.cx + 0.5) / cam.fx, (cam.width - cam.cx - 0.5) / cam.fx
+    y_lo, y_hi = -(cam.cy + 0.5) / cam.fy, (cam.height - cam.cy - 0.5) / cam.fy
+    out = []
+    for tid, box in corners.items():
+        c = world_to_cam.transform(box)
+        x, y, z = c.T
+        if ((z < NEAR).all() or (z > FAR).all() or (x < x_lo * z).all() or (x > x_hi * z).all()
+                or (y < y_lo * z).all() or (y > y_hi * z).all()):
+            continue
+        out.append(tid)
+    return out
 
 
 def render_reference(xyz: np.ndarray, labels: np.ndarray, splat: np.ndarray, cam: PinholeCamera,
@@ -135,7 +158,7 @@ class LabelRenderer:
     def __init__(self, splat: np.ndarray, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or create_context()
         self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        self.prog["splat"].write(np.asarray(splat, np.float32).tobytes())
+        self.set_splat(splat)
         self.tiles: dict[str, _GLTile] = {}
         self._targets: dict[tuple[int, int], tuple] = {}
 
@@ -172,8 +195,7 @@ class LabelRenderer:
         data = np.c_[local, labels.astype(np.float32)].astype(np.float32)
         buf = self.ctx.buffer(data.tobytes())
         vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
-        lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        corners = box_corners(xyz)
         self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels), cell_first, cell_prefix,
                                       (lo_c + hi_c) / 2, np.linalg.norm(hi_c - lo_c, axis=1) / 2)
 
@@ -192,21 +214,15 @@ class LabelRenderer:
         return self._targets[(w, h)]
 
     def visible_tiles(self, cam: PinholeCamera, camera_to_map: Pose) -> list[str]:
-        """Tiles whose box is not entirely outside one frustum plane (near, far, four sides)."""
-        world_to_cam = camera_to_map.inverse()
-        out = []
-        for tid, tile in self.tiles.items():
-            c = world_to_cam.transform(tile.corners)
-            z = c[:, 2]
-            if (z < NEAR).all() or (z > FAR).all():
-                continue
-            x_lo, x_hi = -(cam.cx + 0.5) / cam.fx, (cam.width - cam.cx - 0.5) / cam.fx
-            y_lo, y_hi = -(cam.cy + 0.5) / cam.fy, (cam.height - cam.cy - 0.5) / cam.fy
-            if ((c[:, 0] < x_lo * z).all() or (c[:, 0] > x_hi * z).all()
-                    or (c[:, 1] < y_lo * z).all() or (c[:, 1] > y_hi * z).all()):
-                continue
-            out.append(tid)
-        return out
+        return visible_tiles({tid: t.corners for tid, t in self.tiles.items()}, cam, camera_to_map)
+
+    def set_splat(self, splat: np.ndarray) -> None:
+        """Per-class world splat sizes, (256,) metres."""
+        self.prog["splat"].write(np.asarray(splat, np.float32).tobytes())
+
+    def activate(self):
+        """Context manager making this renderer's GL context current (callbacks may run on other threads)."""
+        return self.ctx
 
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
                lod_pixels: float | None = None) -> RenderResult:
@@ -271,10 +287,51 @@ class LabelRenderer:
         self.ctx.release()
 
 
-def make_renderer(smap: SemanticMap) -> LabelRenderer | None:
-    """The GL renderer for a map, or None (with a warning) where EGL is unavailable."""
+class ReferenceRenderer:
+    """The LabelRenderer interface over render_reference, for machines without EGL (slow)."""
+
+    def __init__(self, splat: np.ndarray) -> None:
+        self.splat = np.asarray(splat, np.float32)
+        self.tiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
+        if len(labels):
+            self.tiles[tile_id] = (xyz, labels, box_corners(xyz))
+
+    def drop_tile(self, tile_id: str) -> None:
+        self.tiles.pop(tile_id, None)
+
+    def set_splat(self, splat: np.ndarray) -> None:
+        self.splat = np.asarray(splat, np.float32)
+
+    def activate(self):
+        return contextlib.nullcontext()
+
+    def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
+               lod_pixels: float | None = None) -> RenderResult:
+        ids = visible_tiles({tid: t[2] for tid, t in self.tiles.items()}, cam, camera_to_map)
+        if not ids:
+            return render_reference(np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), self.splat, cam,
+                                    camera_to_map, with_depth)
+        xyz = np.concatenate([self.tiles[t][0] for t in ids])
+        labels = np.concatenate([self.tiles[t][1] for t in ids])
+        return render_reference(xyz, labels, self.splat, cam, camera_to_map, with_depth)
+
+    def release(self) -> None:
+        self.tiles.clear()
+
+
+def open_renderer(splat: np.ndarray) -> LabelRenderer | ReferenceRenderer:
+    """The GL renderer, or (with a warning) the numpy reference where no EGL context can be created."""
     try:
-        return LabelRenderer.for_map(smap)
+        return LabelRenderer(splat)
     except GLUnavailable as e:
         log.warning("%s; falling back to the numpy reference renderer (slow)", e)
-        return None
+        return ReferenceRenderer(splat)
+
+
+def renderer_for_map(smap: SemanticMap) -> LabelRenderer | ReferenceRenderer:
+    r = open_renderer(splat_table(smap.splat_sizes))
+    for tid, tile in smap.tiles.items():
+        r.add_tile(tid, tile.xyz, tile.labels)
+    return r

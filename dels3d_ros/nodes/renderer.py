@@ -18,12 +18,11 @@ from sensor_msgs.msg import CameraInfo
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
-from ..core.gl import GLUnavailable
-from ..core.render import LabelRenderer, RenderResult, rectify_pose, splat_table
+from ..core.render import ReferenceRenderer, RenderResult, open_renderer, rectify_pose, splat_table
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .qos import LATCHED
-from .runner import StartupError, run_node
+from .runner import run_node
 
 REQUEST_TIMEOUT_S = 5.0
 
@@ -45,10 +44,9 @@ class Renderer(Node):
         self.lod_pixels = lod if lod > 0 else None
         self.splat_range = tuple(float(v) for v in _param(
             self, "splat_range", [0.025, 0.05], "world size range (m) of the class splats (paper Eq. 2)"))
-        try:
-            self.gl = LabelRenderer(splat_table({}))
-        except GLUnavailable as e:
-            raise StartupError(f"renderer: {e}") from None
+        self.gl = open_renderer(splat_table({}))
+        if isinstance(self.gl, ReferenceRenderer):
+            self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
 
         self.diag = Diagnostics(self)
         self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs")}
@@ -83,7 +81,7 @@ class Renderer(Node):
     def on_map_info(self, msg: MapInfo) -> None:
         lo, hi = self.splat_range
         sizes = {c.id: lo + (c.splat_size - 0.025) / 0.025 * (hi - lo) for c in msg.classes if c.splat_size > 0}
-        self.gl.prog["splat"].write(splat_table(sizes, hi).tobytes())
+        self.gl.set_splat(splat_table(sizes, hi))
         self.bounds = (np.array([msg.min.x, msg.min.y]), np.array([msg.max.x, msg.max.y]))
         self._last_center = None       # a (re)started map server: ask again for the tiles around us
         self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")
@@ -108,7 +106,7 @@ class Renderer(Node):
         moved = False
         if use_road_prior:
             pose, moved = rectify_pose(pose, self.road_grid)
-        with self.gl.ctx:
+        with self.gl.activate():
             result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
         xy = pose.t[:2]
@@ -158,7 +156,7 @@ class Renderer(Node):
         res = future.result()
         if res is None or not res.success:
             return self._reject("tiles", f"tile request failed: {res.message if res else 'no answer'}")
-        with self.gl.ctx:
+        with self.gl.activate():
             for tid in res.ids_to_remove:
                 self.gl.drop_tile(tid)
             for tile in res.new_tiles:
