@@ -7,6 +7,8 @@ PACKAGE = "dels3d_ros"
 NODES = {
     "map_server": "dels3d_ros.nodes.map_server:main",
     "renderer": "dels3d_ros.nodes.renderer:main",
+    "bag_replay": "dels3d_ros.nodes.bag_replay:main",
+    "recorder": "dels3d_ros.nodes.recorder:main",
 }
 
 setup(

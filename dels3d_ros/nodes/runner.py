@@ -15,12 +15,17 @@ class StartupError(Exception):
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Spin the node the factory builds; returns the process exit code (2 when it cannot start)."""
+    """Spin the node the factory builds (or call its run() when it has one, e.g. a player);
+    returns the process exit code (2 when it cannot start)."""
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        if hasattr(node, "run"):
+            code = node.run()
+        else:
+            rclpy.spin(node)
     except StartupError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -30,4 +35,4 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code

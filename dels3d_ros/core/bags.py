@@ -1,0 +1,136 @@
+"""Reading and writing drive bags without ROS: rosbag2 directories (metadata.yaml + MCAP) through
+`rosbags`, and bare .mcap files through `mcap`. Messages travel as serialized CDR bytes, so
+nothing is decoded that is only passed on."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be read (any further); the message says where and how much was read."""
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    msgtype: str        # e.g. "sensor_msgs/msg/Image"
+    log_time_ns: int
+    data: bytes         # CDR
+
+
+class BagSource:
+    """Topics and time-ordered messages of a rosbag2 directory or a bare .mcap file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f"{self.path}: no such bag (a rosbag2 directory or an .mcap file)")
+        self.is_rosbag2 = self.path.is_dir()
+        if self.is_rosbag2 and not (self.path / "metadata.yaml").is_file():
+            raise BagError(f"{self.path}: a rosbag2 directory needs metadata.yaml")
+        try:
+            self.topics, self.start_ns = self._index()
+        except BagError:
+            raise
+        except Exception as e:   # the readers raise their own exception types for broken files
+            raise BagError(f"{self.path}: cannot read the bag index: {e}") from None
+
+    def _index(self) -> tuple[dict[str, str], int]:
+        """Topic -> message type, and the first log time."""
+        if self.is_rosbag2:
+            with Reader(self.path) as r:
+                return {c.topic: c.msgtype for c in r.connections}, int(r.start_time)
+        with open(self.path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            if summary is None or summary.statistics is None:
+                raise BagError(f"{self.path}: the MCAP file has no summary (truncated?)")
+            topics = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+            return topics, int(summary.statistics.message_start_time)
+
+    def check_topics(self, wanted: list[str]) -> None:
+        missing = [t for t in wanted if t not in self.topics]
+        if missing:
+            raise BagError(f"{self.path}: topics {missing} are not in the bag; it has "
+                           + ", ".join(f"{t} ({m})" for t, m in sorted(self.topics.items())))
+
+    def messages(self, topics: list[str] | None = None, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[BagMessage]:
+        """Messages in log-time order; BagError at the first bad record, saying how many came before."""
+        topics = topics or list(self.topics)
+        count = 0
+        try:
+            for msg in self._iter(topics, start_ns, stop_ns):
+                count += 1
+                yield msg
+        except BagError:
+            raise
+        except Exception as e:
+            raise BagError(f"{self.path}: bad record after {count} good messages: {type(e).__name__}: {e}") from None
+
+    def _iter(self, topics, start_ns, stop_ns) -> Iterator[BagMessage]:
+        if self.is_rosbag2:
+            with Reader(self.path) as r:
+                conns = [c for c in r.connections if c.topic in topics]
+                for conn, t, raw in r.messages(connections=conns, start=start_ns, stop=stop_ns):
+                    yield BagMessage(conn.topic, conn.msgtype, t, bytes(raw))
+            return
+        with open(self.path, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(topics=topics, start_time=start_ns,
+                                                                         end_time=stop_ns, log_time_order=True):
+                yield BagMessage(channel.topic, schema.name, message.log_time, bytes(message.data))
+
+
+def typestore_with(msg_dirs: list[Path] = ()):
+    """The Kilted typestore plus the .msg definitions found in msg_dirs (<pkg>/msg/*.msg)."""
+    ts = get_typestore(Stores.ROS2_KILTED)
+    types = {}
+    for d in msg_dirs:
+        pkg = Path(d).parent.name
+        for f in sorted(Path(d).glob("*.msg")):
+            types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
+    if types:
+        ts.register(types)
+    return ts
+
+
+@dataclass
+class BagSink:
+    """A rosbag2/MCAP writer taking serialized messages; close() (or the context) finalises the file."""
+
+    path: Path
+    typestore: object = None
+    _writer: Writer | None = field(default=None, init=False)
+    _conns: dict = field(default_factory=dict, init=False)
+    counts: dict[str, int] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        if Path(self.path).exists():
+            raise FileExistsError(f"{self.path}: already exists")
+        self.typestore = self.typestore or get_typestore(Stores.ROS2_KILTED)
+        self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+
+    def write(self, topic: str, msgtype: str, log_time_ns: int, data: bytes) -> None:
+        if topic not in self._conns:
+            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self.counts[topic] = 0
+        self._writer.write(self._conns[topic], log_time_ns, data)
+        self.counts[topic] += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> BagSink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

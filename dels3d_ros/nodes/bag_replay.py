@@ -1,0 +1,98 @@
+"""bag_replay: plays a drive bag (rosbag2 directory or bare .mcap) onto its topics, paced by its log
+times, header stamps untouched (messages go out as the serialized bytes in the bag)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from ..core.bags import BagError, BagSource
+from .runner import StartupError, run_node
+
+
+def message_class(msgtype: str):
+    """'sensor_msgs/msg/Image' -> the rclpy message class."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+class BagReplay(Node):
+    def __init__(self) -> None:
+        super().__init__("bag_replay")
+
+        def param(name, default, description):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+        path = param("bag_path", "", "rosbag2 directory or .mcap file to play")
+        self.rate = float(param("rate", 1.0, "playback speed factor; 0 plays as fast as possible"))
+        self.loop = bool(param("loop", False, "start again at the end"))
+        self.start_offset = float(param("start_offset", 0.0, "seconds into the bag to start at"))
+        self.duration = float(param("duration", 0.0, "seconds to play; 0 plays to the end"))
+        topics = [t for t in param("topics", [""], "topics to play; empty plays all") if t]
+        remap = dict(r.split(":=", 1) for r in param("remap", [""], "list of 'from:=to' topic renames") if r)
+        self.wait_subs = int(param("wait_for_subscribers", 0, "wait until every topic has this many subscribers"))
+        self.wait_timeout = float(param("wait_timeout", 30.0, "seconds to wait for the subscribers"))
+        depth = int(param("queue_depth", 100, "publisher history depth"))
+        publish_clock = bool(param("publish_clock", False, "publish /clock from the bag's log times"))
+        try:
+            self.source = BagSource(path)
+            self.topics = topics or sorted(self.source.topics)
+            self.source.check_topics(self.topics)
+        except BagError as e:
+            raise StartupError(f"bag_replay: parameter bag_path={path!r}: {e}") from None
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {t: self.create_publisher(message_class(self.source.topics[t]), remap.get(t, t), qos)
+                     for t in self.topics}
+        self.clock_pub = self.create_publisher(Clock, "/clock", 10) if publish_clock else None
+
+    def _wait_for_subscribers(self) -> bool:
+        deadline = time.monotonic() + self.wait_timeout
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() >= self.wait_subs for p in self.pubs.values()):
+                return True
+            time.sleep(0.05)
+        short = [t for t, p in self.pubs.items() if p.get_subscription_count() < self.wait_subs]
+        self.get_logger().error(f"gave up after {self.wait_timeout} s waiting for subscribers on {short}")
+        return False
+
+    def run(self) -> int:
+        """Play (and loop); exit code 0, or 1 on a bad record or missing subscribers."""
+        if self.wait_subs and not self._wait_for_subscribers():
+            return 1
+        start = self.source.start_ns + int(self.start_offset * 1e9)
+        stop = start + int(self.duration * 1e9) if self.duration > 0 else None
+        while True:
+            played, t0_wall, t0_bag = 0, time.monotonic(), None
+            try:
+                for msg in self.source.messages(self.topics, start, stop):
+                    t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
+                    if self.rate > 0:
+                        delay = t0_wall + (msg.log_time_ns - t0_bag) / 1e9 / self.rate - time.monotonic()
+                        if delay > 0:
+                            time.sleep(delay)
+                    if self.clock_pub is not None:
+                        sec, ns = divmod(msg.log_time_ns, 10**9)
+                        self.clock_pub.publish(Clock(clock={"sec": sec, "nanosec": ns}))
+                    self.pubs[msg.topic].publish(msg.data)
+                    played += 1
+            except BagError as e:
+                self.get_logger().error(f"replay stopped: {e}; {played} messages played")
+                return 1
+            self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
+                                   f"in {time.monotonic() - t0_wall:.1f} s")
+            if not self.loop:
+                return 0
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(BagReplay, args))
+
+
+if __name__ == "__main__":
+    main()

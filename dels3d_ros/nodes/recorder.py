@@ -1,0 +1,73 @@
+"""recorder: records chosen topics, as received (serialized), into a rosbag2/MCAP directory that the
+rosbags and mcap readers open. SIGINT or SIGTERM finalises the file; nothing received is lost."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from ..core.bags import BagSink, typestore_with
+from .bag_replay import message_class
+from .runner import StartupError, run_node
+
+
+def _interface_msg_dirs() -> list[Path]:
+    """msg/ folders of the project's interface package, so its types get schemas in the bag."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return [Path(get_package_share_directory("dels3d_msgs")) / "msg"]
+    except (LookupError, ValueError, OSError):
+        return []
+
+
+class Recorder(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+
+        def param(name, default, description):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+        out = param("output", "", "rosbag2 directory to create")
+        self.wanted = [t for t in param("topics", [""], "topics to record") if t]
+        depth = int(param("queue_depth", 100, "subscription history depth"))
+        if not out or not self.wanted:
+            raise StartupError("recorder: parameters output and topics are required")
+        try:
+            self.sink = BagSink(Path(out), typestore_with(_interface_msg_dirs()))
+        except (FileExistsError, OSError) as e:
+            raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
+        self.qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.subs = {}
+        self._discover()
+        self.create_timer(0.2, self._discover)
+
+    def _discover(self) -> None:
+        """Subscribe to each wanted topic once its type is known on the graph."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.wanted and topic not in self.subs and types:
+                msgtype = types[0]
+                self.subs[topic] = self.create_subscription(
+                    message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self._write(t, m, data),
+                    self.qos, raw=True)
+                self.get_logger().info(f"recording {topic} ({msgtype})")
+
+    def _write(self, topic: str, msgtype: str, data: bytes) -> None:
+        self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)
+
+    def destroy_node(self) -> None:
+        self.sink.close()
+        self.get_logger().info(f"wrote {self.sink.path}: {self.sink.counts}")
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(Recorder, args))
+
+
+if __name__ == "__main__":
+    main()

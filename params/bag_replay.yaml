@@ -1,0 +1,13 @@
+bag_replay:
+  ros__parameters:
+    bag_path: data/bags/synthtown-small-test
+    rate: 1.0
+    loop: false
+    start_offset: 0.0
+    duration: 0.0             # s; 0 plays to the end
+    topics: [""]              # empty: every topic of the bag
+    remap: [""]               # e.g. ["/camera/image_raw:=/cam0/image"]
+    wait_for_subscribers: 1   # every topic needs a subscriber before the first message
+    wait_timeout: 30.0
+    queue_depth: 100
+    publish_clock: false

@@ -1,0 +1,62 @@
+"""bag_replay and recorder as real processes over DDS: a drive bag goes through and comes back."""
+
+import signal
+import subprocess
+import sys
+
+import pytest
+from mcap_ros2.reader import read_ros2_messages
+from node_process import NodeProcess
+
+from dels3d_ros.cli.processes import stop
+from dels3d_ros.core.bags import BagError, BagSource
+
+TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]
+
+
+@pytest.fixture(scope="module")
+def drive_bag(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bags") / "drive"
+    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
+                   check=True, capture_output=True, timeout=300)
+    return out
+
+
+def test_replayed_drive_is_recorded_completely_and_reads_back_in_both_readers(drive_bag, tmp_path):
+    rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": str(TOPICS).replace("'", '"')})
+    try:
+        play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": str(TOPICS).replace("'", '"'),
+                                          "rate": 4.0, "wait_for_subscribers": 1, "wait_timeout": 30.0})
+        assert play.p.wait(120) == 0, play.output
+    finally:
+        rec.p.send_signal(signal.SIGTERM)
+        rec.p.wait(30)
+    assert rec.p.returncode == 0, rec.output
+    source = list(BagSource(drive_bag).messages(TOPICS))
+    recorded = list(BagSource(tmp_path / "rec").messages(TOPICS))
+    for topic in TOPICS:
+        want = [m.data for m in source if m.topic == topic]
+        got = [m.data for m in recorded if m.topic == topic]
+        assert got == want, topic            # every message, byte for byte, in order (stamps included)
+    mcap = list(read_ros2_messages(str(next((tmp_path / "rec").glob("*.mcap")))))
+    assert len(mcap) == len(source)
+    first_image = next(m.ros_msg for m in mcap if m.channel.topic == "/camera/image_raw")
+    assert (first_image.width, first_image.height, first_image.encoding) == (608, 512, "rgb8")
+
+
+def test_replay_of_a_missing_topic_lists_what_the_bag_has(drive_bag):
+    play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/nope"]'})
+    assert play.p.wait(60) == 2
+    assert "/nope" in play.output and "/camera/image_raw (sensor_msgs/msg/Image)" in play.output
+
+
+def test_truncated_mcap_stops_with_a_clear_error(drive_bag, tmp_path):
+    mcap = next(drive_bag.glob("*.mcap"))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(BagError, match="cut.mcap"):
+        list(BagSource(cut).messages())
+    play = NodeProcess("bag_replay", {"bag_path": str(cut)})
+    code = play.p.wait(60)
+    assert code in (1, 2) and "cut.mcap" in play.output and "Traceback" not in play.output
+    stop(play.p)
