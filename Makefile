@@ -49,14 +49,19 @@ $(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg
 
 # Where `ros2 run dels3d_ros <exe>` looks: the ament index marker and <prefix>/lib/dels3d_ros/<exe>.
 # (An editable pip install does not install setup.py's data_files, so they are linked here.)
-$(VENV)/.stamp-layout: $(VENV)/.stamp-package package.xml
+$(VENV)/.stamp-layout: $(VENV)/.stamp-package package.xml setup.py
 	@share=$(VENV)/share; mkdir -p $$share/ament_index/resource_index/packages $$share/dels3d_ros $(VENV)/lib/dels3d_ros
 	@touch $(VENV)/share/ament_index/resource_index/packages/dels3d_ros
 	@ln -sfn $(CURDIR)/package.xml $(VENV)/share/dels3d_ros/package.xml
 	@ln -sfn $(CURDIR)/params $(VENV)/share/dels3d_ros/params
-	@for exe in $$($(PY) -c "from importlib.metadata import entry_points as e; \
-	  print(*[x.name for x in e(group='console_scripts') if x.value.startswith('dels3d_ros.nodes.')])"); do \
-	  ln -sfn ../../bin/$$exe $(VENV)/lib/dels3d_ros/$$exe; done
+	@# wrappers of their own: a console script in bin/ may be shadowed by another package's (dash ships "renderer")
+	@rm -f $(VENV)/lib/dels3d_ros/*
+	@$(PY) -c "import os, sys; from importlib.metadata import entry_points; \
+	  d = sys.argv[1]; \
+	  [(open(f'{d}/{x.name}', 'w').write(f'#!{sys.executable}\nimport sys\nfrom {x.module} import {x.attr}\nsys.exit({x.attr}())\n'), \
+	    os.chmod(f'{d}/{x.name}', 0o755)) \
+	   for x in entry_points(group='console_scripts') \
+	   if x.dist.name == 'dels3d_ros' and x.value.startswith('dels3d_ros.nodes.')]" $(VENV)/lib/dels3d_ros
 	@touch $@
 	@echo "setup done: $(VENV) (activate with: source $(VENV)/bin/activate; export AMENT_PREFIX_PATH=$$PWD/$(VENV))"
 

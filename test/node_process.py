@@ -4,7 +4,14 @@ import subprocess
 import threading
 import time
 
+from dels3d_msgs.msg import LabelMap
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
+
 from dels3d_ros.cli.processes import start_node
+from dels3d_ros.nodes import conversions as conv
 
 
 class NodeProcess:
@@ -27,3 +34,28 @@ class NodeProcess:
                 return text in self.output
             time.sleep(0.05)
         return False
+
+
+class PosePlayer(Node):
+    """Plays camera_info + GPS/IMU poses like a drive and collects the coarse label maps by stamp."""
+
+    def __init__(self):
+        super().__init__("test_drive")
+        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", 10)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/gnss_imu/pose", 10)
+        self.out: dict[int, LabelMap] = {}
+        self.diag: list[DiagnosticArray] = []
+        self.create_subscription(LabelMap, "/dels3d/render/coarse", self.on_map, 50)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
+
+    def on_map(self, msg):
+        self.out[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
+
+    def send(self, ds, pose, stamp_ns):
+        sec, ns = divmod(stamp_ns, 10**9)
+        hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
+        self.info_pub.publish(conv.camera_to_msg(ds.camera, hdr))
+        m = PoseWithCovarianceStamped()
+        m.header = conv.header(hdr.stamp, "map")
+        m.pose.pose = pose if not hasattr(pose, "q") else conv.pose_to_msg(pose)
+        self.pose_pub.publish(m)

@@ -5,40 +5,12 @@ import time
 
 import pytest
 import rclpy
-from dels3d_msgs.msg import LabelMap
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
-from node_process import NodeProcess
+from node_process import NodeProcess, PosePlayer
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from sensor_msgs.msg import CameraInfo
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.nodes import conversions as conv
-
-
-class Drive(Node):
-    def __init__(self):
-        super().__init__("test_drive")
-        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", 10)
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/gnss_imu/pose", 10)
-        self.out: dict[int, LabelMap] = {}
-        self.diag: list[DiagnosticArray] = []
-        self.create_subscription(LabelMap, "/dels3d/render/coarse", self.on_map, 50)
-        self.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
-
-    def on_map(self, msg):
-        self.out[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
-
-    def send(self, ds, pose, stamp_ns):
-        sec, ns = divmod(stamp_ns, 10**9)
-        hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
-        self.info_pub.publish(conv.camera_to_msg(ds.camera, hdr))
-        m = PoseWithCovarianceStamped()
-        m.header = conv.header(hdr.stamp, "map")
-        m.pose.pose = pose if not hasattr(pose, "q") else conv.pose_to_msg(pose)
-        self.pose_pub.publish(m)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +18,7 @@ def graph(tiny_dataset):
     rclpy.init()
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     renderer = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
-    node = Drive()
+    node = PosePlayer()
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     yield Dataset.load(tiny_dataset), node, ex, server, renderer

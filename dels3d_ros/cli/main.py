@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, render_cmd, synth_cmd
+from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, render_cmd, stack_cmd, synth_cmd
 
-COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, bench, demo)
+COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

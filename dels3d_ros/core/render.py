@@ -8,7 +8,6 @@ it with, and the fallback where no EGL context can be created.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 from dataclasses import dataclass
 
@@ -220,10 +219,6 @@ class LabelRenderer:
         """Per-class world splat sizes, (256,) metres."""
         self.prog["splat"].write(np.asarray(splat, np.float32).tobytes())
 
-    def activate(self):
-        """Context manager making this renderer's GL context current (callbacks may run on other threads)."""
-        return self.ctx
-
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
                lod_pixels: float | None = None) -> RenderResult:
         """Render the visible tiles. With lod_pixels, beyond the distance d0 where a LOD_SPLAT splat shrinks to
@@ -303,9 +298,6 @@ class ReferenceRenderer:
 
     def set_splat(self, splat: np.ndarray) -> None:
         self.splat = np.asarray(splat, np.float32)
-
-    def activate(self):
-        return contextlib.nullcontext()
 
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
                lod_pixels: float | None = None) -> RenderResult:

@@ -90,6 +90,9 @@ class BagReplay(Node):
                 return 0
 
 
+NODE = BagReplay   # for `dels3d stack --single-process`
+
+
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(BagReplay, args))
 

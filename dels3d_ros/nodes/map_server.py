@@ -83,6 +83,9 @@ class MapServer(Node):
         return self._tile_msgs[tid]
 
 
+NODE = MapServer   # for `dels3d stack --single-process`
+
+
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(MapServer, args))
 

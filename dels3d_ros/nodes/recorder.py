@@ -65,6 +65,9 @@ class Recorder(Node):
         super().destroy_node()
 
 
+NODE = Recorder   # for `dels3d stack --single-process`
+
+
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(Recorder, args))
 

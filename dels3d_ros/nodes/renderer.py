@@ -32,6 +32,8 @@ def _param(node: Node, name: str, default, description: str):
 
 
 class Renderer(Node):
+    owns_gl_context = True   # its callbacks must run on the thread that created it (EGL)
+
     def __init__(self) -> None:
         super().__init__("renderer")
         self.size = (int(_param(self, "output_width", 304, "label map width (network input), pixels")),
@@ -106,8 +108,7 @@ class Renderer(Node):
         moved = False
         if use_road_prior:
             pose, moved = rectify_pose(pose, self.road_grid)
-        with self.gl.activate():
-            result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
+        result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
         xy = pose.t[:2]
         outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
@@ -156,16 +157,18 @@ class Renderer(Node):
         res = future.result()
         if res is None or not res.success:
             return self._reject("tiles", f"tile request failed: {res.message if res else 'no answer'}")
-        with self.gl.activate():
-            for tid in res.ids_to_remove:
-                self.gl.drop_tile(tid)
-            for tile in res.new_tiles:
-                self.gl.add_tile(tile.id, *conv.msg_to_cloud(tile.cloud))
+        for tid in res.ids_to_remove:
+            self.gl.drop_tile(tid)
+        for tile in res.new_tiles:
+            self.gl.add_tile(tile.id, *conv.msg_to_cloud(tile.cloud))
         self._last_center = center
         s = self.stats["tiles"]
         s.count("received", len(res.new_tiles))
         s.count("dropped_tiles", len(res.ids_to_remove))
         s.values["held"] = len(self.gl.tiles)
+
+
+NODE = Renderer   # for `dels3d stack --single-process`
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,0 +1,180 @@
+"""`dels3d stack`: bring up the node graph from a configuration file, as separate processes (logs
+prefixed by node name) or in one process on a multi-threaded executor (`--single-process`)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import yaml
+
+from .processes import node_executable, ros_env, stop
+
+
+@dataclass
+class NodeSpec:
+    name: str                         # the executable (and node) name
+    params_file: Path | None = None
+    parameters: dict = field(default_factory=dict)
+
+
+@dataclass
+class StackConfig:
+    nodes: list[NodeSpec]
+    restart: bool = False             # restart a node that dies instead of stopping the stack
+
+    @classmethod
+    def load(cls, path: Path) -> StackConfig:
+        """Validate a stack YAML (keys: nodes [name, params, parameters], restart); ValueError names the field."""
+        doc = yaml.safe_load(Path(path).read_text())
+        if not isinstance(doc, dict) or not isinstance(doc.get("nodes"), list) or not doc["nodes"]:
+            raise ValueError(f"{path}: expected a mapping with a non-empty list 'nodes'")
+        unknown = set(doc) - {"nodes", "restart"}
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
+        nodes = []
+        for i, n in enumerate(doc["nodes"]):
+            if not isinstance(n, dict) or "name" not in n or set(n) - {"name", "params", "parameters"}:
+                raise ValueError(f"{path}: nodes[{i}]: expected keys name, params (file), parameters (mapping)")
+            params = n.get("params")
+            if params is not None and not Path(params).is_file():
+                raise ValueError(f"{path}: nodes[{i}].params: {params} does not exist")
+            nodes.append(NodeSpec(str(n["name"]), Path(params) if params else None, dict(n.get("parameters") or {})))
+        return cls(nodes, bool(doc.get("restart", False)))
+
+
+def merged_params_file(spec: NodeSpec, folder: Path) -> Path:
+    """One ROS params file per node: its params file with the stack's overrides on top."""
+    doc = yaml.safe_load(spec.params_file.read_text()) if spec.params_file else {}
+    section = (doc or {}).get(spec.name, {}).get("ros__parameters", {})
+    section.update(spec.parameters)
+    out = folder / f"{spec.name}.yaml"
+    out.write_text(yaml.safe_dump({spec.name: {"ros__parameters": section}}))
+    return out
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("stack", help="bring up the node graph (processes, or one process)",
+                       description="Start the nodes listed in a stack file, each with its params file. Logs are "
+                                   "prefixed by node name; Ctrl-C stops everything cleanly; a node that dies stops "
+                                   "the stack with a non-zero exit (or is restarted, with restart: true).")
+    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--single-process", action="store_true", help="all nodes in this process, multi-threaded")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.set_defaults(func=cmd_stack)
+
+
+def _forward(name: str, stream) -> None:
+    for line in stream:
+        print(f"[{name}] {line}", end="", flush=True)
+
+
+class ProcessStack:
+    """The nodes as child processes, restarted or stopped together."""
+
+    def __init__(self, config: StackConfig, folder: Path) -> None:
+        self.config = config
+        self.files = {s.name: merged_params_file(s, folder) for s in config.nodes}
+        self.env = ros_env()
+        self.procs: dict[str, subprocess.Popen] = {}
+        for spec in config.nodes:
+            node_executable(spec.name, self.env)     # fail before starting anything
+        for spec in config.nodes:
+            self._start(spec.name)
+
+    def _start(self, name: str) -> None:
+        exe = node_executable(name, self.env)
+        proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(self.files[name])], env=self.env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        threading.Thread(target=_forward, args=(name, proc.stdout), daemon=True).start()
+        self.procs[name] = proc
+
+    def watch(self, duration: float) -> int:
+        deadline = time.monotonic() + duration if duration > 0 else None
+        while deadline is None or time.monotonic() < deadline:
+            for name, proc in list(self.procs.items()):
+                if proc.poll() is not None:
+                    print(f"[stack] {name} exited with code {proc.returncode}", flush=True)
+                    if not self.config.restart:
+                        return 1
+                    self._start(name)
+            time.sleep(0.2)
+        return 0
+
+    def stop(self) -> None:
+        for proc in reversed(list(self.procs.values())):
+            stop(proc)
+
+
+def node_class(name: str):
+    """The Node class behind an executable: its module's NODE attribute."""
+    target = next(e.value for e in entry_points(group="console_scripts")
+                  if e.name == name and e.value.startswith("dels3d_ros.nodes."))
+    return importlib.import_module(target.split(":")[0]).NODE
+
+
+def run_single_process(config: StackConfig, folder: Path, duration: float) -> int:
+    """All nodes in this process: a multi-threaded executor, except for nodes that own an OpenGL context
+    (an EGL context is current on one thread only), which spin on this, their creating, thread."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+
+    from ..nodes.runner import StartupError
+
+    args = ["--ros-args"]
+    for spec in config.nodes:
+        args += ["--params-file", str(merged_params_file(spec, folder))]
+    rclpy.init(args=args)
+    pool, gl_thread = MultiThreadedExecutor(), SingleThreadedExecutor()
+    nodes = []
+    try:
+        for spec in config.nodes:
+            try:
+                nodes.append(node_class(spec.name)())
+            except StartupError as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+            (gl_thread if getattr(nodes[-1], "owns_gl_context", False) else pool).add_node(nodes[-1])
+        threading.Thread(target=pool.spin, daemon=True).start()
+        deadline = time.monotonic() + duration if duration > 0 else None
+        while rclpy.ok() and (deadline is None or time.monotonic() < deadline):
+            gl_thread.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        pool.shutdown()
+        gl_thread.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def cmd_stack(args: argparse.Namespace) -> int:
+    try:
+        config = StackConfig.load(args.params)
+    except (OSError, ValueError, yaml.YAMLError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
+        if args.single_process:
+            return run_single_process(config, Path(tmp), args.duration)
+        try:
+            stack = ProcessStack(config, Path(tmp))
+        except FileNotFoundError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        try:
+            return stack.watch(args.duration)
+        except KeyboardInterrupt:
+            return 0
+        finally:
+            stack.stop()

@@ -1,0 +1,67 @@
+"""dels3d stack: the graph from a configuration file, as processes and in one process."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import rclpy
+import yaml
+from node_process import PosePlayer
+from rclpy.executors import SingleThreadedExecutor
+
+from dels3d_ros.core.datasets.format import Dataset
+
+DELS3D = [sys.executable, "-m", "dels3d_ros.cli"]
+
+
+def stack_file(tmp_path, map_path, **renderer):
+    path = tmp_path / "stack.yaml"
+    path.write_text(yaml.safe_dump({"nodes": [
+        {"name": "map_server", "params": "params/map_server.yaml", "parameters": {"map_path": str(map_path)}},
+        {"name": "renderer", "params": "params/renderer.yaml", "parameters": renderer}]}))
+    return path
+
+
+def test_stack_starts_the_nodes_with_prefixed_logs_and_stops_cleanly(tiny_dataset, tmp_path):
+    res = subprocess.run([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tiny_dataset / "map")),
+                          "--duration", "6"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "[map_server] " in res.stdout and "serving" in res.stdout
+
+
+def test_a_node_that_dies_stops_the_stack_with_an_error(tmp_path):
+    res = subprocess.run([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tmp_path / "no-map")),
+                          "--duration", "30"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 1
+    assert "[stack] map_server exited with code 2" in res.stdout and "does not exist" in res.stdout
+
+
+def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
+    proc = subprocess.Popen([*DELS3D, "stack", "--single-process", "--duration", "60", "--params",
+                             str(stack_file(tmp_path, tiny_dataset / "map", tile_radius=60.0))],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rclpy.init()
+    node = PosePlayer()
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    try:
+        ds = Dataset.load(tiny_dataset)
+        r = ds.rounds["round_02"]
+        deadline = time.monotonic() + 40
+        ok = False
+        while time.monotonic() < deadline and not ok:
+            node.send(ds, r.poses[4], r.stamps_ns[4])
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+            m = node.out.get(r.stamps_ns[4])
+            ok = m is not None and m.coverage > 0.05
+        assert ok, "no label map with map points from the single-process stack"
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=30)[0]
+    assert proc.returncode == 0, out
