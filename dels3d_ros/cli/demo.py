@@ -4,6 +4,8 @@ latched map and fetches tiles as it drives along a road."""
 from __future__ import annotations
 
 import argparse
+import os
+import random
 import time
 from pathlib import Path
 
@@ -34,6 +36,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     if args.map is None:
         args.map = ensure_dataset("small") / "map"
+    # A graph of its own: another running stack on this machine must not answer the demo's requests.
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the demo's topics)", flush=True)
     server = start_node("map_server", {"map_path": str(args.map)}, args.params if args.params.is_file() else None)
     rclpy.init()
     client = MapClient("demo_map_client")
@@ -57,7 +62,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         latencies = []
         for x in np.linspace(lo[0], hi[0], 5):
             t = time.perf_counter()
-            res = client.fetch_tiles(executor, (x, y), args.radius)
+            try:
+                res = client.fetch_tiles(executor, (x, y), args.radius)
+            except TimeoutError as e:
+                print(f"error: {e}")
+                return 1
             latencies.append((time.perf_counter() - t) * 1e3)
             pts = sum(len(v[1]) for v in client.tiles.values())
             print(f"  at ({x:6.1f}, {y:6.1f}) r={args.radius:g}: +{len(res.new_tiles)} tiles, "
