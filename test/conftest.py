@@ -1,11 +1,14 @@
 import os
 import random
+import sys
 
 import pytest
 
 # Keep DDS traffic on loopback and apart from other test runs on this machine.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(1, 100)))
+# The ament index must see this venv (the Makefile exports it; plain `pytest` may not have it).
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 
 @pytest.fixture(scope="session")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
 import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
@@ -57,6 +58,7 @@ class Renderer(Node):
         self.road_grid = None
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
         self._pending = None        # (future, sent_at)
+        self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
         self._last_center: np.ndarray | None = None
 
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos_profile_sensor_data)
@@ -79,6 +81,8 @@ class Renderer(Node):
             return self._reject("inputs", f"camera_info dropped: {e}")
         self.camera = cam.scaled(*self.size)
         self.frame_id = msg.header.frame_id or self.frame_id
+        while self._before_camera_info:
+            self.on_pose(*self._before_camera_info.popleft())
 
     def on_map_info(self, msg: MapInfo) -> None:
         lo, hi = self.splat_range
@@ -98,7 +102,10 @@ class Renderer(Node):
         t0 = time.perf_counter()
         stats = self.stats[group]
         if self.camera is None:
-            return self._reject(group, "pose dropped: no valid camera_info received yet")
+            if len(self._before_camera_info) == self._before_camera_info.maxlen:
+                self._reject(group, "pose dropped: no valid camera_info received yet")
+            self._before_camera_info.append((msg, group, use_road_prior))
+            return
         try:
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
