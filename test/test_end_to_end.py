@@ -12,7 +12,7 @@ from rosbags.rosbag2 import Reader
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource, typestore_with
-from dels3d_ros.nodes.recorder import _interface_msg_dirs
+from dels3d_ros.nodes.recorder import interface_msg_dirs
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_every_replayed_frame_gets_a_label_map_with_its_stamp_and_the_recording_
         for proc in (renderer, server):
             stop(proc.p)
     assert rec.p.returncode == 0, rec.output
-    ts = typestore_with(_interface_msg_dirs())
+    ts = typestore_with(interface_msg_dirs())
     with Reader(tmp_path / "rec") as reader:
         maps = [ts.deserialize_cdr(raw, conn.msgtype) for conn, _, raw in reader.messages()]
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in maps]

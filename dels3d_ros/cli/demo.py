@@ -1,11 +1,13 @@
-"""`dels3d demo`: the map server on the default map, and a separate client that receives the
-latched map and fetches tiles as it drives along a road."""
+"""`dels3d demo`: SynthTown small's test drive replayed through map_server + renderer, the coarse label
+maps recorded, and their accuracy against the ground truth read back from the recording."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import random
+import signal
+import tempfile
 import time
 from pathlib import Path
 
@@ -16,66 +18,97 @@ from .synth_cmd import ensure_dataset
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="run the demo: map_server + a client process, then print a summary",
-                       description="Start map_server on the SynthTown small map (generated on first run, about "
-                                   "2 minutes, then reused), receive "
-                                   "its latched cloud, road grid and info in this process, fetch tiles along a "
-                                   "drive through the differential tile service, print a summary and exit.")
-    p.add_argument("--map", type=Path, help="map folder (default: the map of data/synthtown-small)")
-    p.add_argument("--params", type=Path, default=Path("params/map_server.yaml"), help="map_server params file")
-    p.add_argument("--radius", type=float, default=40.0, help="tile request radius, metres (default %(default)s)")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the map (default %(default)s)")
+    p = sub.add_parser("demo", help="replay a SynthTown drive through the graph, record it, print the figures",
+                       description="Generate (first run, about 2 minutes) or reuse SynthTown small, export its test "
+                                   "round as a drive bag, bring up the stack (map_server + renderer), replay the "
+                                   "drive, record /dels3d/render/coarse, and print from the recording the pixel "
+                                   "accuracy of the label maps rendered at the noisy GPS/IMU pose, the frame count, "
+                                   "frame rate and latency. Exits by itself.")
+    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file")
+    p.add_argument("--rate", type=float, default=2.0, help="replay speed factor (default %(default)s)")
+    p.add_argument("--out", type=Path, help="where to keep the recording (default: a temporary folder)")
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from ..core.datasets.bag_export import export_round
+    from ..core.datasets.format import Dataset
+    from .stack_cmd import ProcessStack, StackConfig
 
-    from ..nodes.map_client import MapClient
-
-    if args.map is None:
-        args.map = ensure_dataset("small") / "map"
+    ds = Dataset.load(ensure_dataset("small", out=args.dataset))
+    test_round = ds.split("test")[0]
+    bag = Path("data/bags") / f"{args.dataset.name}-{test_round}"
+    if not (bag / "metadata.yaml").is_file():
+        print(f"exporting {test_round} to {bag} ...", flush=True)
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        export_round(ds, test_round, bag, seed=0, show_progress=False)
     # A graph of its own: another running stack on this machine must not answer the demo's requests.
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the demo's topics)", flush=True)
-    server = start_node("map_server", {"map_path": str(args.map)}, args.params if args.params.is_file() else None)
-    rclpy.init()
-    client = MapClient("demo_map_client")
-    executor = SingleThreadedExecutor()
-    executor.add_node(client)
-    try:
-        t0 = time.monotonic()
-        if not client.wait_for_map(executor, args.timeout):
-            code = server.poll()
-            why = f"map_server exited with code {code}" if code is not None else "timed out"
-            print(f"error: no latched map received ({why})")
-            return 1
-        latched_s = time.monotonic() - t0
-        info = client.info
-        lo, hi = np.array([info.min.x, info.min.y]), np.array([info.max.x, info.max.y])
-        y = lo[1] + 0.5 * (hi[1] - lo[1])
-        print(f"map: {info.num_points} points in {len(info.tiles)} tiles of {info.tile_size:g} m, "
-              f"{len(info.classes)} classes; viewer cloud {client.cloud.width} points; road grid "
-              f"{client.road_grid.width}x{client.road_grid.height} cells of {client.road_grid.resolution:g} m "
-              f"(received {latched_s:.2f} s after start)")
-        latencies = []
-        for x in np.linspace(lo[0], hi[0], 5):
-            t = time.perf_counter()
-            try:
-                res = client.fetch_tiles(executor, (x, y), args.radius)
-            except TimeoutError as e:
-                print(f"error: {e}")
+    out = args.out or Path(tempfile.mkdtemp(prefix="dels3d-demo-")) / "recording"
+    with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
+        stack = ProcessStack(StackConfig.load(args.params), Path(tmp))
+        recorder = start_node("recorder", {"output": str(out), "topics": '["/dels3d/render/coarse", "/gnss_imu/pose"]'})
+        try:
+            time.sleep(2.0)      # let the map latch and the recorder find its topics
+            t0 = time.monotonic()
+            replay = start_node("bag_replay", {"bag_path": str(bag), "rate": args.rate, "wait_for_subscribers": 1,
+                                               "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
+            if replay.wait() != 0:
+                print("error: the replay failed (see its log above)")
                 return 1
-            latencies.append((time.perf_counter() - t) * 1e3)
-            pts = sum(len(v[1]) for v in client.tiles.values())
-            print(f"  at ({x:6.1f}, {y:6.1f}) r={args.radius:g}: +{len(res.new_tiles)} tiles, "
-                  f"-{len(res.ids_to_remove)} dropped, holding {len(client.tiles)} tiles / {pts} points "
-                  f"({latencies[-1]:.1f} ms)")
-        print(f"demo ok: {len(latencies)} tile requests, median {np.median(latencies):.1f} ms")
-        return 0
-    finally:
-        executor.shutdown()
-        client.destroy_node()
-        rclpy.try_shutdown()
-        stop(server)
+            wall = time.monotonic() - t0
+            time.sleep(1.5)      # the last label maps are in flight
+        finally:
+            recorder.send_signal(signal.SIGINT)
+            recorder.wait(30)
+            stack.stop()
+            stop(recorder)
+    return _report(ds, test_round, out, wall)
+
+
+def _report(ds, round_name: str, recording: Path, wall_s: float) -> int:
+    """Figures read back from the recording."""
+    import cv2
+
+    from ..core.bags import BagSource, typestore_with
+    from ..core.labels import DEFAULT_TABLE
+    from ..nodes.recorder import interface_msg_dirs
+
+    typestore = typestore_with(interface_msg_dirs())
+
+    r = ds.rounds[round_name]
+    frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
+    received_pose, maps = {}, []
+    for m in BagSource(recording).messages():
+        if m.topic == "/gnss_imu/pose":
+            msg = typestore.deserialize_cdr(m.data, m.msgtype)
+            received_pose[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = m.log_time_ns
+        else:
+            maps.append((m.log_time_ns, typestore.deserialize_cdr(m.data, m.msgtype)))
+    if not maps:
+        print("error: no label map was recorded")
+        return 1
+    correct = labelled = total = 0
+    latencies = []
+    for log_time, lm in maps:
+        stamp = lm.header.stamp.sec * 10**9 + lm.header.stamp.nanosec
+        labels = np.asarray(lm.labels.data, np.uint8).reshape(lm.labels.height, lm.labels.width)
+        gt = cv2.resize(ds.labels(round_name, frame_of[stamp]), (lm.labels.width, lm.labels.height),
+                        interpolation=cv2.INTER_NEAREST)
+        valid = DEFAULT_TABLE.static_mask(gt)
+        correct += int(((labels == gt) & valid).sum())
+        labelled += int(((labels > 0) & valid).sum())
+        total += int(valid.sum())
+        if stamp in received_pose:
+            latencies.append((log_time - received_pose[stamp]) / 1e6)
+    print(f"demo ok: {len(maps)} of {len(r.frames)} frames got a coarse label map, "
+          f"{len(maps) / wall_s:.1f} frames/s over {wall_s:.1f} s of replay")
+    print(f"  pixel accuracy of the label maps rendered at the noisy GPS/IMU pose: {correct / total:.1%} of all "
+          f"static pixels ({correct / max(labelled, 1):.1%} where rendered; the paper's 'Noisy pose' row: 54 %)")
+    if latencies:
+        print(f"  latency pose -> label map: median {np.median(latencies):.1f} ms, "
+              f"p95 {np.percentile(latencies, 95):.1f} ms")
+    print(f"  recording: {recording}")
+    return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, render_cmd, stack_cmd, synth_cmd
@@ -20,6 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
+    # Commands run inside the installed prefix: let the ament index see it even when nothing exported it.
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)

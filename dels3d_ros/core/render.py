@@ -176,19 +176,17 @@ class LabelRenderer:
         # level and points are sorted by (cell, level, input order), so each level prefix of a cell is
         # an even subsample of it and scan order (memory locality) survives inside a level.
         cell = np.floor(xyz[:, :2] / LOD_CELL).astype(np.int64)
-        cell_id = np.unique(cell, axis=0, return_inverse=True)[1].ravel()
+        cell -= cell.min(axis=0)
+        cell_id = np.unique(cell[:, 0] * (int(cell[:, 1].max()) + 1) + cell[:, 1], return_inverse=True)[1].ravel()
         level = np.searchsorted(LOD_FRACTIONS, np.random.default_rng(len(labels)).random(len(labels)), side="right")
-        order = np.lexsort((np.arange(len(labels)), level, cell_id))
+        order = np.lexsort((level, cell_id))       # stable: input order kept inside (cell, level)
         xyz, labels, cell_id, level = xyz[order], labels[order], cell_id[order], level[order]
-        n_cells = int(cell_id.max()) + 1
-        counts = np.zeros((n_cells, len(LOD_FRACTIONS)), np.int64)
-        np.add.at(counts, (cell_id, level), 1)
-        cell_prefix = np.cumsum(counts, axis=1)
+        n_cells = int(cell_id[-1]) + 1
+        counts = np.bincount(cell_id * len(LOD_FRACTIONS) + level, minlength=n_cells * len(LOD_FRACTIONS))
+        cell_prefix = np.cumsum(counts.reshape(n_cells, len(LOD_FRACTIONS)), axis=1)
         cell_first = np.r_[0, np.cumsum(cell_prefix[:, -1])[:-1]]
-        lo_c = np.full((n_cells, 3), np.inf)
-        hi_c = np.full((n_cells, 3), -np.inf)
-        np.minimum.at(lo_c, cell_id, xyz.astype(np.float64))
-        np.maximum.at(hi_c, cell_id, xyz.astype(np.float64))
+        lo_c = np.minimum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
+        hi_c = np.maximum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
         origin = np.floor(xyz.min(axis=0).astype(np.float64))
         local = (xyz.astype(np.float64) - origin).astype(np.float32)
         data = np.c_[local, labels.astype(np.float32)].astype(np.float32)

@@ -15,7 +15,7 @@ from .bag_replay import message_class
 from .runner import StartupError, run_node
 
 
-def _interface_msg_dirs() -> list[Path]:
+def interface_msg_dirs() -> list[Path]:
     """msg/ folders of the project's interface package, so its types get schemas in the bag."""
     try:
         from ament_index_python.packages import get_package_share_directory
@@ -38,7 +38,7 @@ class Recorder(Node):
         if not out or not self.wanted:
             raise StartupError("recorder: parameters output and topics are required")
         try:
-            self.sink = BagSink(Path(out), typestore_with(_interface_msg_dirs()))
+            self.sink = BagSink(Path(out), typestore_with(interface_msg_dirs()))
         except (FileExistsError, OSError) as e:
             raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
         self.qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -61,7 +61,8 @@ class Recorder(Node):
 
     def destroy_node(self) -> None:
         self.sink.close()
-        self.get_logger().info(f"wrote {self.sink.path}: {self.sink.counts}")
+        # plain print: after Ctrl-C the ROS context (and /rosout) is already gone
+        print(f"[recorder] wrote {self.sink.path}: {self.sink.counts}", file=sys.stderr)
         super().destroy_node()
 
 

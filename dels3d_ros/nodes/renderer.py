@@ -14,7 +14,7 @@ from dels3d_msgs.srv import GetTiles
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
 from ..core.camera import PinholeCamera
@@ -61,15 +61,18 @@ class Renderer(Node):
         self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
         self._last_center: np.ndarray | None = None
 
-        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos_profile_sensor_data)
+        # best effort accepts both camera drivers (best effort) and bag replays (reliable)
+        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, camera_qos)
+        # deep queues: a tile upload may hold the thread for a while, and no frame may be lost meanwhile
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
-                                 lambda m: self.on_pose(m, "render_coarse", True), 10)
+                                 lambda m: self.on_pose(m, "render_coarse", True), 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
-                                 lambda m: self.on_pose(m, "render_refined", False), 10)
+                                 lambda m: self.on_pose(m, "render_refined", False), 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
-        self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 10),
-                     "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 10)}
+        self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
+                     "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
         self.tile_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
 
     # --- inputs ----------------------------------------------------------------------
