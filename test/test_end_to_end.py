@@ -6,6 +6,7 @@ import sys
 import time
 
 import pytest
+import rclpy
 from mcap_ros2.reader import read_ros2_messages
 from node_process import NodeProcess
 from rosbags.rosbag2 import Reader
@@ -23,13 +24,26 @@ def drive_bag(tiny_dataset, tmp_path_factory):
     return out
 
 
+@pytest.fixture
+def ros():
+    rclpy.init()
+    yield
+    rclpy.shutdown()
+
+
 def test_every_replayed_frame_gets_a_label_map_with_its_stamp_and_the_recording_reads_back(
-        tiny_dataset, drive_bag, tmp_path):
+        ros, tiny_dataset, drive_bag, tmp_path):
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     renderer = NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0})
     rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": '["/dels3d/render/coarse"]'})
     try:
         assert server.wait_for("serving") and renderer.wait_for("map info"), server.output + renderer.output
+        assert rec.wait_for("recording /dels3d/render/coarse"), rec.output
+        watcher = rclpy.create_node("e2e_watcher")
+        deadline = time.monotonic() + 20
+        while watcher.count_subscribers("/dels3d/render/coarse") < 1 and time.monotonic() < deadline:
+            time.sleep(0.1)       # the recorder's subscription has been matched on the graph
+        watcher.destroy_node()
         play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "rate": 2.0, "wait_for_subscribers": 1,
                                           "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
         assert play.p.wait(120) == 0, play.output

@@ -59,9 +59,11 @@ def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_ve
     # tiles were fetched as the pose moved around the loop: the frames see the map all the way round
     # (a render never waits for tiles, so a frame right after a tile boundary may see less)
     assert sum(m.coverage > 0.05 for m in got) >= 0.9 * len(got)
-    held = [kv for arr in node.diag for s in arr.status if s.name == "renderer: tiles" for kv in s.values]
-    assert any(kv.key == "received" and int(kv.value) > 0 for kv in held)
 
+    def tiles_received():
+        return any(kv.key == "received" and int(kv.value) > 0 for arr in node.diag for s in arr.status
+                   if s.name == "renderer: tiles" for kv in s.values)
+    assert spin_until(ex, tiles_received, 5)
 
 def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
     ds, node, ex, _, _ = graph
