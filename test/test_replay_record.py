@@ -60,3 +60,21 @@ def test_truncated_mcap_stops_with_a_clear_error(drive_bag, tmp_path):
     code = play.p.wait(60)
     assert code in (1, 2) and "cut.mcap" in play.output and "Traceback" not in play.output
     stop(play.p)
+
+
+def test_dels3d_record_keeps_everything_it_received_when_interrupted(drive_bag, tmp_path):
+    from dels3d_ros.cli.processes import ros_env
+
+    rec = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "record", "/gnss_imu/pose", "--out",
+                            str(tmp_path / "r")], env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True)
+    try:
+        play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/gnss_imu/pose"]', "rate": 0.0,
+                                          "wait_for_subscribers": 1})
+        assert play.p.wait(60) == 0, play.output
+    finally:
+        rec.send_signal(signal.SIGINT)
+        out = rec.communicate(timeout=30)[0]
+    assert rec.returncode == 0, out
+    want = [m.data for m in BagSource(drive_bag).messages(["/gnss_imu/pose"])]
+    assert [m.data for m in BagSource(tmp_path / "r").messages()] == want

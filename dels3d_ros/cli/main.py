@@ -6,9 +6,9 @@ import argparse
 import os
 import sys
 
-from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, render_cmd, stack_cmd, synth_cmd
+from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, record_cmd, render_cmd, stack_cmd, synth_cmd
 
-COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, bench, demo)
+COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, record_cmd, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:
