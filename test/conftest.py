@@ -27,3 +27,14 @@ def tiny_dataset(tmp_path_factory):
     from dels3d_ros.cli.synth_cmd import ensure_dataset
 
     return ensure_dataset("tiny", 0, tmp_path_factory.mktemp("synth") / "tiny", quiet=True)
+
+
+@pytest.fixture(scope="session")
+def drive_bag(tiny_dataset, tmp_path_factory):
+    """The tiny dataset's test round exported as a rosbag2/MCAP drive bag."""
+    import subprocess
+
+    out = tmp_path_factory.mktemp("bags") / "drive"
+    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
+                   check=True, capture_output=True, timeout=300)
+    return out

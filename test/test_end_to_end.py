@@ -1,8 +1,6 @@
 """A tiny SynthTown drive replayed through map_server + renderer over real DDS, and recorded."""
 
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -14,14 +12,6 @@ from rosbags.rosbag2 import Reader
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource, typestore_with
 from dels3d_ros.nodes.recorder import interface_msg_dirs
-
-
-@pytest.fixture(scope="module")
-def drive_bag(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("e2e") / "drive"
-    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
-                   check=True, capture_output=True, timeout=300)
-    return out
 
 
 @pytest.fixture

@@ -14,14 +14,6 @@ from dels3d_ros.core.bags import BagError, BagSource
 TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]
 
 
-@pytest.fixture(scope="module")
-def drive_bag(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("bags") / "drive"
-    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
-                   check=True, capture_output=True, timeout=300)
-    return out
-
-
 def test_replayed_drive_is_recorded_completely_and_reads_back_in_both_readers(drive_bag, tmp_path):
     rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": str(TOPICS).replace("'", '"')})
     try:
