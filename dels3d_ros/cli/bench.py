@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -44,6 +45,20 @@ def add_parser(sub) -> None:
                         "every point")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_bench_render)
+
+    st = bsub.add_parser("stack", help="the graph over DDS: frame rate without drops, latency, memory",
+                         description="Bring up params/stack.yaml (separate processes, then --single-process), play "
+                                     "SynthTown small's test drive (608x512 images, camera_info, GPS/IMU poses) from "
+                                     "this process at rising frame rates, and report the highest rate at which every "
+                                     "frame's label map arrived and no queue built up (median latency within 2x that "
+                                     "of the first rate), with the latency from publishing the image to receiving "
+                                     "its label map.")
+    st.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
+    st.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    st.add_argument("--frames", type=int, default=150, help="frames per rate step")
+    st.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0], help="frames/s to try")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_bench_stack)
 
     sc = bsub.add_parser("render-scale", help="render time and memory as the map grows (out-of-view tiles are free)",
                          description="Street-grid maps of constant density and growing extent; the camera stays on "
@@ -258,4 +273,130 @@ def cmd_bench_render_scale(args: argparse.Namespace) -> int:
         renderer.release()
         del tiles
     print(json.dumps({"bench": "render_scale", "results": rows, **machine_info()}))
+    return 0
+
+
+def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
+    """Publish whole frames at each rate; the highest rate with every label map back, and its latencies."""
+    import threading
+
+    import psutil
+    import rclpy
+    from dels3d_msgs.msg import LabelMap
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from ..nodes.bag_replay import message_class
+
+    rclpy.init()
+    node = rclpy.create_node("bench_stack_player")
+    qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {t: node.create_publisher(message_class(m), t, qos) for t, m in frames[0]["types"].items()}
+    received: dict[int, float] = {}
+    node.create_subscription(LabelMap, "/dels3d/render/coarse",
+                             lambda m: received.setdefault(stamp_of(m), time.perf_counter()), qos)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    threading.Thread(target=ex.spin, daemon=True).start()
+    peak = [0.0]
+
+    def sample_rss():
+        rss = 0
+        for p in procs():
+            with contextlib.suppress(psutil.Error):
+                rss += psutil.Process(p).memory_info().rss
+        peak[0] = max(peak[0], rss / 2**20)
+
+    try:
+        deadline = time.monotonic() + 60
+        while pubs["/gnss_imu/pose"].get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        for f in frames[:5]:          # warm-up: the first tiles
+            for topic, data in f["msgs"]:
+                pubs[topic].publish(data)
+            time.sleep(1.0)
+        best, steps = None, []
+        for rate in rates:
+            received.clear()
+            sent = {}
+            t0 = time.perf_counter()
+            for k, f in enumerate(frames):
+                wait = t0 + k / rate - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                sent[f["stamp"]] = time.perf_counter()
+                for topic, data in f["msgs"]:
+                    pubs[topic].publish(data)
+                if k % 10 == 0:
+                    sample_rss()
+            time.sleep(3.0)
+            lat = [(received[s] - t) * 1e3 for s, t in sent.items() if s in received]
+            step = {"rate": rate, "drops": len(sent) - len(lat),
+                    "latency_render_median_ms": round(float(np.median(lat)), 2) if lat else None,
+                    "latency_render_p95_ms": round(float(np.percentile(lat, 95)), 2) if lat else None}
+            _progress(f"  {rate:g} frames/s: {step}")
+            steps.append(step)
+            # keeping up: nothing dropped, and no queue building (median latency within 2x the slowest rate's)
+            if step["drops"] or not lat or step["latency_render_median_ms"] > 2 * steps[0]["latency_render_median_ms"]:
+                break
+            best = step
+        return {"best": best, "steps": steps, "peak_rss_mb": round(peak[0], 1)}
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def cmd_bench_stack(args: argparse.Namespace) -> int:
+    import os
+    import subprocess
+    import tempfile
+
+    from ..core.bags import BagSource
+    from .demo import own_domain, prepare_drive
+    from .stack_cmd import ProcessStack, StackConfig
+
+    _, _, bag = prepare_drive(args.dataset)
+    own_domain()
+    topics = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose"]
+    source = BagSource(bag)
+    by_stamp: dict[int, dict] = {}
+    for m in source.messages(topics):
+        f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
+        f["msgs"].append((m.topic, m.data))
+        f["types"][m.topic] = m.msgtype
+    frames = [by_stamp[s] for s in sorted(by_stamp)][: args.frames]
+    for f in frames:      # the image first: latency counts from its publication
+        f["msgs"].sort(key=lambda tm: topics.index(tm[0]))
+
+    def stamp_of(msg) -> int:
+        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+    config = StackConfig.load(args.params)
+    with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
+        _progress("separate processes ...")
+        stack = ProcessStack(config, Path(tmp))
+        try:
+            multi = _play_and_measure(frames, args.rates, stamp_of, lambda: [p.pid for p in stack.procs.values()])
+        finally:
+            stack.stop()
+        _progress("single process ...")
+        single_proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "stack", "--single-process",
+                                        "--params", str(args.params)], env=dict(os.environ),
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            single = _play_and_measure(frames, args.rates, stamp_of, lambda: [single_proc.pid])
+        finally:
+            single_proc.send_signal(2)
+            single_proc.wait(30)
+    best = multi["best"] or {"rate": 0.0, "drops": None, "latency_render_median_ms": None,
+                             "latency_render_p95_ms": None}
+    out = {"bench": "stack", "fps": best["rate"], "drops": best["drops"],
+           "latency_render_median_ms": best["latency_render_median_ms"],
+           "latency_render_p95_ms": best["latency_render_p95_ms"], "peak_rss_mb": multi["peak_rss_mb"],
+           "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
+           "single_process_latency_median_ms": (single["best"] or {}).get("latency_render_median_ms"),
+           "frames_per_step": len(frames), "steps": multi["steps"], "single_process_steps": single["steps"],
+           **machine_info()}
+    print(json.dumps(out))
     return 0

@@ -31,21 +31,32 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_demo)
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
+def prepare_drive(dataset: Path):
+    """SynthTown small (generated when missing), its first test round and that round's drive bag."""
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
-    from .stack_cmd import ProcessStack, StackConfig
 
-    ds = Dataset.load(ensure_dataset("small", out=args.dataset))
+    ds = Dataset.load(ensure_dataset("small", out=dataset))
     test_round = ds.split("test")[0]
-    bag = Path("data/bags") / f"{args.dataset.name}-{test_round}"
+    bag = Path("data/bags") / f"{dataset.name}-{test_round}"
     if not (bag / "metadata.yaml").is_file():
         print(f"exporting {test_round} to {bag} ...", flush=True)
         bag.parent.mkdir(parents=True, exist_ok=True)
         export_round(ds, test_round, bag, seed=0, show_progress=False)
-    # A graph of its own: another running stack on this machine must not answer the demo's requests.
+    return ds, test_round, bag
+
+
+def own_domain() -> None:
+    """A graph of its own: another running stack on this machine must not answer our requests."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
-    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the demo's topics)", flush=True)
+    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics)", flush=True)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .stack_cmd import ProcessStack, StackConfig
+
+    ds, test_round, bag = prepare_drive(args.dataset)
+    own_domain()
     out = args.out or Path(tempfile.mkdtemp(prefix="dels3d-demo-")) / "recording"
     with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
         stack = ProcessStack(StackConfig.load(args.params), Path(tmp))
