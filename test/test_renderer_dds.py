@@ -115,3 +115,20 @@ def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
         assert renderer.p.poll() is None
     finally:
         stop(again.p)
+
+
+def test_a_renderer_killed_mid_drive_and_started_again_resumes(graph, tiny_dataset):
+    ds, node, ex, _, renderer = graph
+    r = ds.rounds["round_02"]
+    renderer.p.kill()
+    renderer.p.wait(10)
+    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})   # the earlier test stopped its own
+    again = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
+    try:
+        node.out.clear()
+        # it re-fetches its tiles from the running map_server and renders again
+        assert spin_until(ex, lambda: bool(drive(ds, node, ex, [25], 1.0)) and r.stamps_ns[25] in node.out
+                          and node.out[r.stamps_ns[25]].coverage > 0.05, 30), again.output
+    finally:
+        stop(again.p)
+        stop(server.p)
