@@ -32,7 +32,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.labels import DEFAULT_TABLE
     from ..core.metrics import confusion, segmentation_scores
-    from ..core.render import renderer_for_map, splat_table
+    from ..core.render import renderer_for_map, rescale_splats, splat_table
     from ..core.semantic_map import SemanticMap
     from .render_cmd import parse_size
 
@@ -44,9 +44,8 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
         return 2
     smap = SemanticMap.load(ds.map_path)
     lo, hi = args.splat_range
-    sizes = {c: lo + (s - 0.025) / 0.025 * (hi - lo) for c, s in smap.splat_sizes.items()}
     renderer = renderer_for_map(smap)
-    renderer.set_splat(splat_table(sizes, hi))
+    renderer.set_splat(splat_table(rescale_splats(smap.splat_sizes, (lo, hi)), hi))
     cam = ds.camera.scaled(w, h)
     conf = np.zeros((256, 256), np.int64)
     labelled = static = frames = 0

@@ -47,6 +47,12 @@ def splat_table(sizes: dict[int, float], default: float = SPLAT_RANGE[1]) -> np.
     return table
 
 
+def rescale_splats(sizes: dict[int, float], splat_range: tuple[float, float]) -> dict[int, float]:
+    """Eq. 2 sizes (made in SPLAT_RANGE) mapped linearly onto another absolute range (metres)."""
+    (a, b), (lo, hi) = SPLAT_RANGE, splat_range
+    return {c: lo + (s - a) / (b - a) * (hi - lo) for c, s in sizes.items()}
+
+
 def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
     """Road prior (Sec. 4.2): the pose with its translation moved onto the nearest road cell."""
     if grid is None:

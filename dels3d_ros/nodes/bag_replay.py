@@ -7,13 +7,12 @@ import importlib
 import sys
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from ..core.bags import BagError, BagSource
-from .runner import StartupError, run_node
+from .runner import StartupError, declare, run_node
 
 
 def message_class(msgtype: str):
@@ -26,20 +25,18 @@ class BagReplay(Node):
     def __init__(self) -> None:
         super().__init__("bag_replay")
 
-        def param(name, default, description):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
-
-        path = param("bag_path", "", "rosbag2 directory or .mcap file to play")
-        self.rate = float(param("rate", 1.0, "playback speed factor; 0 plays as fast as possible"))
-        self.loop = bool(param("loop", False, "start again at the end"))
-        self.start_offset = float(param("start_offset", 0.0, "seconds into the bag to start at"))
-        self.duration = float(param("duration", 0.0, "seconds to play; 0 plays to the end"))
-        topics = [t for t in param("topics", [""], "topics to play; empty plays all") if t]
-        remap = dict(r.split(":=", 1) for r in param("remap", [""], "list of 'from:=to' topic renames") if r)
-        self.wait_subs = int(param("wait_for_subscribers", 0, "wait until every topic has this many subscribers"))
-        self.wait_timeout = float(param("wait_timeout", 30.0, "seconds to wait for the subscribers"))
-        depth = int(param("queue_depth", 100, "publisher history depth"))
-        publish_clock = bool(param("publish_clock", False, "publish /clock from the bag's log times"))
+        path = declare(self, "bag_path", "", "rosbag2 directory or .mcap file to play")
+        self.rate = float(declare(self, "rate", 1.0, "playback speed factor; 0 plays as fast as possible"))
+        self.loop = bool(declare(self, "loop", False, "start again at the end"))
+        self.start_offset = float(declare(self, "start_offset", 0.0, "seconds into the bag to start at"))
+        self.duration = float(declare(self, "duration", 0.0, "seconds to play; 0 plays to the end"))
+        topics = [t for t in declare(self, "topics", [""], "topics to play; empty plays all") if t]
+        remap = dict(r.split(":=", 1) for r in declare(self, "remap", [""], "list of 'from:=to' topic renames") if r)
+        self.wait_subs = int(declare(self, "wait_for_subscribers", 0,
+                                     "wait until every topic has this many subscribers"))
+        self.wait_timeout = float(declare(self, "wait_timeout", 30.0, "seconds to wait for the subscribers"))
+        depth = int(declare(self, "queue_depth", 100, "publisher history depth"))
+        publish_clock = bool(declare(self, "publish_clock", False, "publish /clock from the bag's log times"))
         try:
             self.source = BagSource(path)
             self.topics = topics or sorted(self.source.topics)

@@ -8,7 +8,6 @@ import time
 
 from dels3d_msgs.msg import MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
@@ -16,18 +15,17 @@ from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles,
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .qos import LATCHED
-from .runner import StartupError, run_node
+from .runner import StartupError, declare, run_node
 
 
 class MapServer(Node):
     def __init__(self) -> None:
         super().__init__("map_server")
-        map_path = self.declare_parameter("map_path", "", ParameterDescriptor(
-            description="Map folder (map.yaml + tiles/) to serve")).value
-        voxel = self.declare_parameter("viewer_voxel_size", 0.5, ParameterDescriptor(
-            description="Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")).value
-        max_points = self.declare_parameter("viewer_max_points", 1_000_000, ParameterDescriptor(
-            description="Upper bound on points published on /dels3d/map/points")).value
+        map_path = declare(self, "map_path", "", "Map folder (map.yaml + tiles/) to serve")
+        voxel = declare(self, "viewer_voxel_size", 0.5,
+                        "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")
+        max_points = declare(self, "viewer_max_points", 1_000_000,
+                             "Upper bound on points published on /dels3d/map/points")
 
         t0 = time.perf_counter()
         try:

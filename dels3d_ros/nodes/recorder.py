@@ -6,13 +6,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from ..core.bags import BagSink, typestore_with
 from .bag_replay import message_class
-from .runner import StartupError, run_node
+from .runner import StartupError, declare, run_node
 
 
 def interface_msg_dirs() -> list[Path]:
@@ -29,12 +28,9 @@ class Recorder(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
 
-        def param(name, default, description):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
-
-        out = param("output", "", "rosbag2 directory to create")
-        self.wanted = [t for t in param("topics", [""], "topics to record") if t]
-        depth = int(param("queue_depth", 100, "subscription history depth"))
+        out = declare(self, "output", "", "rosbag2 directory to create")
+        self.wanted = [t for t in declare(self, "topics", [""], "topics to record") if t]
+        depth = int(declare(self, "queue_depth", 100, "subscription history depth"))
         if not out or not self.wanted:
             raise StartupError("recorder: parameters output and topics are required")
         try:

@@ -12,24 +12,19 @@ import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
-from ..core.render import ReferenceRenderer, RenderResult, open_renderer, rectify_pose, splat_table
+from ..core.render import ReferenceRenderer, RenderResult, open_renderer, rectify_pose, rescale_splats, splat_table
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .qos import LATCHED
-from .runner import run_node
+from .runner import declare, run_node
 
 REQUEST_TIMEOUT_S = 5.0
-
-
-def _param(node: Node, name: str, default, description: str):
-    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
 
 
 class Renderer(Node):
@@ -37,15 +32,15 @@ class Renderer(Node):
 
     def __init__(self) -> None:
         super().__init__("renderer")
-        self.size = (int(_param(self, "output_width", 304, "label map width (network input), pixels")),
-                     int(_param(self, "output_height", 256, "label map height (network input), pixels")))
-        self.with_depth = bool(_param(self, "render_depth", False, "also fill the 32FC1 depth image"))
-        self.radius = float(_param(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
-        self.refetch = float(_param(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
-        lod = float(_param(self, "lod_pixels", 8.0, "map cells where a 5 cm splat is smaller than this many "
+        self.size = (int(declare(self, "output_width", 304, "label map width (network input), pixels")),
+                     int(declare(self, "output_height", 256, "label map height (network input), pixels")))
+        self.with_depth = bool(declare(self, "render_depth", False, "also fill the 32FC1 depth image"))
+        self.radius = float(declare(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
+        self.refetch = float(declare(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
+        lod = float(declare(self, "lod_pixels", 8.0, "map cells where a 5 cm splat is smaller than this many "
                                                    "pixels draw a thinned subsample with larger splats; 0: all"))
         self.lod_pixels = lod if lod > 0 else None
-        self.splat_range = tuple(float(v) for v in _param(
+        self.splat_range = tuple(float(v) for v in declare(
             self, "splat_range", [0.025, 0.05], "world size range (m) of the class splats (paper Eq. 2)"))
         self.gl = open_renderer(splat_table({}))
         if isinstance(self.gl, ReferenceRenderer):
@@ -88,9 +83,8 @@ class Renderer(Node):
             self.on_pose(*self._before_camera_info.popleft())
 
     def on_map_info(self, msg: MapInfo) -> None:
-        lo, hi = self.splat_range
-        sizes = {c.id: lo + (c.splat_size - 0.025) / 0.025 * (hi - lo) for c in msg.classes if c.splat_size > 0}
-        self.gl.set_splat(splat_table(sizes, hi))
+        sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}
+        self.gl.set_splat(splat_table(rescale_splats(sizes, self.splat_range), self.splat_range[1]))
         self.bounds = (np.array([msg.min.x, msg.min.y]), np.array([msg.max.x, msg.max.y]))
         self._last_center = None       # a (re)started map server: ask again for the tiles around us
         self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")

@@ -6,8 +6,14 @@ import sys
 from collections.abc import Callable
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+
+
+def declare(node: Node, name: str, default, description: str):
+    """Declare a parameter with its description (so `ros2 param describe` explains it); its value."""
+    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
 
 
 class StartupError(Exception):
