@@ -42,16 +42,42 @@ def test_replay_of_a_missing_topic_lists_what_the_bag_has(drive_bag):
     assert "/nope" in play.output and "/camera/image_raw (sensor_msgs/msg/Image)" in play.output
 
 
-def test_truncated_mcap_stops_with_a_clear_error(drive_bag, tmp_path):
+def test_truncated_mcap_plays_up_to_the_damage_then_stops_saying_how_much_was_played(drive_bag, tmp_path):
     mcap = next(drive_bag.glob("*.mcap"))
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
-    with pytest.raises(BagError, match="cut.mcap"):
-        list(BagSource(cut).messages())
-    play = NodeProcess("bag_replay", {"bag_path": str(cut)})
-    code = play.p.wait(60)
-    assert code in (1, 2) and "cut.mcap" in play.output and "Traceback" not in play.output
-    stop(play.p)
+    source = BagSource(cut)
+    assert not source.indexed and "cut short" in source.warning
+    readable = []
+    with pytest.raises(BagError, match=r"cut.mcap: bad record after \d+ good messages") as err:
+        for m in source.messages():
+            readable.append(m)
+    assert f"after {len(readable)} good" in str(err.value)
+    whole = list(BagSource(mcap).messages())
+    assert 0 < len(readable) < len(whole)
+    assert {m.data for m in readable} <= {m.data for m in whole}   # what was read before the cut is intact
+
+    rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": str(TOPICS).replace("'", '"')})
+    try:
+        play = NodeProcess("bag_replay", {"bag_path": str(cut), "topics": str(TOPICS).replace("'", '"'),
+                                          "rate": 0.0, "wait_for_subscribers": 1})
+        assert play.p.wait(60) == 1
+    finally:
+        rec.p.send_signal(signal.SIGTERM)
+        rec.p.wait(30)
+    assert "cut.mcap" in play.output and "Traceback" not in play.output
+    played = [m for m in readable if m.topic in TOPICS]
+    assert f"{len(played)} messages played" in play.output
+    assert sorted(m.data for m in BagSource(tmp_path / "rec").messages()) == sorted(m.data for m in played)
+
+
+def test_an_mcap_with_nothing_readable_is_refused_naming_the_file(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    with pytest.raises(BagError, match="junk.mcap"):
+        BagSource(junk)
+    play = NodeProcess("bag_replay", {"bag_path": str(junk)})
+    assert play.p.wait(60) == 2 and "junk.mcap" in play.output and "Traceback" not in play.output
 
 
 def test_dels3d_record_keeps_everything_it_received_when_interrupted(drive_bag, tmp_path):

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -33,26 +33,51 @@ class BagSource:
         if not self.path.exists():
             raise BagError(f"{self.path}: no such bag (a rosbag2 directory or an .mcap file)")
         self.is_rosbag2 = self.path.is_dir()
+        self.indexed = True     # False for an MCAP cut short (no summary): read in file order up to the damage
+        self.warning: str | None = None
         if self.is_rosbag2 and not (self.path / "metadata.yaml").is_file():
             raise BagError(f"{self.path}: a rosbag2 directory needs metadata.yaml")
         try:
-            self.topics, self.start_ns = self._index()
+            self.topics, self.start_ns, self.end_ns = self._index()
         except BagError:
             raise
         except Exception as e:   # the readers raise their own exception types for broken files
             raise BagError(f"{self.path}: cannot read the bag index: {e}") from None
 
-    def _index(self) -> tuple[dict[str, str], int]:
-        """Topic -> message type, and the first log time."""
+    def _index(self) -> tuple[dict[str, str], int, int]:
+        """Topic -> message type, and the first and last log times."""
         if self.is_rosbag2:
             with Reader(self.path) as r:
-                return {c.topic: c.msgtype for c in r.connections}, int(r.start_time)
+                return {c.topic: c.msgtype for c in r.connections}, int(r.start_time), int(r.end_time)
         with open(self.path, "rb") as f:
-            summary = make_reader(f).get_summary()
+            try:
+                summary = make_reader(f).get_summary()
+            except Exception:    # the footer is read from the end, where a cut file has arbitrary bytes
+                summary = None
             if summary is None or summary.statistics is None:
-                raise BagError(f"{self.path}: the MCAP file has no summary (truncated?)")
+                return self._scan_unindexed(f)
             topics = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
-            return topics, int(summary.statistics.message_start_time)
+            stats = summary.statistics
+            return topics, int(stats.message_start_time), int(stats.message_end_time)
+
+    def _scan_unindexed(self, f) -> tuple[dict[str, str], int, int]:
+        """Topics and log-time span of an MCAP without summary, from one pass over what is readable."""
+        self.indexed = False
+        topics, start, end, count, damage = {}, None, 0, 0, "none"
+        f.seek(0)
+        try:
+            for schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                topics.setdefault(channel.topic, schema.name)
+                start = message.log_time if start is None else min(start, message.log_time)
+                end = max(end, message.log_time)
+                count += 1
+        except Exception as e:
+            damage = f"{type(e).__name__}: {e}"
+        if not count:
+            raise BagError(f"{self.path}: the MCAP file has no summary and no readable message ({damage})")
+        self.warning = (f"{self.path}: the MCAP file has no summary (cut short?); {count} messages are readable "
+                        f"before the damage ({damage}), in file order")
+        return topics, start, end
 
     def check_topics(self, wanted: list[str]) -> None:
         missing = [t for t in wanted if t not in self.topics]
@@ -82,8 +107,10 @@ class BagSource:
                     yield BagMessage(conn.topic, conn.msgtype, t, bytes(raw))
             return
         with open(self.path, "rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(topics=topics, start_time=start_ns,
-                                                                         end_time=stop_ns, log_time_order=True):
+            # without an index, log-time order would load everything (and fail at the damage) before the first message
+            reader = make_reader(f) if self.indexed else NonSeekingReader(f)
+            for schema, channel, message in reader.iter_messages(topics=topics, start_time=start_ns, end_time=stop_ns,
+                                                                 log_time_order=self.indexed):
                 yield BagMessage(channel.topic, schema.name, message.log_time, bytes(message.data))
 
 

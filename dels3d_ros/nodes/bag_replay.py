@@ -7,6 +7,7 @@ import importlib
 import sys
 import time
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -36,6 +37,7 @@ class BagReplay(Node):
                                      "wait until every topic has this many subscribers"))
         self.wait_timeout = float(declare(self, "wait_timeout", 30.0, "seconds to wait for the subscribers"))
         depth = int(declare(self, "queue_depth", 100, "publisher history depth"))
+        self.progress_period = float(declare(self, "progress_period", 5.0, "seconds between progress lines; 0: none"))
         publish_clock = bool(declare(self, "publish_clock", False, "publish /clock from the bag's log times"))
         try:
             self.source = BagSource(path)
@@ -43,6 +45,8 @@ class BagReplay(Node):
             self.source.check_topics(self.topics)
         except BagError as e:
             raise StartupError(f"bag_replay: parameter bag_path={path!r}: {e}") from None
+        if self.source.warning:
+            self.get_logger().warning(self.source.warning)
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         self.pubs = {t: self.create_publisher(message_class(self.source.topics[t]), remap.get(t, t), qos)
                      for t in self.topics}
@@ -58,6 +62,11 @@ class BagReplay(Node):
         self.get_logger().error(f"gave up after {self.wait_timeout} s waiting for subscribers on {short}")
         return False
 
+    def _report(self, played: int, log_time_ns: int, t0_wall: float) -> None:
+        span = (self.source.end_ns - self.source.start_ns) / 1e9
+        self.get_logger().info(f"{(log_time_ns - self.source.start_ns) / 1e9:.1f} of {span:.1f} s of the bag played "
+                               f"({played} messages in {time.monotonic() - t0_wall:.1f} s)")
+
     def run(self) -> int:
         """Play (and loop); exit code 0, or 1 on a bad record or missing subscribers."""
         if self.wait_subs and not self._wait_for_subscribers():
@@ -65,26 +74,43 @@ class BagReplay(Node):
         start = self.source.start_ns + int(self.start_offset * 1e9)
         stop = start + int(self.duration * 1e9) if self.duration > 0 else None
         while True:
-            played, t0_wall, t0_bag = 0, time.monotonic(), None
-            try:
-                for msg in self.source.messages(self.topics, start, stop):
-                    t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
-                    if self.rate > 0:
-                        delay = t0_wall + (msg.log_time_ns - t0_bag) / 1e9 / self.rate - time.monotonic()
-                        if delay > 0:
-                            time.sleep(delay)
-                    if self.clock_pub is not None:
-                        sec, ns = divmod(msg.log_time_ns, 10**9)
-                        self.clock_pub.publish(Clock(clock={"sec": sec, "nanosec": ns}))
-                    self.pubs[msg.topic].publish(msg.data)
-                    played += 1
-            except BagError as e:
-                self.get_logger().error(f"replay stopped: {e}; {played} messages played")
+            ok = self._play(start, stop)
+            self._flush()
+            if not ok:
                 return 1
-            self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
-                                   f"in {time.monotonic() - t0_wall:.1f} s")
             if not self.loop:
                 return 0
+
+    def _play(self, start: int, stop: int | None) -> bool:
+        played, t0_wall, t0_bag = 0, time.monotonic(), None
+        next_report = t0_wall + self.progress_period
+        try:
+            for msg in self.source.messages(self.topics, start, stop):
+                t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
+                if self.rate > 0:
+                    delay = t0_wall + (msg.log_time_ns - t0_bag) / 1e9 / self.rate - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                if self.clock_pub is not None:
+                    sec, ns = divmod(msg.log_time_ns, 10**9)
+                    self.clock_pub.publish(Clock(clock={"sec": sec, "nanosec": ns}))
+                self.pubs[msg.topic].publish(msg.data)
+                played += 1
+                if self.progress_period > 0 and time.monotonic() >= next_report:
+                    next_report += self.progress_period
+                    self._report(played, msg.log_time_ns, t0_wall)
+        except BagError as e:
+            self.get_logger().error(f"replay stopped: {e}; {played} messages played")
+            return False
+        self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
+                               f"in {time.monotonic() - t0_wall:.1f} s")
+        return True
+
+    def _flush(self) -> None:
+        """Wait until reliable subscribers have every message: an exiting publisher drops what is in flight."""
+        for topic, pub in self.pubs.items():
+            if not pub.wait_for_all_acked(Duration(seconds=self.wait_timeout)):
+                self.get_logger().warning(f"{topic}: not every subscriber acknowledged the last messages")
 
 
 NODE = BagReplay   # for `dels3d stack --single-process`
