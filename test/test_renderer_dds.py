@@ -1,6 +1,7 @@
 """renderer and map_server as real processes over real DDS; this process plays the drive."""
 
 import math
+import signal
 import time
 
 import pytest
@@ -132,3 +133,46 @@ def test_a_renderer_killed_mid_drive_and_started_again_resumes(graph, tiny_datas
     finally:
         stop(again.p)
         stop(server.p)
+
+
+def test_a_recorder_keeps_everything_it_received_across_renderer_and_map_server_restarts(graph, tiny_dataset,
+                                                                                          tmp_path):
+    from dels3d_ros.core.bags import BagSource, typestore_with
+    from dels3d_ros.nodes.recorder import interface_msg_dirs
+
+    ds, node, ex, _, _ = graph
+    r = ds.rounds["round_02"]
+    topics = ["/gnss_imu/pose", "/dels3d/render/coarse"]
+    procs = {"server": NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
+             "renderer": NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})}
+    rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": str(topics).replace("'", '"')})
+    received = set()
+    try:
+        assert all(rec.wait_for(f"recording {t}") for t in topics), rec.output
+        for phase, restart in enumerate([None, "renderer", "server"]):
+            if restart == "renderer":
+                procs["renderer"].p.kill()
+                procs["renderer"].p.wait(10)
+                procs["renderer"] = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
+            elif restart == "server":
+                stop(procs["server"].p)
+                procs["server"] = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
+            node.out.clear()
+            frames = range(10 * phase, 10 * phase + 10)
+            drive(ds, node, ex, frames, wait=5.0)
+            spin_until(ex, lambda: False, 0.5)
+            assert node.out, f"no label map after the {restart} restart"
+            received |= set(node.out)
+    finally:
+        rec.p.send_signal(signal.SIGTERM)
+        rec.p.wait(30)
+        for proc in procs.values():
+            stop(proc.p)
+    assert rec.p.returncode == 0, rec.output
+    ts = typestore_with(interface_msg_dirs())
+    stamps = {t: [] for t in topics}
+    for m in BagSource(tmp_path / "rec").messages():
+        stamp = ts.deserialize_cdr(m.data, m.msgtype).header.stamp
+        stamps[m.topic].append(stamp.sec * 10**9 + stamp.nanosec)
+    assert stamps["/gnss_imu/pose"] == [r.stamps_ns[k] for k in range(30)]   # every pose, in order
+    assert set(stamps["/dels3d/render/coarse"]) == received                 # every label map any subscriber got
