@@ -37,11 +37,14 @@ def spin_until(ex, cond, timeout):
     return cond()
 
 
-def drive(ds, node, ex, frames, wait=2.0):
+def drive(ds, node, ex, frames, wait=2.0, period=0.0):
+    """Send the frames' poses, each after the last one's label map (or `wait`), at most one per `period` s."""
     r = ds.rounds["round_02"]
     for k in frames:
+        t0 = time.monotonic()
         node.send(ds, r.poses[k], r.stamps_ns[k])
         spin_until(ex, lambda s=r.stamps_ns[k]: s in node.out, wait)
+        spin_until(ex, lambda t0=t0: time.monotonic() - t0 >= period, period)
     return r
 
 
@@ -53,13 +56,15 @@ def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_ve
     assert spin_until(ex, lambda: (drive(ds, node, ex, [0], 1.0).stamps_ns[0] in node.out
                                    and node.out[r.stamps_ns[0]].coverage > 0.05), 30), renderer.output
     frames = list(range(len(r.frames)))
-    drive(ds, node, ex, frames)
+    # 10 frames/s: the tiny drive's frames are 7 m apart, so this is a vehicle at 70 m/s; tiles are
+    # prepared beside the renders, which do not wait for them
+    drive(ds, node, ex, frames, period=0.1)
     got = [node.out.get(r.stamps_ns[k]) for k in frames]
     assert all(m is not None for m in got)
     assert all(m.labels.width == 304 and m.labels.height == 256 and m.labels.encoding == "mono8" for m in got)
     # tiles were fetched as the pose moved around the loop: the frames see the map all the way round
     # (a render never waits for tiles, so a frame right after a tile boundary may see less)
-    assert sum(m.coverage > 0.05 for m in got) >= 0.9 * len(got)
+    assert sum(m.coverage > 0.05 for m in got) >= 0.9 * len(got), [round(m.coverage, 2) for m in got]
 
     def tiles_received():
         return any(kv.key == "received" and int(kv.value) > 0 for arr in node.diag for s in arr.status

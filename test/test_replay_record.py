@@ -8,7 +8,6 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from node_process import NodeProcess
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagError, BagSource
 
 TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]

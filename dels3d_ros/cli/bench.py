@@ -212,7 +212,7 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     cam = dataset.camera
     for pose in poses[args.warmup:]:
         tiles = renderer.visible_tiles(cam, pose)
-        visible.append(sum(renderer.tiles[t].count for t in tiles))
+        visible.append(sum(renderer.tiles[t].cpu.count for t in tiles))
     renderer.release()
     xyz, labels = smap.points()
     splat = splat_table(smap.splat_sizes)

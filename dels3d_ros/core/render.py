@@ -17,13 +17,12 @@ import numpy as np
 from .camera import PinholeCamera
 from .geometry import Pose
 from .gl import GLUnavailable, create_context, gl_projection
+from .lod import LOD_FRACTIONS, lod_cells
 from .road_prior import RoadGrid
 from .semantic_map import SPLAT_RANGE, SemanticMap
 
 log = logging.getLogger(__name__)
 NEAR, FAR = 0.3, 200.0     # metres; points outside are not drawn
-LOD_FRACTIONS = np.array([1 / 256, 1 / 64, 1 / 16, 1 / 4, 1.0])   # subsample levels of a cell
-LOD_CELL = 4.0             # metres, edge of the level-of-detail cells inside a tile
 LOD_SPLAT = SPLAT_RANGE[1]   # metres, the splat size lod_pixels refers to
 
 
@@ -61,9 +60,10 @@ def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
     return (Pose(pose.q, t), True) if moved else (pose, False)
 
 
-def box_corners(xyz: np.ndarray) -> np.ndarray:
-    """(8, 3) corners of the axis-aligned box around the points."""
-    lo, hi = xyz.min(axis=0).astype(np.float64), xyz.max(axis=0).astype(np.float64)
+def box_corners(xyz: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned box around the points (or of lo, hi when given)."""
+    lo = xyz.min(axis=0).astype(np.float64) if lo is None else lo
+    hi = xyz.max(axis=0).astype(np.float64) if hi is None else hi
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
@@ -145,16 +145,44 @@ void main() { f_label = v_label; f_depth = v_depth; }
 
 
 @dataclass(eq=False)
-class _GLTile:
+class PreparedTile:
+    """A tile in level-of-detail order with tile-local vertices: the CPU half of an upload."""
+
     origin: np.ndarray          # tile-local coordinates are relative to this (float32 precision far from 0)
     corners: np.ndarray         # (8, 3) bounding box corners in map coordinates
-    vao: moderngl.VertexArray
-    buffer: moderngl.Buffer
-    count: int
+    vertices: np.ndarray        # (N, 4) float32: tile-local x, y, z and the label
     cell_first: np.ndarray      # (C,) first vertex of each LOD cell
     cell_prefix: np.ndarray     # (C, L) points of a cell in levels 0..k, for each k of LOD_FRACTIONS
     cell_center: np.ndarray     # (C, 3) map coordinates
     cell_radius: np.ndarray     # (C,) bounding sphere radius
+
+    @property
+    def count(self) -> int:
+        return len(self.vertices)
+
+
+def prepare_tile(xyz: np.ndarray, labels: np.ndarray) -> PreparedTile:
+    """Level-of-detail cells and tile-local vertices (numpy only, so it can run off the GL thread)."""
+    order, cell_first, cell_prefix = lod_cells(xyz)
+    if order is not None:
+        xyz, labels = xyz[order], labels[order]
+    lo_c = np.minimum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
+    hi_c = np.maximum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
+    origin = np.floor(lo_c.min(axis=0))
+    vertices = np.empty((len(labels), 4), np.float32)
+    # float32 x - o is the correctly rounded exact difference (o is a float32 integer), as in float64
+    np.subtract(xyz, origin.astype(np.float32), out=vertices[:, :3])
+    vertices[:, 3] = labels
+    corners = box_corners(xyz, lo_c.min(axis=0), hi_c.max(axis=0))
+    return PreparedTile(origin, corners, vertices, cell_first, cell_prefix,
+                        (lo_c + hi_c) / 2, np.linalg.norm(hi_c - lo_c, axis=1) / 2)
+
+
+@dataclass(eq=False)
+class _GLTile:
+    cpu: PreparedTile
+    vao: moderngl.VertexArray
+    buffer: moderngl.Buffer
 
 
 class LabelRenderer:
@@ -174,33 +202,19 @@ class LabelRenderer:
             r.add_tile(tid, tile.xyz, tile.labels)
         return r
 
+    prepare_tile = staticmethod(prepare_tile)
+
     def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
+        self.upload_tile(tile_id, prepare_tile(xyz, labels) if len(labels) else None)
+
+    def upload_tile(self, tile_id: str, tile: PreparedTile | None) -> None:
+        """Put a prepared tile on the GPU (on the GL thread); None (an empty tile) just drops tile_id."""
         self.drop_tile(tile_id)
-        if not len(labels):
+        if tile is None:
             return
-        # Level of detail: the tile is cut into LOD_CELL cells; inside a cell every point gets a random
-        # level and points are sorted by (cell, level, input order), so each level prefix of a cell is
-        # an even subsample of it and scan order (memory locality) survives inside a level.
-        cell = np.floor(xyz[:, :2] / LOD_CELL).astype(np.int64)
-        cell -= cell.min(axis=0)
-        cell_id = np.unique(cell[:, 0] * (int(cell[:, 1].max()) + 1) + cell[:, 1], return_inverse=True)[1].ravel()
-        level = np.searchsorted(LOD_FRACTIONS, np.random.default_rng(len(labels)).random(len(labels)), side="right")
-        order = np.lexsort((level, cell_id))       # stable: input order kept inside (cell, level)
-        xyz, labels, cell_id, level = xyz[order], labels[order], cell_id[order], level[order]
-        n_cells = int(cell_id[-1]) + 1
-        counts = np.bincount(cell_id * len(LOD_FRACTIONS) + level, minlength=n_cells * len(LOD_FRACTIONS))
-        cell_prefix = np.cumsum(counts.reshape(n_cells, len(LOD_FRACTIONS)), axis=1)
-        cell_first = np.r_[0, np.cumsum(cell_prefix[:, -1])[:-1]]
-        lo_c = np.minimum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
-        hi_c = np.maximum.reduceat(xyz, cell_first, axis=0).astype(np.float64)
-        origin = np.floor(xyz.min(axis=0).astype(np.float64))
-        local = (xyz.astype(np.float64) - origin).astype(np.float32)
-        data = np.c_[local, labels.astype(np.float32)].astype(np.float32)
-        buf = self.ctx.buffer(data.tobytes())
+        buf = self.ctx.buffer(tile.vertices)
         vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
-        corners = box_corners(xyz)
-        self.tiles[tile_id] = _GLTile(origin, corners, vao, buf, len(labels), cell_first, cell_prefix,
-                                      (lo_c + hi_c) / 2, np.linalg.norm(hi_c - lo_c, axis=1) / 2)
+        self.tiles[tile_id] = _GLTile(tile, vao, buf)
 
     def drop_tile(self, tile_id: str) -> None:
         tile = self.tiles.pop(tile_id, None)
@@ -217,7 +231,7 @@ class LabelRenderer:
         return self._targets[(w, h)]
 
     def visible_tiles(self, cam: PinholeCamera, camera_to_map: Pose) -> list[str]:
-        return visible_tiles({tid: t.corners for tid, t in self.tiles.items()}, cam, camera_to_map)
+        return visible_tiles({tid: t.cpu.corners for tid, t in self.tiles.items()}, cam, camera_to_map)
 
     def set_splat(self, splat: np.ndarray) -> None:
         """Per-class world splat sizes, (256,) metres."""
@@ -240,10 +254,10 @@ class LabelRenderer:
         for tid in self.visible_tiles(cam, camera_to_map):
             tile = self.tiles[tid]
             model = np.eye(4)
-            model[:3, 3] = tile.origin
+            model[:3, 3] = tile.cpu.origin
             self.prog["model_view"].write((view @ model).astype(np.float32).T.tobytes())
             if lod_distance is None:
-                tile.vao.render(moderngl.POINTS, vertices=tile.count)
+                tile.vao.render(moderngl.POINTS, vertices=tile.cpu.count)
             else:
                 self._render_cells(tile, view, cam, float(lod_distance))
         shape = (cam.height, cam.width)
@@ -254,8 +268,9 @@ class LabelRenderer:
             depth = np.where(labels > 0, depth, 0.0).astype(np.float32)
         return RenderResult(labels.copy(), depth, camera_to_map)
 
-    def _render_cells(self, tile: _GLTile, view: np.ndarray, cam: PinholeCamera, lod_distance: float) -> None:
+    def _render_cells(self, gl_tile: _GLTile, view: np.ndarray, cam: PinholeCamera, lod_distance: float) -> None:
         """One indirect draw of every cell of a tile at its level; cells outside the frustum draw nothing."""
+        tile = gl_tile.cpu
         c = tile.cell_center @ view[:3, :3].T + view[:3, 3]
         r = tile.cell_radius
         dist = np.maximum(np.linalg.norm(c, axis=1) - r, 1e-3)
@@ -273,7 +288,7 @@ class LabelRenderer:
         commands = np.zeros((len(count), 5), np.uint32)
         commands[:, 0], commands[:, 1], commands[:, 2] = count, 1, tile.cell_first
         buf = self.ctx.buffer(commands.tobytes())
-        tile.vao.render_indirect(buf, moderngl.POINTS, count=len(commands))
+        gl_tile.vao.render_indirect(buf, moderngl.POINTS, count=len(commands))
         buf.release()
 
     def release(self) -> None:
@@ -293,9 +308,17 @@ class ReferenceRenderer:
         self.splat = np.asarray(splat, np.float32)
         self.tiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
+    @staticmethod
+    def prepare_tile(xyz: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return xyz, labels, box_corners(xyz)
+
     def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
-        if len(labels):
-            self.tiles[tile_id] = (xyz, labels, box_corners(xyz))
+        self.upload_tile(tile_id, self.prepare_tile(xyz, labels) if len(labels) else None)
+
+    def upload_tile(self, tile_id: str, tile: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+        self.tiles.pop(tile_id, None)
+        if tile is not None:
+            self.tiles[tile_id] = tile
 
     def drop_tile(self, tile_id: str) -> None:
         self.tiles.pop(tile_id, None)

@@ -5,6 +5,8 @@
     MAP/road_grid.npz       the road prior (road_prior.RoadGrid)
 
 Tile ids are "<ix>_<iy>", the tile cell covering x in [ix*size, (ix+1)*size), same for y.
+Points inside a tile are in level-of-detail order (core/lod.py; map.yaml says `point_order: lod`);
+a map without that field is put in that order when loaded.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import yaml
 from scipy.spatial import cKDTree
 
 from .labels import DEFAULT_TABLE, ClassTable
+from .lod import lod_order
 from .road_prior import RoadGrid
 
 FORMAT = "dels3d-map"
@@ -59,7 +62,7 @@ def tile_id(ix: int, iy: int) -> str:
 
 
 def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> dict[str, Tile]:
-    """Group points into square XY tiles: one sort, no per-point Python."""
+    """Group points into square XY tiles (one sort, no per-point Python), each tile in LOD order."""
     cell = np.floor(xyz[:, :2] / tile_size).astype(np.int64)
     lo = cell.min(axis=0)
     ny = int(cell[:, 1].max() - lo[1]) + 1
@@ -72,6 +75,7 @@ def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> d
     tiles = {}
     for s, e in zip(starts.tolist(), ends.tolist(), strict=False):
         idx = order[s:e]
+        idx = idx[lod_order(xyz32[idx], seed=e - s)]
         k = int(key_sorted[s])
         tid = tile_id(int(lo[0]) + k // ny, int(lo[1]) + k % ny)
         tiles[tid] = Tile(tid, xyz32[idx], labels[idx])
@@ -160,6 +164,7 @@ class SemanticMap:
             "tile_size": self.tile_size, "classes": self.classes.to_records(),
             "splat_sizes": {int(k): round(float(v), 6) for k, v in sorted(self.splat_sizes.items())},
             "road_grid": "road_grid.npz" if self.road_grid is not None else None,
+            "point_order": "lod",
             "tiles": index,
         }
         (path / "map.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -208,7 +213,7 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return xyz, np.asarray(v["label"], dtype=np.uint8)
 
 
-_KEYS = {"format", "version", "frame_id", "tile_size", "classes", "splat_sizes", "road_grid", "tiles"}
+_KEYS = {"format", "version", "frame_id", "tile_size", "classes", "splat_sizes", "road_grid", "point_order", "tiles"}
 _TILE_KEYS = {"id", "file", "points", "bounds"}
 
 
@@ -261,6 +266,9 @@ def _load_map(path: Path) -> SemanticMap:
         sizes = {int(k): float(v) for k, v in sizes_doc.items()}
     except (TypeError, ValueError):
         raise MapFormatError(f"{where}: field splat_sizes: expected class id -> metres") from None
+    point_order = doc.get("point_order", None)
+    if point_order not in (None, "lod"):
+        raise MapFormatError(f"{where}: field point_order: expected 'lod' or nothing, got {point_order!r}")
     tiles_doc = _field(doc, "tiles", list, where)
     if not tiles_doc:
         raise MapFormatError(f"{where}: field tiles: the map has no tile")
@@ -292,6 +300,9 @@ def _load_map(path: Path) -> SemanticMap:
                    | (xyz[:, 1] < y0 - slack) | (xyz[:, 1] > y1 + slack))
         if outside.any():
             raise MapFormatError(f"{file}: field x/y: {int(outside.sum())} points lie outside tile {tid}")
+        if point_order != "lod":
+            order = lod_order(xyz, seed=count)
+            xyz, labels = xyz[order], labels[order]
         tiles[tid] = Tile(tid, xyz, labels)
     grid = None
     grid_file = doc.get("road_grid", None)

@@ -4,9 +4,11 @@ differential service as the vehicle moves; a render never waits for a tile reque
 
 from __future__ import annotations
 
+import queue
 import sys
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
@@ -55,6 +57,12 @@ class Renderer(Node):
         self._pending = None        # (future, sent_at)
         self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
         self._last_center: np.ndarray | None = None
+        # tiles are prepared (sorted for the level of detail) on a worker thread, nearest first, and
+        # uploaded on the GL thread between renders, so a large answer never stalls the frames
+        self._tile_ids: set[str] = set()              # uploaded or being prepared
+        self._prepared: queue.SimpleQueue = queue.SimpleQueue()
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tile_prep")
+        self.create_timer(0.05, self._upload_prepared)
 
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -107,6 +115,7 @@ class Renderer(Node):
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
             return self._reject(group, f"pose dropped: {e}")
+        self._upload_prepared()
         self._request_tiles(pose.t)
         input_pose = pose
         moved = False
@@ -149,7 +158,7 @@ class Renderer(Node):
         near = self._last_center is not None and np.linalg.norm(t[:2] - self._last_center) < self.refetch
         if near or not self.tile_client.service_is_ready():
             return
-        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self.gl.tiles))
+        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self._tile_ids))
         req.center.x, req.center.y = float(t[0]), float(t[1])
         future = self.tile_client.call_async(req)
         center = t[:2].copy()
@@ -162,14 +171,50 @@ class Renderer(Node):
         if res is None or not res.success:
             return self._reject("tiles", f"tile request failed: {res.message if res else 'no answer'}")
         for tid in res.ids_to_remove:
+            self._tile_ids.discard(tid)
             self.gl.drop_tile(tid)
-        for tile in res.new_tiles:
-            self.gl.add_tile(tile.id, *conv.msg_to_cloud(tile.cloud))
+        self._tile_ids.update(t.id for t in res.new_tiles)
+        self._worker.submit(self._prepare, list(res.new_tiles), center).add_done_callback(self._prepared_all)
         self._last_center = center
+        self.stats["tiles"].count("dropped_tiles", len(res.ids_to_remove))
+
+    def _prepare(self, tiles: list, center: np.ndarray) -> None:
+        """Worker thread: tiles nearest to the vehicle first, each queued for upload as soon as it is ready."""
+        clouds = []
+        for tile in tiles:
+            try:
+                xyz, labels = conv.msg_to_cloud(tile.cloud)
+            except ValueError as e:
+                self._prepared.put((tile.id, e))
+                continue
+            mid = (xyz[:, :2].min(axis=0) + xyz[:, :2].max(axis=0)) / 2 if len(labels) else center
+            clouds.append((float(np.linalg.norm(mid - center)), tile.id, xyz, labels))
+        for _, tid, xyz, labels in sorted(clouds, key=lambda c: c[0]):
+            self._prepared.put((tid, self.gl.prepare_tile(xyz, labels) if len(labels) else None))
+
+    def _prepared_all(self, job) -> None:
+        if not job.cancelled() and job.exception() is not None:    # a bug, not bad input: say so loudly
+            self.get_logger().error(f"tile preparation failed: {job.exception()!r}")
+
+    def _upload_prepared(self) -> None:
+        """GL thread: upload what the worker has prepared (about 2 ms per tile)."""
         s = self.stats["tiles"]
-        s.count("received", len(res.new_tiles))
-        s.count("dropped_tiles", len(res.ids_to_remove))
+        while True:
+            try:
+                tid, tile = self._prepared.get_nowait()
+            except queue.Empty:
+                break
+            if isinstance(tile, ValueError):
+                self._tile_ids.discard(tid)
+                self._reject("tiles", f"tile {tid} dropped: {tile}")
+            elif tid in self._tile_ids:      # not dropped while it was being prepared
+                self.gl.upload_tile(tid, tile)
+                s.count("received")
         s.values["held"] = len(self.gl.tiles)
+
+    def destroy_node(self) -> None:
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
 
 
 NODE = Renderer   # for `dels3d stack --single-process`
