@@ -9,6 +9,7 @@ NODES = {
     "renderer": "dels3d_ros.nodes.renderer:main",
     "bag_replay": "dels3d_ros.nodes.bag_replay:main",
     "recorder": "dels3d_ros.nodes.recorder:main",
+    "image_relay": "dels3d_ros.nodes.image_relay:main",
 }
 
 setup(

@@ -8,6 +8,7 @@ import json
 import os
 import platform
 import resource
+import struct
 import sys
 import tempfile
 import time
@@ -52,11 +53,13 @@ def add_parser(sub) -> None:
                                      "this process at rising frame rates, and report the highest rate at which every "
                                      "frame's label map arrived and no queue built up (median latency within 2x that "
                                      "of the first rate), with the latency from publishing the image to receiving "
-                                     "its label map.")
+                                     "its label map. An image_relay node beside the graph takes every image into "
+                                     "numpy and sends it back: the floor of moving camera images between processes.")
     st.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
     st.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     st.add_argument("--frames", type=int, default=150, help="frames per rate step")
-    st.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0], help="frames/s to try")
+    st.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0, 60.0, 80.0],
+                    help="frames/s to try, rising")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_bench_stack)
 
@@ -276,8 +279,22 @@ def cmd_bench_render_scale(args: argparse.Namespace) -> int:
     return 0
 
 
-def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
-    """Publish whole frames at each rate; the highest rate with every label map back, and its latencies."""
+def _cdr_stamp_ns(data: bytes) -> int:
+    """Header stamp of a serialized message that starts with a std_msgs/Header (after the 4-byte CDR header)."""
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return sec * 10**9 + nanosec
+
+
+def _latencies(sent: dict[int, float], received: dict[int, float]) -> dict:
+    lat = [(received[s] - t) * 1e3 for s, t in sent.items() if s in received]
+    return {"drops": len(sent) - len(lat),
+            "median_ms": round(float(np.median(lat)), 2) if lat else None,
+            "p95_ms": round(float(np.percentile(lat, 95)), 2) if lat else None}
+
+
+def _play_and_measure(frames, rates, stamp_of, procs, relay: bool = False) -> dict:
+    """Publish whole frames at each rate; the highest rate with every label map back, and its latencies
+    (with `relay`, also those of the images coming back through image_relay)."""
     import threading
 
     import psutil
@@ -285,6 +302,7 @@ def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
     from dels3d_msgs.msg import LabelMap
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
 
     from ..nodes.bag_replay import message_class
 
@@ -293,8 +311,12 @@ def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
     qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
     pubs = {t: node.create_publisher(message_class(m), t, qos) for t, m in frames[0]["types"].items()}
     received: dict[int, float] = {}
+    relayed: dict[int, float] = {}
     node.create_subscription(LabelMap, "/dels3d/render/coarse",
                              lambda m: received.setdefault(stamp_of(m), time.perf_counter()), qos)
+    if relay:   # raw: the relay's own conversions are the floor measured, not this process's
+        node.create_subscription(Image, "/dels3d/image_relay",
+                                 lambda d: relayed.setdefault(_cdr_stamp_ns(d), time.perf_counter()), qos, raw=True)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
@@ -309,7 +331,8 @@ def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
 
     try:
         deadline = time.monotonic() + 60
-        while pubs["/gnss_imu/pose"].get_subscription_count() < 1 and time.monotonic() < deadline:
+        waited = [pubs["/gnss_imu/pose"]] + ([pubs["/camera/image_raw"]] if relay else [])
+        while any(p.get_subscription_count() < 1 for p in waited) and time.monotonic() < deadline:
             time.sleep(0.1)
         for f in frames[:5]:          # warm-up: the first tiles
             for topic, data in f["msgs"]:
@@ -318,6 +341,7 @@ def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
         best, steps = None, []
         for rate in rates:
             received.clear()
+            relayed.clear()
             sent = {}
             t0 = time.perf_counter()
             for k, f in enumerate(frames):
@@ -330,14 +354,16 @@ def _play_and_measure(frames, rates, stamp_of, procs) -> dict:
                 if k % 10 == 0:
                     sample_rss()
             time.sleep(3.0)
-            lat = [(received[s] - t) * 1e3 for s, t in sent.items() if s in received]
-            step = {"rate": rate, "drops": len(sent) - len(lat),
-                    "latency_render_median_ms": round(float(np.median(lat)), 2) if lat else None,
-                    "latency_render_p95_ms": round(float(np.percentile(lat, 95)), 2) if lat else None}
+            lat = _latencies(sent, received)
+            step = {"rate": rate, "drops": lat["drops"], "latency_render_median_ms": lat["median_ms"],
+                    "latency_render_p95_ms": lat["p95_ms"]}
+            if relay:
+                step.update({f"image_relay_{k}": v for k, v in _latencies(sent, relayed).items()})
             _progress(f"  {rate:g} frames/s: {step}")
             steps.append(step)
             # keeping up: nothing dropped, and no queue building (median latency within 2x the slowest rate's)
-            if step["drops"] or not lat or step["latency_render_median_ms"] > 2 * steps[0]["latency_render_median_ms"]:
+            median = step["latency_render_median_ms"]
+            if step["drops"] or median is None or median > 2 * steps[0]["latency_render_median_ms"]:
                 break
             best = step
         return {"best": best, "steps": steps, "peak_rss_mb": round(peak[0], 1)}
@@ -354,6 +380,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
 
     from ..core.bags import BagSource
     from .demo import own_domain, prepare_drive
+    from .processes import start_node, stop
     from .stack_cmd import ProcessStack, StackConfig
 
     _, _, bag = prepare_drive(args.dataset)
@@ -376,9 +403,13 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
         _progress("separate processes ...")
         stack = ProcessStack(config, Path(tmp))
+        # images really travel: no node of the graph takes them yet, so a relay stands in and is measured
+        relay = start_node("image_relay", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            multi = _play_and_measure(frames, args.rates, stamp_of, lambda: [p.pid for p in stack.procs.values()])
+            multi = _play_and_measure(frames, args.rates, stamp_of, lambda: [p.pid for p in stack.procs.values()],
+                                      relay=True)
         finally:
+            stop(relay)
             stack.stop()
         _progress("single process ...")
         single_proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "stack", "--single-process",
@@ -394,6 +425,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     out = {"bench": "stack", "fps": best["rate"], "drops": best["drops"],
            "latency_render_median_ms": best["latency_render_median_ms"],
            "latency_render_p95_ms": best["latency_render_p95_ms"], "peak_rss_mb": multi["peak_rss_mb"],
+           **{k: v for k, v in best.items() if k.startswith("image_relay_")},
            "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
            "single_process_latency_median_ms": (single["best"] or {}).get("latency_render_median_ms"),
            "frames_per_step": len(frames), "steps": multi["steps"], "single_process_steps": single["steps"],

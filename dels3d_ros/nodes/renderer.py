@@ -57,12 +57,12 @@ class Renderer(Node):
         self._pending = None        # (future, sent_at)
         self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
         self._last_center: np.ndarray | None = None
-        # tiles are prepared (sorted for the level of detail) on a worker thread, nearest first, and
-        # uploaded on the GL thread between renders, so a large answer never stalls the frames
+        # Slow work (tile preparation, the road grid's distance transform) runs on a worker thread and hands
+        # its results to the GL thread through a queue drained between renders, so no frame waits for it.
         self._tile_ids: set[str] = set()              # uploaded or being prepared
-        self._prepared: queue.SimpleQueue = queue.SimpleQueue()
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tile_prep")
-        self.create_timer(0.05, self._upload_prepared)
+        self._ready: queue.SimpleQueue = queue.SimpleQueue()     # callables for the GL thread
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="renderer_worker")
+        self.create_timer(0.05, self._run_ready)
 
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -99,9 +99,15 @@ class Renderer(Node):
 
     def on_road_grid(self, msg: RoadGrid) -> None:
         try:
-            self.road_grid = conv.msg_to_road_grid(msg)
+            grid = conv.msg_to_road_grid(msg)
         except ValueError as e:
-            self._reject("inputs", f"road grid dropped: {e}")
+            return self._reject("inputs", f"road grid dropped: {e}")
+        self._in_worker(self._prepare_road_grid, grid)
+
+    def _prepare_road_grid(self, grid) -> None:
+        """Worker: the exact transform (seconds for a town) before the grid is used; until then, no road prior."""
+        _ = grid.nearest_road_cell        # computed here, cached in the grid
+        self._ready.put(lambda: setattr(self, "road_grid", grid))
 
     def on_pose(self, msg: PoseWithCovarianceStamped, group: str, use_road_prior: bool) -> None:
         t0 = time.perf_counter()
@@ -115,7 +121,7 @@ class Renderer(Node):
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
             return self._reject(group, f"pose dropped: {e}")
-        self._upload_prepared()
+        self._run_ready()
         self._request_tiles(pose.t)
         input_pose = pose
         moved = False
@@ -174,43 +180,48 @@ class Renderer(Node):
             self._tile_ids.discard(tid)
             self.gl.drop_tile(tid)
         self._tile_ids.update(t.id for t in res.new_tiles)
-        self._worker.submit(self._prepare, list(res.new_tiles), center).add_done_callback(self._prepared_all)
+        self._in_worker(self._prepare_tiles, list(res.new_tiles), center)
         self._last_center = center
         self.stats["tiles"].count("dropped_tiles", len(res.ids_to_remove))
 
-    def _prepare(self, tiles: list, center: np.ndarray) -> None:
-        """Worker thread: tiles nearest to the vehicle first, each queued for upload as soon as it is ready."""
+    def _prepare_tiles(self, tiles: list, center: np.ndarray) -> None:
+        """Worker: tiles nearest to the vehicle first, each queued for upload as soon as it is ready."""
         clouds = []
         for tile in tiles:
             try:
                 xyz, labels = conv.msg_to_cloud(tile.cloud)
             except ValueError as e:
-                self._prepared.put((tile.id, e))
+                self._ready.put(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
                 continue
             mid = (xyz[:, :2].min(axis=0) + xyz[:, :2].max(axis=0)) / 2 if len(labels) else center
             clouds.append((float(np.linalg.norm(mid - center)), tile.id, xyz, labels))
         for _, tid, xyz, labels in sorted(clouds, key=lambda c: c[0]):
-            self._prepared.put((tid, self.gl.prepare_tile(xyz, labels) if len(labels) else None))
+            prepared = self.gl.prepare_tile(xyz, labels) if len(labels) else None
+            self._ready.put(lambda tid=tid, tile=prepared: self._upload(tid, tile))
 
-    def _prepared_all(self, job) -> None:
-        if not job.cancelled() and job.exception() is not None:    # a bug, not bad input: say so loudly
-            self.get_logger().error(f"tile preparation failed: {job.exception()!r}")
+    def _upload(self, tid: str, tile) -> None:
+        if tid in self._tile_ids:      # not dropped while it was being prepared
+            self.gl.upload_tile(tid, tile)        # about 2 ms
+            self.stats["tiles"].count("received")
+            self.stats["tiles"].values["held"] = len(self.gl.tiles)
 
-    def _upload_prepared(self) -> None:
-        """GL thread: upload what the worker has prepared (about 2 ms per tile)."""
-        s = self.stats["tiles"]
+    def _drop_bad_tile(self, tid: str, error: ValueError) -> None:
+        self._tile_ids.discard(tid)
+        self._reject("tiles", f"tile {tid} dropped: {error}")
+
+    def _in_worker(self, fn, *args) -> None:
+        def done(job):
+            if not job.cancelled() and job.exception() is not None:   # a bug, not bad input: say so loudly
+                self.get_logger().error(f"{fn.__name__} failed: {job.exception()!r}")
+        self._worker.submit(fn, *args).add_done_callback(done)
+
+    def _run_ready(self) -> None:
+        """GL thread: apply what the worker has finished."""
         while True:
             try:
-                tid, tile = self._prepared.get_nowait()
+                self._ready.get_nowait()()
             except queue.Empty:
-                break
-            if isinstance(tile, ValueError):
-                self._tile_ids.discard(tid)
-                self._reject("tiles", f"tile {tid} dropped: {tile}")
-            elif tid in self._tile_ids:      # not dropped while it was being prepared
-                self.gl.upload_tile(tid, tile)
-                s.count("received")
-        s.values["held"] = len(self.gl.tiles)
+                return
 
     def destroy_node(self) -> None:
         self._worker.shutdown(wait=False, cancel_futures=True)

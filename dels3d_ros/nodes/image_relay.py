@@ -1,0 +1,49 @@
+"""image_relay: takes each camera image into numpy and publishes it again, as any node that works on
+images must. `dels3d bench stack` runs it beside the graph: the floor of moving camera images between
+Python processes over DDS."""
+
+from __future__ import annotations
+
+import sys
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .runner import declare, run_node
+
+
+class ImageRelay(Node):
+    def __init__(self) -> None:
+        super().__init__("image_relay")
+        src = declare(self, "input", "/camera/image_raw", "image topic to take in")
+        dst = declare(self, "output", "/dels3d/image_relay", "topic the images go out on")
+        qos = QoSProfile(depth=int(declare(self, "queue_depth", 10, "history depth")),
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.stats = Diagnostics(self).group("relay")
+        self.pub = self.create_publisher(Image, dst, qos)
+        self.create_subscription(Image, src, self.on_image, qos)
+
+    def on_image(self, msg: Image) -> None:
+        try:
+            pixels = conv.msg_to_image(msg)
+        except ValueError as e:
+            self.stats.count("dropped")
+            self.stats.error(f"image dropped: {e}")
+            self.get_logger().warning(f"image dropped: {e}", throttle_duration_sec=5.0)
+            return
+        self.pub.publish(conv.image_to_msg(pixels, msg.encoding, msg.header))
+        self.stats.count("relayed")
+
+
+NODE = ImageRelay   # for `dels3d stack --single-process`
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(ImageRelay, args))
+
+
+if __name__ == "__main__":
+    main()
