@@ -86,6 +86,29 @@ def test_tile_service_returns_exactly_the_tiles_in_the_radius_and_the_drop_list(
         assert np.array_equal(xyz, smap.tiles[tid].xyz) and np.array_equal(labels, smap.tiles[tid].labels)
 
 
+def test_a_large_area_comes_in_answers_of_at_most_max_points_nearest_tiles_first(server, client, small_map):
+    node, ex = client
+    smap = SemanticMap.load(small_map)
+    center, budget = (60.0, 60.0), 30_000
+    want = set(smap.tiles_in_radius(center, 200.0))
+    answers = []
+    while True:
+        res = node.fetch_tiles(ex, center, 200.0, max_points=budget)
+        assert res.success, res.message
+        answers.append([t.id for t in res.new_tiles])
+        assert sum(t.cloud.width for t in res.new_tiles) <= budget or len(res.new_tiles) == 1
+        assert res.tiles_left == len(want - set(node.tiles))
+        if not res.tiles_left:
+            break
+    assert len(answers) > 2 and set(node.tiles) == want
+    order = [tid for a in answers for tid in a]
+
+    def distance(tid):
+        x0, y0, x1, y1 = smap.tiles[tid].cell_bounds(smap.tile_size)
+        return math.hypot((x0 + x1) / 2 - center[0], (y0 + y1) / 2 - center[1])
+    assert [distance(t) for t in order] == sorted(distance(t) for t in order)
+
+
 def test_bad_tile_requests_get_an_error_and_the_server_keeps_serving(server, client):
     node, ex = client
     diag = []

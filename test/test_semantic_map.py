@@ -9,6 +9,7 @@ from dels3d_ros.core.semantic_map import (
     MapFormatError,
     SemanticMap,
     differential_tiles,
+    nearest_tiles_first,
     read_ply,
     splat_sizes,
     split_into_tiles,
@@ -83,6 +84,19 @@ def test_differential_tiles_as_the_centre_moves():
         assert set(drop) == (held - want) | {"not_a_tile"}
         held = (held - set(drop)) | set(new)
         assert held == want
+
+
+def test_nearest_tiles_first_keeps_to_the_point_budget_but_always_sends_one():
+    xyz, labels = random_cloud(3000, seed=4)
+    smap = SemanticMap(split_into_tiles(xyz, labels, 20.0), 20.0)
+    ids = list(smap.tiles)
+    everything = nearest_tiles_first(smap, ids, (0.0, 0.0))
+    assert sorted(everything) == sorted(ids)
+    dist = [np.hypot(*np.add(b[:2], b[2:]) / 2) for b in (smap.tiles[t].cell_bounds(20.0) for t in everything)]
+    assert dist == sorted(dist)
+    some = nearest_tiles_first(smap, ids, (0.0, 0.0), max_points=400)
+    assert some == everything[: len(some)] and sum(len(smap.tiles[t].labels) for t in some) <= 400
+    assert nearest_tiles_first(smap, ids, (0.0, 0.0), max_points=1) == everything[:1]
 
 
 @pytest.mark.parametrize("center,radius", [((np.nan, 0.0), 10.0), ((0.0, 0.0), -1.0), ((0.0, 0.0), np.inf)])

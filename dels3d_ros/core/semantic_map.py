@@ -341,3 +341,19 @@ def voxel_downsample(xyz: np.ndarray, labels: np.ndarray, voxel: float,
         keep = np.linspace(0, len(xyz) - 1, max_points).astype(np.int64)
         xyz, labels = xyz[keep], labels[keep]
     return xyz, labels
+
+
+def nearest_tiles_first(smap: SemanticMap, ids: Iterable[str], center_xy, max_points: int = 0) -> list[str]:
+    """ids ordered by their cell centre's distance to center_xy, cut after max_points points (at least one
+    tile is kept; 0: no cut), so a large area can be sent in answers that do not stall the receiver."""
+    c = np.asarray(center_xy[:2], dtype=np.float64)
+
+    def distance(tid: str) -> float:
+        x0, y0, x1, y1 = smap.tiles[tid].cell_bounds(smap.tile_size)
+        return float(np.hypot((x0 + x1) / 2 - c[0], (y0 + y1) / 2 - c[1]))
+
+    ordered = sorted(ids, key=lambda t: (distance(t), t))
+    if max_points <= 0:
+        return ordered
+    sizes = np.cumsum([len(smap.tiles[t].labels) for t in ordered])
+    return ordered[: max(1, int(np.searchsorted(sizes, max_points, side="right")))]

@@ -39,11 +39,12 @@ class MapClient(Node):
             executor.spin_once(timeout_sec=0.1)
         return self.has_map
 
-    def fetch_tiles(self, executor: Executor, center_xy, radius: float, timeout_s: float = 10.0) -> GetTiles.Response:
+    def fetch_tiles(self, executor: Executor, center_xy, radius: float, timeout_s: float = 10.0,
+                    max_points: int = 0) -> GetTiles.Response:
         """One differential request; applies new tiles and drops to the cache. TimeoutError if no answer."""
         if not self._tiles_client.wait_for_service(timeout_sec=timeout_s):
             raise TimeoutError("map_server tile service /dels3d/map/get_tiles is not available")
-        req = GetTiles.Request(radius=float(radius), cached_ids=sorted(self.tiles))
+        req = GetTiles.Request(radius=float(radius), cached_ids=sorted(self.tiles), max_points=int(max_points))
         req.center.x, req.center.y = float(center_xy[0]), float(center_xy[1])
         future = self._tiles_client.call_async(req)
         executor.spin_until_future_complete(future, timeout_sec=timeout_s)

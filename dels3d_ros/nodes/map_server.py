@@ -11,7 +11,7 @@ from dels3d_msgs.srv import GetTiles
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
-from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
+from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, nearest_tiles_first, voxel_downsample
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .qos import LATCHED
@@ -67,10 +67,12 @@ class MapServer(Node):
             self.get_logger().warning(f"rejected tile request: {e}", throttle_duration_sec=5.0)
             response.success, response.message = False, str(e)
             return response
-        response.new_tiles = [self._tile_msg(t) for t in new]
+        send = nearest_tiles_first(self.map, new, (request.center.x, request.center.y), request.max_points)
+        response.new_tiles = [self._tile_msg(t) for t in send]
         response.ids_to_remove = drop
+        response.tiles_left = len(new) - len(send)
         response.success = True
-        self.service_stats.count("tiles_sent", len(new))
+        self.service_stats.count("tiles_sent", len(send))
         self.service_stats.latencies_ms.append((time.perf_counter() - t0) * 1e3)
         return response
 

@@ -39,6 +39,9 @@ class Renderer(Node):
         self.with_depth = bool(declare(self, "render_depth", False, "also fill the 32FC1 depth image"))
         self.radius = float(declare(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
         self.refetch = float(declare(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
+        self.answer_points = int(declare(self, "tile_answer_points", 1_000_000,
+                                         "at most this many points per tile answer, nearest tiles first (the rest "
+                                         "is asked for at once); large answers stall DDS and this node; 0: all"))
         lod = float(declare(self, "lod_pixels", 8.0, "map cells where a 5 cm splat is smaller than this many "
                                                    "pixels draw a thinned subsample with larger splats; 0: all"))
         self.lod_pixels = lod if lod > 0 else None
@@ -162,12 +165,15 @@ class Renderer(Node):
             self.stats["tiles"].error("tile request timed out (map_server gone?)")
             self._pending = None
         near = self._last_center is not None and np.linalg.norm(t[:2] - self._last_center) < self.refetch
-        if near or not self.tile_client.service_is_ready():
+        if not near:
+            self._ask_for_tiles(t[:2].copy())
+
+    def _ask_for_tiles(self, center: np.ndarray) -> None:
+        if not self.tile_client.service_is_ready():
             return
-        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self._tile_ids))
-        req.center.x, req.center.y = float(t[0]), float(t[1])
+        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self._tile_ids), max_points=self.answer_points)
+        req.center.x, req.center.y = float(center[0]), float(center[1])
         future = self.tile_client.call_async(req)
-        center = t[:2].copy()
         future.add_done_callback(lambda f: self._on_tiles(f, center))
         self._pending = (future, time.monotonic())
 
@@ -183,6 +189,8 @@ class Renderer(Node):
         self._in_worker(self._prepare_tiles, list(res.new_tiles), center)
         self._last_center = center
         self.stats["tiles"].count("dropped_tiles", len(res.ids_to_remove))
+        if res.tiles_left:
+            self._ask_for_tiles(center)
 
     def _prepare_tiles(self, tiles: list, center: np.ndarray) -> None:
         """Worker: tiles nearest to the vehicle first, each queued for upload as soon as it is ready."""
