@@ -77,10 +77,17 @@ def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
     pose = r.poses[5]
     off = conv.pose_to_msg(pose)
     off.position.y += 20.0      # from the first street into the middle of the block
-    node.send(ds, off, r.stamps_ns[5] + 1)
-    assert spin_until(ex, lambda: r.stamps_ns[5] + 1 in node.out, 10)
-    m = node.out[r.stamps_ns[5] + 1]
-    assert m.moved_to_road and m.input_pose.position.y == pytest.approx(off.position.y)
+    # the road prior applies once the grid's distance transform (a worker computes it) is ready
+    assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20)
+    m = None
+    for attempt in range(1, 21):
+        node.send(ds, off, r.stamps_ns[5] + attempt)
+        if spin_until(ex, lambda a=attempt: r.stamps_ns[5] + a in node.out, 3):
+            m = node.out[r.stamps_ns[5] + attempt]
+            if m.moved_to_road:
+                break
+        spin_until(ex, lambda: False, 0.5)
+    assert m is not None and m.moved_to_road and m.input_pose.position.y == pytest.approx(off.position.y)
     assert abs(m.pose.position.y - off.position.y) > 5.0
 
 
