@@ -69,18 +69,16 @@ def box_corners(xyz: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | 
 
 def visible_tiles(corners: dict[str, np.ndarray], cam: PinholeCamera, camera_to_map: Pose) -> list[str]:
     """Tiles whose box is not entirely outside one frustum plane (near, far, four sides)."""
-    world_to_cam = camera_to_map.inverse()
+    if not corners:
+        return []
+    ids = list(corners)
+    m = camera_to_map.inverse().as_matrix()
+    x, y, z = np.moveaxis(np.stack([corners[t] for t in ids]) @ m[:3, :3].T + m[:3, 3], -1, 0)   # (T, 8) each
     x_lo, x_hi = -(cam.cx + 0.5) / cam.fx, (cam.width - cam.cx - 0.5) / cam.fx
     y_lo, y_hi = -(cam.cy + 0.5) / cam.fy, (cam.height - cam.cy - 0.5) / cam.fy
-    out = []
-    for tid, box in corners.items():
-        c = world_to_cam.transform(box)
-        x, y, z = c.T
-        if ((z < NEAR).all() or (z > FAR).all() or (x < x_lo * z).all() or (x > x_hi * z).all()
-                or (y < y_lo * z).all() or (y > y_hi * z).all()):
-            continue
-        out.append(tid)
-    return out
+    outside = ((z < NEAR).all(1) | (z > FAR).all(1) | (x < x_lo * z).all(1) | (x > x_hi * z).all(1)
+               | (y < y_lo * z).all(1) | (y > y_hi * z).all(1))
+    return [t for t, out in zip(ids, outside.tolist(), strict=True) if not out]
 
 
 def render_reference(xyz: np.ndarray, labels: np.ndarray, splat: np.ndarray, cam: PinholeCamera,
