@@ -22,6 +22,14 @@ def test_bench_map_prints_one_json_object_on_the_last_line():
     assert out["cpus"] >= 1 and out["versions"]["numpy"]
 
 
+def test_bench_render_scale_prints_one_json_object_with_a_row_per_map_size():
+    res = run("bench", "render-scale", "--points", "100000", "300000", "--frames", "2", "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "render_scale" and [r["map_points"] for r in out["results"]] == [100000, 300000]
+    assert all(0 < r["visible_points"] <= r["map_points"] and r["median_ms"] > 0 for r in out["results"])
+
+
 def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
     ok = run("map", "info", str(small_map))
     assert ok.returncode == 0 and "road grid" in ok.stdout

@@ -267,7 +267,7 @@ def cmd_bench_render_scale(args: argparse.Namespace) -> int:
             renderer.render(pose, cam, lod_pixels=args.lod_pixels or None)
             if k >= 3:
                 times.append(time.perf_counter() - t)
-            visible = sum(renderer.tiles[i].count for i in renderer.visible_tiles(cam, pose))
+            visible = sum(renderer.tiles[i].cpu.count for i in renderer.visible_tiles(cam, pose))
         rows.append({"map_points": n, "extent_m": round(extent, 1), "tiles": len(tiles),
                      "visible_points": int(visible), "upload_s": round(upload, 3),
                      **{k: v for k, v in _stats("label_304x256", times).items() if k != "case"},
