@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from ..nodes.dds import use_project_profile
 from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, record_cmd, render_cmd, stack_cmd, synth_cmd
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, record_cmd, bench, demo)
@@ -23,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     # Commands run inside the installed prefix: let the ament index see it even when nothing exported it.
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    use_project_profile()     # for this process's own nodes (bench, demo) and the processes it starts
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)

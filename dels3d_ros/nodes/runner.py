@@ -10,6 +10,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from .dds import use_project_profile
+
 
 def declare(node: Node, name: str, default, description: str):
     """Declare a parameter with its description (so `ros2 param describe` explains it); its value."""
@@ -23,6 +25,7 @@ class StartupError(Exception):
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Spin the node the factory builds (or call its run() when it has one, e.g. a player);
     returns the process exit code (2 when it cannot start)."""
+    use_project_profile()
     rclpy.init(args=args)
     node = None
     code = 0
