@@ -58,7 +58,7 @@ def add_parser(sub) -> None:
     st.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
     st.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     st.add_argument("--frames", type=int, default=150, help="frames per rate step")
-    st.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0, 60.0, 80.0],
+    st.add_argument("--rates", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0, 60.0, 80.0, 120.0, 160.0],
                     help="frames/s to try, rising")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_bench_stack)
