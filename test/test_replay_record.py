@@ -3,11 +3,13 @@
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 from node_process import NodeProcess
 
+from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagError, BagSource
 
 TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]
@@ -95,3 +97,83 @@ def test_dels3d_record_keeps_everything_it_received_when_interrupted(drive_bag, 
     assert rec.returncode == 0, out
     want = [m.data for m in BagSource(drive_bag).messages(["/gnss_imu/pose"])]
     assert [m.data for m in BagSource(tmp_path / "r").messages()] == want
+
+
+class Listener:
+    """This process's subscriptions (serialized) to what a replay publishes, spun on a thread."""
+
+    def __init__(self, topics: dict):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        rclpy.init()
+        self.node = rclpy.create_node("replay_listener")
+        self.got = {t: [] for t in topics}
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, msg_type in topics.items():
+            self.node.create_subscription(msg_type, topic, lambda d, t=topic: self.got[t].append((time.monotonic(), d)),
+                                          qos, raw=True)
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        threading.Thread(target=self.ex.spin, daemon=True).start()
+
+    def data(self, topic):
+        return [d for _, d in self.got[topic]]
+
+    def close(self):
+        import rclpy
+
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def test_replay_plays_a_window_of_one_topic_remapped_with_clock_from_the_log_times(drive_bag):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rosbags.typesys import Stores, get_typestore
+    from rosgraph_msgs.msg import Clock
+
+    source = BagSource(drive_bag)
+    t0 = source.start_ns + 5 * 10**9
+    window = [m for m in source.messages(["/gnss_imu/pose"]) if t0 <= m.log_time_ns < t0 + 10 * 10**9]
+    listen = Listener({"/replayed/pose": PoseWithCovarianceStamped, "/clock": Clock})
+    try:
+        play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/gnss_imu/pose"]',
+                                          "remap": '["/gnss_imu/pose:=/replayed/pose"]', "start_offset": 5.0,
+                                          "duration": 10.0, "rate": 4.0, "publish_clock": True,
+                                          "wait_for_subscribers": 1})
+        assert play.p.wait(60) == 0, play.output
+        time.sleep(0.5)
+        assert listen.data("/replayed/pose") == [m.data for m in window]        # that window, that topic, as is
+        got = listen.got["/replayed/pose"]
+        span = (window[-1].log_time_ns - window[0].log_time_ns) / 1e9
+        assert got[-1][0] - got[0][0] >= 0.9 * span / 4.0                       # paced at 4x
+        ts = get_typestore(Stores.ROS2_KILTED)
+        clock = [ts.deserialize_cdr(d, "rosgraph_msgs/msg/Clock").clock for d in listen.data("/clock")]
+        clock_ns = [c.sec * 10**9 + c.nanosec for c in clock]
+        assert clock_ns and clock_ns == sorted(clock_ns)
+        assert set(clock_ns) <= {m.log_time_ns for m in window} and clock_ns[-1] == window[-1].log_time_ns
+    finally:
+        listen.close()
+
+
+def test_a_looping_replay_starts_again_at_the_beginning(drive_bag):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    source = BagSource(drive_bag)
+    window = [m.data for m in source.messages(["/gnss_imu/pose"]) if m.log_time_ns < source.start_ns + 3 * 10**9]
+    listen = Listener({"/gnss_imu/pose": PoseWithCovarianceStamped})
+    play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/gnss_imu/pose"]', "loop": True,
+                                      "duration": 3.0, "rate": 0.0, "wait_for_subscribers": 1})
+    try:
+        deadline = time.monotonic() + 60
+        while len(listen.got["/gnss_imu/pose"]) < 3 * len(window) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert play.p.poll() is None, play.output                                # still playing
+        assert listen.data("/gnss_imu/pose")[: 3 * len(window)] == window * 3
+    finally:
+        stop(play.p)
+        listen.close()

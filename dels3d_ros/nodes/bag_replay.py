@@ -7,6 +7,7 @@ import importlib
 import sys
 import time
 
+from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -93,7 +94,7 @@ class BagReplay(Node):
                         time.sleep(delay)
                 if self.clock_pub is not None:
                     sec, ns = divmod(msg.log_time_ns, 10**9)
-                    self.clock_pub.publish(Clock(clock={"sec": sec, "nanosec": ns}))
+                    self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=ns)))
                 self.pubs[msg.topic].publish(msg.data)
                 played += 1
                 if self.progress_period > 0 and time.monotonic() >= next_report:
