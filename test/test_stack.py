@@ -37,6 +37,38 @@ def test_a_node_that_dies_stops_the_stack_with_an_error(tmp_path):
     assert "[stack] map_server exited with code 2" in res.stdout and "does not exist" in res.stdout
 
 
+def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off(tiny_dataset, tmp_path):
+    import psutil
+
+    path = tmp_path / "stack.yaml"
+    path.write_text(yaml.safe_dump({"restart": True, "nodes": [
+        {"name": "map_server", "params": "params/map_server.yaml",
+         "parameters": {"map_path": str(tiny_dataset / "map")}},
+        {"name": "recorder", "params": "params/recorder.yaml",
+         "parameters": {"output": str(tmp_path / "exists"), "topics": ["/x"]}}]}))
+    (tmp_path / "exists").mkdir()                       # the recorder cannot start: its output exists
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "12"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        server = []
+        while not server and time.monotonic() < deadline:
+            server = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                      if any("map_server" in a for a in c.cmdline())]
+            time.sleep(0.2)
+        time.sleep(2.0)
+        server[0].kill()
+        out = proc.communicate(timeout=60)[0]
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert out.count("serving") == 2 and "[stack] restarting map_server in 1 s" in out
+    # the recorder fails at once every time: 1, 2, 4 s apart, not every 0.2 s
+    delays = [line.split(" in ")[1].split(" s")[0] for line in out.splitlines()
+              if line.startswith("[stack] restarting recorder")]
+    assert delays[:3] == ["1", "2", "4"] and len(delays) <= 5, out
+
+
 def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
     proc = subprocess.Popen([*DELS3D, "stack", "--single-process", "--duration", "60", "--params",
                              str(stack_file(tmp_path, tiny_dataset / "map", tile_radius=60.0))],

@@ -77,6 +77,10 @@ def _forward(name: str, stream) -> None:
         print(f"[{name}] {line}", end="", flush=True)
 
 
+RESTART_MAX_DELAY_S = 30.0
+RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again at once (1 s)
+
+
 class ProcessStack:
     """The nodes as child processes, restarted or stopped together."""
 
@@ -85,6 +89,9 @@ class ProcessStack:
         self.files = {s.name: merged_params_file(s, folder) for s in config.nodes}
         self.env = ros_env()
         self.procs: dict[str, subprocess.Popen] = {}
+        self._started: dict[str, float] = {}
+        self._restarts: dict[str, int] = {}
+        self._restart_at: dict[str, float] = {}
         for spec in config.nodes:
             node_executable(spec.name, self.env)     # fail before starting anything
         for spec in config.nodes:
@@ -96,15 +103,27 @@ class ProcessStack:
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         threading.Thread(target=_forward, args=(name, proc.stdout), daemon=True).start()
         self.procs[name] = proc
+        self._started[name] = time.monotonic()
 
     def watch(self, duration: float) -> int:
         deadline = time.monotonic() + duration if duration > 0 else None
         while deadline is None or time.monotonic() < deadline:
+            now = time.monotonic()
             for name, proc in list(self.procs.items()):
-                if proc.poll() is not None:
-                    print(f"[stack] {name} exited with code {proc.returncode}", flush=True)
-                    if not self.config.restart:
-                        return 1
+                if proc.poll() is None or name in self._restart_at:
+                    continue
+                print(f"[stack] {name} exited with code {proc.returncode}", flush=True)
+                if not self.config.restart:
+                    return 1
+                # back off (1, 2, 4 ... 30 s) so a node that cannot start does not spin; a long run resets it
+                n = 1 if now - self._started[name] > RESTART_RESET_S else self._restarts.get(name, 0) + 1
+                self._restarts[name] = n
+                delay = min(RESTART_MAX_DELAY_S, 2.0 ** (n - 1))
+                print(f"[stack] restarting {name} in {delay:g} s (restart {n} in a row)", flush=True)
+                self._restart_at[name] = now + delay
+            for name, at in list(self._restart_at.items()):
+                if now >= at:
+                    del self._restart_at[name]
                     self._start(name)
             time.sleep(0.2)
         return 0
