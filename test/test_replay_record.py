@@ -177,3 +177,19 @@ def test_a_looping_replay_starts_again_at_the_beginning(drive_bag):
     finally:
         stop(play.p)
         listen.close()
+
+
+def test_the_recorder_gets_a_latched_message_published_before_it_started(tiny_dataset, tmp_path):
+    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
+    try:
+        assert server.wait_for("serving"), server.output
+        rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": '["/dels3d/map/info"]'})
+        assert rec.wait_for("recording /dels3d/map/info"), rec.output
+        assert "transient_local" in rec.output
+        time.sleep(1.0)
+        rec.p.send_signal(signal.SIGTERM)
+        assert rec.p.wait(30) == 0, rec.output
+    finally:
+        stop(server.p)
+    recorded = list(BagSource(tmp_path / "rec").messages())
+    assert len(recorded) == 1 and recorded[0].msgtype == "dels3d_msgs/msg/MapInfo"

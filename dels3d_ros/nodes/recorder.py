@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.bags import BagSink, typestore_with
 from .bag_replay import message_class
@@ -37,7 +37,7 @@ class Recorder(Node):
             self.sink = BagSink(Path(out), typestore_with(interface_msg_dirs()))
         except (FileExistsError, OSError) as e:
             raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
-        self.qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.depth = depth
         self.subs = {}
         self._discover()
         self.create_timer(0.2, self._discover)
@@ -47,10 +47,22 @@ class Recorder(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.wanted and topic not in self.subs and types:
                 msgtype = types[0]
+                qos = self._qos_for(topic)
                 self.subs[topic] = self.create_subscription(
                     message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self._write(t, m, data),
-                    self.qos, raw=True)
-                self.get_logger().info(f"recording {topic} ({msgtype})")
+                    qos, raw=True)
+                self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "
+                                       f"{qos.durability.name.lower()})")
+
+    def _qos_for(self, topic: str) -> QoSProfile:
+        """Like ros2 bag: reliable unless a publisher is best effort (it would not match), and transient local
+        when every publisher is (so a latched message published before we came is recorded too)."""
+        pubs = self.get_publishers_info_by_topic(topic)
+        best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
+        latched = bool(pubs) and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
+        return QoSProfile(depth=self.depth,
+                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
     def _write(self, topic: str, msgtype: str, data: bytes) -> None:
         self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)
