@@ -49,7 +49,7 @@ def prepare_drive(dataset: Path):
 def own_domain() -> None:
     """A graph of its own: another running stack on this machine must not answer our requests."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
-    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics)", flush=True)
+    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics: dels3d topic list)", flush=True)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -7,9 +7,22 @@ import os
 import sys
 
 from ..nodes.dds import use_project_profile
-from . import bag_cmd, bench, demo, eval_cmd, import_cmd, map_cmd, record_cmd, render_cmd, stack_cmd, synth_cmd
+from . import (
+    bag_cmd,
+    bench,
+    demo,
+    eval_cmd,
+    import_cmd,
+    map_cmd,
+    record_cmd,
+    render_cmd,
+    stack_cmd,
+    synth_cmd,
+    topic_cmd,
+)
 
-COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, record_cmd, bench, demo)
+COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd, bench,
+            demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

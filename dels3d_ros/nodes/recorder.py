@@ -7,10 +7,10 @@ import sys
 from pathlib import Path
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.bags import BagSink, typestore_with
 from .bag_replay import message_class
+from .qos import matching_publishers
 from .runner import StartupError, declare, run_node
 
 
@@ -47,22 +47,12 @@ class Recorder(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.wanted and topic not in self.subs and types:
                 msgtype = types[0]
-                qos = self._qos_for(topic)
+                qos = matching_publishers(self, topic, self.depth)
                 self.subs[topic] = self.create_subscription(
                     message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self._write(t, m, data),
                     qos, raw=True)
                 self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "
                                        f"{qos.durability.name.lower()})")
-
-    def _qos_for(self, topic: str) -> QoSProfile:
-        """Like ros2 bag: reliable unless a publisher is best effort (it would not match), and transient local
-        when every publisher is (so a latched message published before we came is recorded too)."""
-        pubs = self.get_publishers_info_by_topic(topic)
-        best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
-        latched = bool(pubs) and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs)
-        return QoSProfile(depth=self.depth,
-                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
     def _write(self, topic: str, msgtype: str, data: bytes) -> None:
         self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)
