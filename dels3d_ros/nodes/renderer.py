@@ -70,7 +70,7 @@ class Renderer(Node):
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, camera_qos)
-        # deep queues: a tile upload may hold the thread for a while, and no frame may be lost meanwhile
+        # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.on_pose(m, "render_coarse", True), 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
