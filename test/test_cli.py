@@ -30,6 +30,19 @@ def test_bench_render_scale_prints_one_json_object_with_a_row_per_map_size():
     assert all(0 < r["visible_points"] <= r["map_points"] and r["median_ms"] > 0 for r in out["results"])
 
 
+def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset):
+    def row(seed):
+        res = run("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed), "--json")
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout.strip().splitlines()[-1])
+
+    a, b, c = row(0), row(0), row(1)
+    assert a == b and a != c and a["simulations"] == 3 and a["frames"] > 0
+    # |eps_t| ~ U(0, 7.5 m) and eps_r ~ U(0, 15 deg): medians near 3.75 m and 7.5 deg
+    assert 2.5 < a["median_translation_m"] < 5.0 and 5.0 < a["median_rotation_deg"] < 10.0
+    assert a["median_translation_m_sd"] > 0
+
+
 def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
     ok = run("map", "info", str(small_map))
     assert ok.returncode == 0 and "road grid" in ok.stdout

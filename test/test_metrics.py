@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.metrics import confusion, pose_errors, segmentation_scores
+from dels3d_ros.core.metrics import confusion, mean_and_sd, pose_errors, segmentation_scores
 
 
 def test_segmentation_scores_from_a_known_confusion():
@@ -22,3 +22,9 @@ def test_pose_errors_are_medians_in_metres_and_degrees():
     est = [Pose.from_euler(0, 0, np.deg2rad(d), [t, 0, 0]) for d, t in ((1, 1.0), (5, 2.0), (10, 9.0))]
     e = pose_errors(est, truth)
     assert e["median_translation_m"] == pytest.approx(2.0) and e["median_rotation_deg"] == pytest.approx(5.0)
+
+
+def test_mean_and_sd_of_repeated_simulations():
+    out = mean_and_sd([{"e": 1.0}, {"e": 2.0}, {"e": 3.0}])
+    assert out == {"e": 2.0, "e_sd": 1.0}                 # sample S.D. (ddof 1)
+    assert mean_and_sd([{"e": 5.0}]) == {"e": 5.0, "e_sd": 0.0}

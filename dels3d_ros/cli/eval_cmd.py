@@ -27,6 +27,19 @@ def add_parser(sub) -> None:
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_eval_render)
 
+    po = esub.add_parser("pose", help="median pose errors of a pose source on the test rounds, over simulations",
+                         description="The paper's protocol (Sec. 5): simulated GPS/IMU noise around the ground truth "
+                                     "of every test frame, median translation error and median rotation angle per "
+                                     "simulation, then their mean and S.D. over the simulations. Methods: 'noisy' "
+                                     "(the simulated GPS/IMU pose itself: the paper's 'Noisy pose' row) and "
+                                     "'road-prior' (that pose moved onto the road, Sec. 4.2, as the renderer does).")
+    po.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    po.add_argument("--method", choices=["noisy", "road-prior"], default="noisy")
+    po.add_argument("--simulations", type=int, default=10)
+    po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
+    po.add_argument("--json", action="store_true")
+    po.set_defaults(func=cmd_eval_pose)
+
 
 def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
@@ -72,5 +85,42 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"{frames} test frames at {w}x{h}: pixel accuracy {result['pixel_accuracy_where_rendered']:.1%} "
               f"where the render has a label, covering {result['coverage_of_static_pixels']:.1%} of static pixels")
+    print(json.dumps(result))
+    return 0
+
+
+def cmd_eval_pose(args: argparse.Namespace) -> int:
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.metrics import mean_and_sd, pose_errors
+    from ..core.noise import GpsImuNoise
+    from ..core.render import rectify_pose
+    from ..core.semantic_map import SemanticMap
+
+    if args.simulations < 1:
+        print("error: --simulations must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        ds = Dataset.load(args.dataset)
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    truth = [p for name in ds.split("test") for p in ds.rounds[name].poses]
+    grid = SemanticMap.load(ds.map_path).road_grid if args.method == "road-prior" else None
+    noise = GpsImuNoise()
+    runs = []
+    for k in range(args.simulations):
+        rng = np.random.default_rng(args.seed + k)
+        estimates = [noise.perturb(p, rng) for p in truth]
+        if grid is not None:
+            estimates = [rectify_pose(p, grid)[0] for p in estimates]
+        runs.append(pose_errors(estimates, truth))
+    summary = mean_and_sd(runs)
+    result = {"eval": "pose", "method": args.method, "dataset": str(args.dataset), "frames": len(truth),
+              "simulations": args.simulations, "seed": args.seed, **{k: round(v, 4) for k, v in summary.items()}}
+    if not args.json:
+        print(f"{args.method}: median translation {summary['median_translation_m']:.3f} +- "
+              f"{summary['median_translation_m_sd']:.3f} m, median rotation {summary['median_rotation_deg']:.3f} +- "
+              f"{summary['median_rotation_deg_sd']:.3f} deg over {args.simulations} simulations of {len(truth)} "
+              f"test frames (the paper's 'Noisy pose' on Zpark: 3.45 m, 7.87 deg)")
     print(json.dumps(result))
     return 0

@@ -17,6 +17,15 @@ def pose_errors(estimates: Sequence[Pose], truths: Sequence[Pose]) -> dict[str, 
     return {"median_translation_m": float(np.median(t)), "median_rotation_deg": float(np.median(r))}
 
 
+def mean_and_sd(runs: Sequence[dict[str, float]]) -> dict[str, float]:
+    """Each metric of repeated simulations as its mean and standard deviation (the paper's "x +- S.D.")."""
+    out = {}
+    for key in runs[0]:
+        values = np.array([r[key] for r in runs], dtype=np.float64)
+        out[key], out[key + "_sd"] = float(values.mean()), float(values.std(ddof=1)) if len(values) > 1 else 0.0
+    return out
+
+
 def confusion(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None,
               num_classes: int = 256) -> np.ndarray:
     """(num_classes, num_classes) counts, rows = truth, columns = prediction, over mask."""
