@@ -48,7 +48,7 @@ def test_truncated_mcap_plays_up_to_the_damage_then_stops_saying_how_much_was_pl
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
     source = BagSource(cut)
-    assert not source.indexed and "cut short" in source.warning
+    assert not source.indexed and "before the damage" in source.warning
     readable = []
     with pytest.raises(BagError, match=r"cut.mcap: bad record after \d+ good messages") as err:
         for m in source.messages():

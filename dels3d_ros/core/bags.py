@@ -75,8 +75,9 @@ class BagSource:
             damage = f"{type(e).__name__}: {e}"
         if not count:
             raise BagError(f"{self.path}: the MCAP file has no summary and no readable message ({damage})")
-        self.warning = (f"{self.path}: the MCAP file has no summary (cut short?); {count} messages are readable "
-                        f"before the damage ({damage}), in file order")
+        where = f"before the damage ({damage})" if damage != "none" else "(intact, written without a summary)"
+        self.warning = (f"{self.path}: the MCAP file has no summary; {count} messages are readable {where}; "
+                        "playing them in file order")
         return topics, start, end
 
     def check_topics(self, wanted: list[str]) -> None:
