@@ -31,12 +31,15 @@ def test_bench_render_scale_prints_one_json_object_with_a_row_per_map_size():
 
 
 def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset):
-    def row(seed):
-        res = run("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed), "--json")
+    def row(seed, method="noisy"):
+        res = run("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed),
+                  "--method", method, "--json")
         assert res.returncode == 0, res.stderr
         return json.loads(res.stdout.strip().splitlines()[-1])
 
     a, b, c = row(0), row(0), row(1)
+    filtered = row(0, "kalman")
+    assert filtered["method"] == "kalman" and filtered["median_translation_m"] < a["median_translation_m"]
     assert a == b and a != c and a["simulations"] == 3 and a["frames"] > 0
     # |eps_t| ~ U(0, 7.5 m) and eps_r ~ U(0, 15 deg): medians near 3.75 m and 7.5 deg
     assert 2.5 < a["median_translation_m"] < 5.0 and 5.0 < a["median_rotation_deg"] < 10.0

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.models.kalman import ConstantVelocityKalman
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate on a dataset's test rounds")
@@ -31,10 +33,17 @@ def add_parser(sub) -> None:
                          description="The paper's protocol (Sec. 5): simulated GPS/IMU noise around the ground truth "
                                      "of every test frame, median translation error and median rotation angle per "
                                      "simulation, then their mean and S.D. over the simulations. Methods: 'noisy' "
-                                     "(the simulated GPS/IMU pose itself: the paper's 'Noisy pose' row) and "
-                                     "'road-prior' (that pose moved onto the road, Sec. 4.2, as the renderer does).")
+                                     "(the simulated GPS/IMU pose itself: the paper's 'Noisy pose' row), "
+                                     "'road-prior' (that pose moved onto the road, Sec. 4.2, as the renderer does) "
+                                     "and 'kalman' (the noisy poses of each round through a causal "
+                                     "constant-velocity Kalman filter, the paper's temporal baseline).")
     po.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    po.add_argument("--method", choices=["noisy", "road-prior"], default="noisy")
+    po.add_argument("--method", choices=["noisy", "road-prior", "kalman"], default="noisy")
+    po.add_argument("--split", default="test", help="rounds to evaluate (tune on 'train', report 'test')")
+    po.add_argument("--accel-sigma", type=float, default=ConstantVelocityKalman.accel_sigma,
+                    help="kalman: white acceleration noise, m/s^2 (default %(default)s)")
+    po.add_argument("--angular-accel-sigma", type=float, default=ConstantVelocityKalman.angular_accel_sigma,
+                    help="kalman: white angular acceleration noise, rad/s^2 (default %(default)s)")
     po.add_argument("--simulations", type=int, default=10)
     po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
     po.add_argument("--json", action="store_true")
@@ -104,23 +113,31 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    truth = [p for name in ds.split("test") for p in ds.rounds[name].poses]
+    rounds = [ds.rounds[name] for name in ds.split(args.split)]
+    truth = [p for r in rounds for p in r.poses]
     grid = SemanticMap.load(ds.map_path).road_grid if args.method == "road-prior" else None
+    kalman = ConstantVelocityKalman(args.accel_sigma, args.angular_accel_sigma)
     noise = GpsImuNoise()
     runs = []
     for k in range(args.simulations):
         rng = np.random.default_rng(args.seed + k)
-        estimates = [noise.perturb(p, rng) for p in truth]
-        if grid is not None:
-            estimates = [rectify_pose(p, grid)[0] for p in estimates]
+        estimates = []
+        for r in rounds:
+            noisy = [noise.perturb(p, rng) for p in r.poses]
+            if args.method == "road-prior":
+                noisy = [rectify_pose(p, grid)[0] for p in noisy]
+            elif args.method == "kalman":
+                noisy = kalman.filter(np.asarray(r.stamps_ns) / 1e9, noisy)
+            estimates += noisy
         runs.append(pose_errors(estimates, truth))
     summary = mean_and_sd(runs)
-    result = {"eval": "pose", "method": args.method, "dataset": str(args.dataset), "frames": len(truth),
+    result = {"eval": "pose", "method": args.method, "dataset": str(args.dataset), "split": args.split,
+              "frames": len(truth),
               "simulations": args.simulations, "seed": args.seed, **{k: round(v, 4) for k, v in summary.items()}}
     if not args.json:
         print(f"{args.method}: median translation {summary['median_translation_m']:.3f} +- "
               f"{summary['median_translation_m_sd']:.3f} m, median rotation {summary['median_rotation_deg']:.3f} +- "
               f"{summary['median_rotation_deg_sd']:.3f} deg over {args.simulations} simulations of {len(truth)} "
-              f"test frames (the paper's 'Noisy pose' on Zpark: 3.45 m, 7.87 deg)")
+              f"{args.split} frames (the paper's 'Noisy pose' on Zpark: 3.45 m, 7.87 deg)")
     print(json.dumps(result))
     return 0
