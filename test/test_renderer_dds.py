@@ -161,6 +161,10 @@ def test_a_recorder_keeps_everything_it_received_across_renderer_and_map_server_
     received = set()
     try:
         assert all(rec.wait_for(f"recording {t}") for t in topics), rec.output
+        # subscribed is not yet matched: wait until this process sees the recorder and the renderer on both
+        assert spin_until(ex, lambda: node.pose_pub.get_subscription_count() >= 2
+                          and node.count_subscribers("/dels3d/render/coarse") >= 2, 20)
+        spin_until(ex, lambda: False, 1.0)
         for phase, restart in enumerate([None, "renderer", "server"]):
             if restart == "renderer":
                 procs["renderer"].p.kill()
