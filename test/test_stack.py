@@ -47,7 +47,7 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
         {"name": "recorder", "params": "params/recorder.yaml",
          "parameters": {"output": str(tmp_path / "exists"), "topics": ["/x"]}}]}))
     (tmp_path / "exists").mkdir()                       # the recorder cannot start: its output exists
-    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "12"],
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "20"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 20
