@@ -9,8 +9,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.models.kalman import ConstantVelocityKalman
-
 
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate on a dataset's test rounds")
@@ -40,10 +38,10 @@ def add_parser(sub) -> None:
     po.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     po.add_argument("--method", choices=["noisy", "road-prior", "kalman"], default="noisy")
     po.add_argument("--split", default="test", help="rounds to evaluate (tune on 'train', report 'test')")
-    po.add_argument("--accel-sigma", type=float, default=ConstantVelocityKalman.accel_sigma,
-                    help="kalman: white acceleration noise, m/s^2 (default %(default)s)")
-    po.add_argument("--angular-accel-sigma", type=float, default=ConstantVelocityKalman.angular_accel_sigma,
-                    help="kalman: white angular acceleration noise, rad/s^2 (default %(default)s)")
+    po.add_argument("--accel-sigma", type=float,
+                    help="kalman: white acceleration noise, m/s^2 (default: the filter's, tuned on SynthTown)")
+    po.add_argument("--angular-accel-sigma", type=float,
+                    help="kalman: white angular acceleration noise, rad/s^2 (default: the filter's)")
     po.add_argument("--simulations", type=int, default=10)
     po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
     po.add_argument("--json", action="store_true")
@@ -101,6 +99,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.metrics import mean_and_sd, pose_errors
+    from ..core.models.kalman import ConstantVelocityKalman
     from ..core.noise import GpsImuNoise
     from ..core.render import rectify_pose
     from ..core.semantic_map import SemanticMap
@@ -116,7 +115,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     rounds = [ds.rounds[name] for name in ds.split(args.split)]
     truth = [p for r in rounds for p in r.poses]
     grid = SemanticMap.load(ds.map_path).road_grid if args.method == "road-prior" else None
-    kalman = ConstantVelocityKalman(args.accel_sigma, args.angular_accel_sigma)
+    tuning = {"accel_sigma": args.accel_sigma, "angular_accel_sigma": args.angular_accel_sigma}
+    kalman = ConstantVelocityKalman(**{k: v for k, v in tuning.items() if v is not None})
     noise = GpsImuNoise()
     runs = []
     for k in range(args.simulations):
