@@ -134,6 +134,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     result = {"eval": "pose", "method": args.method, "dataset": str(args.dataset), "split": args.split,
               "frames": len(truth),
               "simulations": args.simulations, "seed": args.seed, **{k: round(v, 4) for k, v in summary.items()}}
+    if args.method == "kalman":
+        result.update(accel_sigma=kalman.accel_sigma, angular_accel_sigma=kalman.angular_accel_sigma)
     if not args.json:
         print(f"{args.method}: median translation {summary['median_translation_m']:.3f} +- "
               f"{summary['median_translation_m_sd']:.3f} m, median rotation {summary['median_rotation_deg']:.3f} +- "
