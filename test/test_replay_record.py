@@ -139,7 +139,9 @@ def test_replay_plays_a_window_of_one_topic_remapped_with_clock_from_the_log_tim
     source = BagSource(drive_bag)
     t0 = source.start_ns + 5 * 10**9
     window = [m for m in source.messages(["/gnss_imu/pose"]) if t0 <= m.log_time_ns < t0 + 10 * 10**9]
-    listen = Listener({"/replayed/pose": PoseWithCovarianceStamped, "/clock": Clock})
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    listen = Listener({"/replayed/pose": PoseWithCovarianceStamped, "/clock": Clock, "/diagnostics": DiagnosticArray})
     try:
         play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/gnss_imu/pose"]',
                                           "remap": '["/gnss_imu/pose:=/replayed/pose"]', "start_offset": 5.0,
@@ -156,6 +158,9 @@ def test_replay_plays_a_window_of_one_topic_remapped_with_clock_from_the_log_tim
         clock_ns = [c.sec * 10**9 + c.nanosec for c in clock]
         assert clock_ns and clock_ns == sorted(clock_ns)
         assert set(clock_ns) <= {m.log_time_ns for m in window} and clock_ns[-1] == window[-1].log_time_ns
+        last = ts.deserialize_cdr(listen.data("/diagnostics")[-1], "diagnostic_msgs/msg/DiagnosticArray").status[0]
+        assert last.name == "bag_replay: replay"
+        assert {kv.key: kv.value for kv in last.values}["played"] == str(len(window))
     finally:
         listen.close()
 

@@ -14,6 +14,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from ..core.bags import BagError, BagSource
+from .diagnostics import Diagnostics
 from .runner import StartupError, declare, run_node
 
 
@@ -52,6 +53,8 @@ class BagReplay(Node):
         self.pubs = {t: self.create_publisher(message_class(self.source.topics[t]), remap.get(t, t), qos)
                      for t in self.topics}
         self.clock_pub = self.create_publisher(Clock, "/clock", 10) if publish_clock else None
+        self.diag = Diagnostics(self)       # published from the play loop: run() does not spin
+        self.stats = self.diag.group("replay")
 
     def _wait_for_subscribers(self) -> bool:
         deadline = time.monotonic() + self.wait_timeout
@@ -85,6 +88,7 @@ class BagReplay(Node):
     def _play(self, start: int, stop: int | None) -> bool:
         played, t0_wall, t0_bag = 0, time.monotonic(), None
         next_report = t0_wall + self.progress_period
+        next_diag = t0_wall
         try:
             for msg in self.source.messages(self.topics, start, stop):
                 t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
@@ -97,19 +101,28 @@ class BagReplay(Node):
                     self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=ns)))
                 self.pubs[msg.topic].publish(msg.data)
                 played += 1
-                if self.progress_period > 0 and time.monotonic() >= next_report:
+                self.stats.count("played")
+                self.stats.values["bag_time_s"] = round((msg.log_time_ns - self.source.start_ns) / 1e9, 3)
+                now = time.monotonic()
+                if now >= next_diag:
+                    next_diag = now + 1.0
+                    self.diag.publish()
+                if self.progress_period > 0 and now >= next_report:
                     next_report += self.progress_period
                     self._report(played, msg.log_time_ns, t0_wall)
         except BagError as e:
             self.get_logger().error(f"replay stopped: {e}; {played} messages played")
+            self.stats.error(str(e))
+            self.diag.publish()
             return False
+        self.diag.publish()
         self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
                                f"in {time.monotonic() - t0_wall:.1f} s")
         return True
 
     def _flush(self) -> None:
         """Wait until reliable subscribers have every message: an exiting publisher drops what is in flight."""
-        for topic, pub in self.pubs.items():
+        for topic, pub in [*self.pubs.items(), ("/diagnostics", self.diag.publisher)]:
             if not pub.wait_for_all_acked(Duration(seconds=self.wait_timeout)):
                 self.get_logger().warning(f"{topic}: not every subscriber acknowledged the last messages")
 

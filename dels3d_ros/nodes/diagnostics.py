@@ -47,7 +47,7 @@ class Diagnostics:
     def __init__(self, node: Node, period_s: float = 1.0) -> None:
         self._node = node
         self._groups: dict[str, DiagnosticGroup] = {}
-        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.publisher = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
         node.create_timer(period_s, self.publish)
 
     def group(self, name: str) -> DiagnosticGroup:
@@ -57,4 +57,4 @@ class Diagnostics:
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [g.status(self._node.get_name()) for g in self._groups.values()]
-        self._pub.publish(msg)
+        self.publisher.publish(msg)

@@ -10,6 +10,7 @@ from rclpy.node import Node
 
 from ..core.bags import BagSink, typestore_with
 from .bag_replay import message_class
+from .diagnostics import Diagnostics
 from .qos import matching_publishers
 from .runner import StartupError, declare, run_node
 
@@ -39,6 +40,7 @@ class Recorder(Node):
             raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
         self.depth = depth
         self.subs = {}
+        self.stats = Diagnostics(self).group("recording")
         self._discover()
         self.create_timer(0.2, self._discover)
 
@@ -56,6 +58,7 @@ class Recorder(Node):
 
     def _write(self, topic: str, msgtype: str, data: bytes) -> None:
         self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)
+        self.stats.count(topic)
 
     def destroy_node(self) -> None:
         self.sink.close()
