@@ -71,6 +71,12 @@ def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_ve
                    if s.name == "renderer: tiles" for kv in s.values)
     assert spin_until(ex, tiles_received, 5)
 
+    def render_rate():
+        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+                if s.name == "renderer: render_coarse"]
+        return float(vals[-1].get("rate_hz", 0)) if vals else 0.0
+    assert spin_until(ex, lambda: 2.0 < render_rate() < 20.0, 5), render_rate()     # driven at 10 frames/s
+
 def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
     ds, node, ex, _, _ = graph
     r = ds.rounds["round_02"]

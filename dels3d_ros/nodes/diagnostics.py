@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -19,10 +20,16 @@ class DiagnosticGroup:
     errors: int = 0
     last_error: str = ""
     latencies_ms: deque = field(default_factory=lambda: deque(maxlen=200))
+    done_at: deque = field(default_factory=lambda: deque(maxlen=200))     # monotonic times of the same events
     _errors_reported: int = 0
 
     def count(self, key: str, n: int = 1) -> None:
         self.values[key] = int(self.values.get(key, 0)) + n
+
+    def processed(self, latency_ms: float) -> None:
+        """One message handled, taking latency_ms: feeds the latency median and the rate."""
+        self.latencies_ms.append(latency_ms)
+        self.done_at.append(time.monotonic())
 
     def error(self, message: str) -> None:
         self.errors += 1
@@ -34,6 +41,10 @@ class DiagnosticGroup:
         kv = dict(self.values, errors=self.errors, last_error=self.last_error)
         if self.latencies_ms:
             kv["latency_median_ms"] = round(float(np.median(self.latencies_ms)), 3)
+        if len(self.done_at) > 1 and time.monotonic() - self.done_at[-1] < 5.0:     # a stalled input reads 0
+            kv["rate_hz"] = round((len(self.done_at) - 1) / max(self.done_at[-1] - self.done_at[0], 1e-9), 2)
+        elif self.done_at:
+            kv["rate_hz"] = 0.0
         return DiagnosticStatus(
             level=DiagnosticStatus.WARN if fresh else DiagnosticStatus.OK,
             name=f"{node_name}: {self.name}", hardware_id=node_name,

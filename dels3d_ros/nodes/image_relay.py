@@ -5,6 +5,7 @@ Python processes over DDS."""
 from __future__ import annotations
 
 import sys
+import time
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -27,6 +28,7 @@ class ImageRelay(Node):
         self.create_subscription(Image, src, self.on_image, qos)
 
     def on_image(self, msg: Image) -> None:
+        t0 = time.perf_counter()
         try:
             pixels = conv.msg_to_image(msg)
         except ValueError as e:
@@ -36,6 +38,7 @@ class ImageRelay(Node):
             return
         self.pub.publish(conv.image_to_msg(pixels, msg.encoding, msg.header))
         self.stats.count("relayed")
+        self.stats.processed((time.perf_counter() - t0) * 1e3)
 
 
 NODE = ImageRelay   # for `dels3d stack --single-process`

@@ -73,7 +73,7 @@ class MapServer(Node):
         response.tiles_left = len(new) - len(send)
         response.success = True
         self.service_stats.count("tiles_sent", len(send))
-        self.service_stats.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+        self.service_stats.processed((time.perf_counter() - t0) * 1e3)
         return response
 
     def _tile_msg(self, tid: str):

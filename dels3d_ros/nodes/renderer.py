@@ -138,7 +138,7 @@ class Renderer(Node):
         stats.count("rendered")
         if outside:
             stats.count("outside_map")
-        stats.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+        stats.processed((time.perf_counter() - t0) * 1e3)
 
     def _to_msg(self, result: RenderResult, input_pose: Pose, stamp, outside: bool) -> LabelMap:
         hdr = conv.header(stamp, self.frame_id)
