@@ -109,7 +109,8 @@ class BagSource:
             return
         with open(self.path, "rb") as f:
             # without an index, log-time order would load everything (and fail at the damage) before the first message
-            reader = make_reader(f) if self.indexed else NonSeekingReader(f)
+            # CRCs on: a flipped byte inside a chunk is a bad record, not a silently wrong message
+            reader = make_reader(f, validate_crcs=True) if self.indexed else NonSeekingReader(f, validate_crcs=True)
             for schema, channel, message in reader.iter_messages(topics=topics, start_time=start_ns, end_time=stop_ns,
                                                                  log_time_order=self.indexed):
                 yield BagMessage(channel.topic, schema.name, message.log_time, bytes(message.data))
