@@ -24,7 +24,7 @@ def run(*args):
 
 
 def test_topic_list_shows_the_map_topics_with_types_and_counts(server):
-    res = run("list")
+    res = run("list", "--wait", "5")          # discovery on a loaded 2-core machine can take seconds
     assert res.returncode == 0, res.stderr
     assert "/dels3d/map/info [dels3d_msgs/msg/MapInfo] 1 pub, 0 sub" in res.stdout
 

@@ -14,7 +14,7 @@ def add_parser(sub) -> None:
                        description="Inspect the running graph (export the ROS_DOMAIN_ID a `dels3d demo` printed).")
     tsub = p.add_subparsers(dest="topic_command", required=True, metavar="ACTION")
     ls = tsub.add_parser("list", help="topics with their types and publisher / subscriber counts")
-    ls.add_argument("--wait", type=float, default=2.0, help="seconds of discovery before listing")
+    ls.add_argument("--wait", type=float, default=3.0, help="seconds of discovery before listing (default %(default)s)")
     ls.set_defaults(func=cmd_list)
     hz = tsub.add_parser("hz", help="message rate and bandwidth of a topic")
     hz.add_argument("topic")
