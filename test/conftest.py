@@ -1,15 +1,16 @@
 import os
 import random
 import sys
-from pathlib import Path
 
 import pytest
+
+from dels3d_ros.nodes.dds import use_project_profile
 
 # Keep DDS traffic on loopback and apart from other test runs on this machine.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(1, 100)))
 # The same Fast DDS profile as the project's processes, for this process's test nodes too.
-os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(Path(__file__).parents[1] / "dels3d_ros/nodes/fastdds.xml"))
+use_project_profile()
 # The ament index must see this venv (the Makefile exports it; plain `pytest` may not have it).
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 

@@ -50,8 +50,13 @@ class _Graph:
         from ..nodes.bag_replay import message_class
         from ..nodes.qos import matching_publishers
 
-        types = {}
-        self.spin_for(wait, lambda: types.update(self.node.get_topic_names_and_types()) or topic in types)
+        types: dict[str, list[str]] = {}
+
+        def discovered() -> bool:
+            types.update(self.node.get_topic_names_and_types())
+            return topic in types
+
+        self.spin_for(wait, discovered)
         if topic not in types:
             return False
         self.node.create_subscription(message_class(types[topic][0]), topic, callback,

@@ -60,10 +60,9 @@ def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:
     return (Pose(pose.q, t), True) if moved else (pose, False)
 
 
-def box_corners(xyz: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> np.ndarray:
-    """(8, 3) corners of the axis-aligned box around the points (or of lo, hi when given)."""
-    lo = xyz.min(axis=0).astype(np.float64) if lo is None else lo
-    hi = xyz.max(axis=0).astype(np.float64) if hi is None else hi
+def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned box from lo to hi."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
@@ -171,7 +170,7 @@ def prepare_tile(xyz: np.ndarray, labels: np.ndarray) -> PreparedTile:
     # float32 x - o is the correctly rounded exact difference (o is a float32 integer), as in float64
     np.subtract(xyz, origin.astype(np.float32), out=vertices[:, :3])
     vertices[:, 3] = labels
-    corners = box_corners(xyz, lo_c.min(axis=0), hi_c.max(axis=0))
+    corners = box_corners(lo_c.min(axis=0), hi_c.max(axis=0))
     return PreparedTile(origin, corners, vertices, cell_first, cell_prefix,
                         (lo_c + hi_c) / 2, np.linalg.norm(hi_c - lo_c, axis=1) / 2)
 
@@ -308,7 +307,7 @@ class ReferenceRenderer:
 
     @staticmethod
     def prepare_tile(xyz: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return xyz, labels, box_corners(xyz)
+        return xyz, labels, box_corners(xyz.min(axis=0), xyz.max(axis=0))
 
     def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
         self.upload_tile(tile_id, self.prepare_tile(xyz, labels) if len(labels) else None)

@@ -8,6 +8,6 @@ from pathlib import Path
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds.xml")
 
 
-def use_project_profile(env: dict[str, str] | os._Environ = os.environ) -> None:
+def use_project_profile() -> None:
     """Point Fast DDS at the project's profile (large shared-memory segments) unless the user chose one."""
-    env.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))

@@ -186,26 +186,22 @@ class Renderer(Node):
             self._tile_ids.discard(tid)
             self.gl.drop_tile(tid)
         self._tile_ids.update(t.id for t in res.new_tiles)
-        self._in_worker(self._prepare_tiles, list(res.new_tiles), center)
+        self._in_worker(self._prepare_tiles, list(res.new_tiles))
         self._last_center = center
         self.stats["tiles"].count("dropped_tiles", len(res.ids_to_remove))
         if res.tiles_left:
             self._ask_for_tiles(center)
 
-    def _prepare_tiles(self, tiles: list, center: np.ndarray) -> None:
-        """Worker: tiles nearest to the vehicle first, each queued for upload as soon as it is ready."""
-        clouds = []
+    def _prepare_tiles(self, tiles: list) -> None:
+        """Worker: each tile queued for upload as soon as it is ready, in the answer's (nearest first) order."""
         for tile in tiles:
             try:
                 xyz, labels = conv.msg_to_cloud(tile.cloud)
             except ValueError as e:
                 self._ready.put(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
                 continue
-            mid = (xyz[:, :2].min(axis=0) + xyz[:, :2].max(axis=0)) / 2 if len(labels) else center
-            clouds.append((float(np.linalg.norm(mid - center)), tile.id, xyz, labels))
-        for _, tid, xyz, labels in sorted(clouds, key=lambda c: c[0]):
             prepared = self.gl.prepare_tile(xyz, labels) if len(labels) else None
-            self._ready.put(lambda tid=tid, tile=prepared: self._upload(tid, tile))
+            self._ready.put(lambda tid=tile.id, tile=prepared: self._upload(tid, tile))
 
     def _upload(self, tid: str, tile) -> None:
         if tid in self._tile_ids:      # not dropped while it was being prepared
