@@ -18,7 +18,7 @@ def test_the_default_network_reads_like_the_paper_and_starts_at_the_coarse_pose(
     convs = [m.out_channels for m in net.modules() if isinstance(m, torch.nn.Conv2d)][::2]
     linears = [m.out_features for m in net.modules() if isinstance(m, torch.nn.Linear)]
     assert convs[1:] == [32, 32, 64, 128, 256] and linears == [1024, 128, 7]
-    assert 4e6 < sum(p.numel() for p in net.parameters()) < 7e6
+    assert sum(p.numel() for p in net.parameters()) * 2 < 10 * 2**20     # ships in fp16 under 10 MB
     out = net(torch.rand(2, 3, 256, 304), torch.randint(0, 30, (2, 256, 304)))
     assert out.shape == (2, 7) and torch.count_nonzero(out) == 0
     with pytest.raises(ValueError, match="unknown keys"):

@@ -20,16 +20,27 @@ def add_parser(sub) -> None:
                                     "NAdam. Resumes from OUT/checkpoint.pt when it is there; the best weights by "
                                     "validation go to OUT/pose_cnn.safetensors with a JSON sidecar.")
     c.add_argument("dataset", type=Path)
-    c.add_argument("--out", type=Path, default=Path("data/train/pose_cnn"))
+    c.add_argument("--variant", choices=sorted(POSE_CNN_VARIANTS), default="semantic",
+                   help="semantic: the label map rendered at the road-rectified pose, class-weighted loss "
+                        "(the paper's 'Pose CNN w semantic'); no-semantic: no road prior, every map point "
+                        "weighs 1 (default %(default)s)")
+    c.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     c.add_argument("--steps", type=int, default=5000)
     c.add_argument("--batch-size", type=int, default=8)
-    c.add_argument("--size", default="304x256", help="network input WxH (default %(default)s)")
+    c.add_argument("--size", default="152x128",
+                   help="network input WxH (default %(default)s: 304x256 misses the 20 ms budget on 2 cores "
+                        "and trains 4x fewer samples per hour)")
     c.add_argument("--lr", type=float, default=1e-3)
     c.add_argument("--validate-every", type=int, default=250)
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_train_pose_cnn)
+
+
+# variant -> (weights file stem, the sample options that make it)
+POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
+                     "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False})}
 
 
 def _commit() -> str:
@@ -45,7 +56,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     import torch
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import PoseFrames, PoseSampleConfig, PoseSamples
+    from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
     from ..core.losses import projection_loss
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import apply_correction
@@ -58,7 +69,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     try:
         ds = Dataset.load(args.dataset)
         size = parse_size(args.size)
-        config = TrainConfig(args.steps, args.lr, args.validate_every, args.seed, args.threads)
+        config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
+                             threads=args.threads)
         if args.batch_size < 1:
             raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     except (DatasetError, ValueError) as e:
@@ -67,9 +79,11 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     smap = SemanticMap.load(ds.map_path)
     renderer = renderer_for_map(smap)
-    samples_config = PoseSampleConfig(size=size)
-    args.out.mkdir(parents=True, exist_ok=True)
-    cache = args.out / f"frames_{size[0]}x{size[1]}.npz"
+    stem, options = POSE_CNN_VARIANTS[args.variant]
+    samples_config = PoseSampleConfig(size=size, **options)
+    out = args.out or Path("data/train") / stem
+    out.mkdir(parents=True, exist_ok=True)
+    cache = out / f"frames_{size[0]}x{size[1]}.npz"
     try:
         if cache.is_file():
             frames = PoseFrames.load(cache)
@@ -78,11 +92,12 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                   f"train frames ...", file=sys.stderr, flush=True)
             frames = PoseFrames.build(ds, ds.split("train"), renderer, samples_config, args.seed)
             frames.save(cache)
-        samples = PoseSamples(frames, renderer, ds.camera, smap.road_grid, samples_config)
+        samples = PoseSamples(frames, renderer, ds.camera, smap.road_grid, samples_config,
+                              augment=PhotometricAugment())
         val_ids = np.arange(0, len(frames), 10)
         train_ids = np.setdiff1d(np.arange(len(frames)), val_ids)
         # fixed noise for validation, so its figure compares between checkpoints
-        val_batches = [collate([samples.draw(int(i), np.random.default_rng([args.seed, 1, int(i)]))
+        val_batches = [collate([samples.draw(int(i), np.random.default_rng([args.seed, 1, int(i)]), augment=False)
                                 for i in val_ids[k:k + args.batch_size]])
                        for k in range(0, len(val_ids), args.batch_size)]
 
@@ -99,18 +114,19 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             return float(np.mean([loss_of(model, b).item() for b in val_batches]))
 
         model = PoseCNN(PoseCNNConfig())
-        result, best = train(model, batch_at, loss_of, validate, config, args.out / "checkpoint.pt",
+        result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                              show_progress=not args.quiet)
     finally:
         renderer.release()
-    sidecar = {"model": "pose_cnn", "config": vars(PoseCNNConfig()), "input_size": list(size),
+    sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(PoseCNNConfig()),
+               "input_size": list(size), "samples": vars(samples_config),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
                "best_step": result.best_step, "validation_projection_loss_px": round(result.best_validation, 4),
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
-    save_weights(args.out / "pose_cnn.safetensors", best, sidecar)
-    print(json.dumps({"train": "pose_cnn", "out": str(args.out / "pose_cnn.safetensors"), "steps": result.step,
+    save_weights(out / f"{stem}.safetensors", best, sidecar)
+    print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step,
                       "validation_projection_loss_px": round(result.best_validation, 4)}))
     return 0

@@ -20,13 +20,19 @@ from tqdm import tqdm
 class TrainConfig:
     steps: int = 10_000
     lr: float = 1e-3                 # the paper's NAdam learning rate
+    final_lr_fraction: float = 0.05  # cosine decay to lr x this by the last step (sub-pixel poses need it)
     validate_every: int = 500
     seed: int = 0
     threads: int = 0                 # 0: every core
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.validate_every < 1 or not self.lr > 0:
-            raise ValueError(f"train config: steps, validate_every and lr must be positive, got {asdict(self)}")
+        if self.steps < 1 or self.validate_every < 1 or not self.lr > 0 or not 0 < self.final_lr_fraction <= 1:
+            raise ValueError(f"train config: steps, validate_every and lr must be positive and final_lr_fraction "
+                             f"in (0, 1], got {asdict(self)}")
+
+    def lr_at(self, step: int) -> float:
+        f = self.final_lr_fraction
+        return self.lr * (f + (1 - f) * 0.5 * (1 + math.cos(math.pi * step / self.steps)))
 
 
 @dataclass
@@ -61,6 +67,8 @@ def train(model: nn.Module, batch_at: Callable[[int], object], loss_of: Callable
     running = []
     for step in range(result.step, config.steps):
         torch.manual_seed(config.seed * 1_000_003 + step)          # dropout & co. the same after a resume
+        for group in opt.param_groups:
+            group["lr"] = config.lr_at(step)
         loss = loss_of(model, batch_at(step))
         opt.zero_grad()
         loss.backward()

@@ -27,6 +27,31 @@ class PoseSampleConfig:
     points: int = 1024                    # loss points per frame
     lod_pixels: float = 8.0               # as the renderer node
     road_prior: bool = True               # render from the noisy pose moved onto the road, as the node does
+    class_weights: bool = True            # the class table's loss weights; False: every map point weighs 1
+
+
+@dataclass(frozen=True)
+class PhotometricAugment:
+    """Changes that keep the geometry (the pose stays the truth): per-channel gain, brightness, contrast,
+    Gaussian blur, sensor noise. The ranges cover SynthTown's lighting presets with room to spare."""
+
+    gain: float = 0.25          # per channel, x U(1 - gain, 1 + gain)
+    brightness: float = 0.12    # + U(-b, b)
+    contrast: float = 0.3       # about the mean, x U(1 - c, 1 + c)
+    blur_sigma: float = 1.2     # pixels at the network's size, U(0, s) half the time
+    noise_sigma: float = 0.03   # U(0, s)
+
+    def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """uint8 (H, W, 3) -> float32 (H, W, 3) in [0, 1]."""
+        x = image.astype(np.float32) / 255.0
+        if rng.random() < 0.5:
+            x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.2, self.blur_sigma))
+        x = x * rng.uniform(1 - self.gain, 1 + self.gain, 3).astype(np.float32)
+        mean = x.mean()
+        x = (x - mean) * rng.uniform(1 - self.contrast, 1 + self.contrast) + mean
+        x = x + rng.uniform(-self.brightness, self.brightness)
+        x = x + rng.standard_normal(x.shape).astype(np.float32) * rng.uniform(0, self.noise_sigma)
+        return np.clip(x, 0.0, 1.0)
 
 
 @dataclass
@@ -85,8 +110,8 @@ class PoseSamples(torch.utils.data.Dataset):
 
     def __init__(self, frames: PoseFrames, renderer, camera: PinholeCamera, grid: RoadGrid | None = None,
                  config: PoseSampleConfig = PoseSampleConfig(), noise: GpsImuNoise | None = None,
-                 seed: int = 0) -> None:
-        self.frames, self.renderer, self.config = frames, renderer, config
+                 seed: int = 0, augment: PhotometricAugment | None = None) -> None:
+        self.frames, self.renderer, self.config, self.augment = frames, renderer, config, augment
         self.camera = camera.scaled(*config.size)
         self.grid = grid if config.road_prior else None
         self.noise = noise or GpsImuNoise()
@@ -98,18 +123,22 @@ class PoseSamples(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return self.draw(i, self.rng)
 
-    def draw(self, i: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        """Frame i with noise from rng (a per-step generator makes a resumed training see the same samples)."""
+    def draw(self, i: int, rng: np.random.Generator, augment: bool = True) -> dict[str, torch.Tensor]:
+        """Frame i with noise (and augmentation unless augment=False) from rng: a per-step generator makes a
+        resumed training see the same samples."""
         truth = Pose.from_matrix(self.frames.poses[i])
         coarse, _ = rectify_pose(self.noise.perturb(truth, rng), self.grid)
         labels = self.renderer.render(coarse, self.camera, lod_pixels=self.config.lod_pixels).labels
         origin = coarse.t
+        image = self.frames.images[i]
+        image = self.augment(image, rng) if augment and self.augment else image.astype(np.float32) / 255.0
+        weights = self.frames.weights[i] if self.config.class_weights else self.frames.weights[i] > 0
 
         def f32(a) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-        return {"image": torch.from_numpy(self.frames.images[i]).permute(2, 0, 1).float() / 255.0,
+        return {"image": f32(image).permute(2, 0, 1),
                 "labels": torch.from_numpy(labels.astype(np.int64)),
-                "points": f32(self.frames.points[i] - origin), "weights": f32(self.frames.weights[i]),
+                "points": f32(self.frames.points[i] - origin), "weights": f32(weights),
                 "coarse_r": f32(coarse.rotation.as_matrix()), "coarse_t": torch.zeros(3),
                 "truth_r": f32(truth.rotation.as_matrix()), "truth_t": f32(truth.t - origin),
                 "k": f32(self.camera.matrix)}

@@ -18,7 +18,7 @@ class PoseCNNConfig:
     stage_channels: tuple[int, ...] = (32, 32, 64, 128, 256)
     stage_kernels: tuple[int, ...] = (7, 5, 3, 3, 3)
     fc_channels: tuple[int, ...] = (1024, 128)
-    pooled_size: tuple[int, int] = (4, 5)                   # rows, cols before the fully connected layers
+    pooled_size: tuple[int, int] = (3, 4)                   # rows, cols before the fully connected layers
 
     @classmethod
     def from_dict(cls, doc: dict) -> PoseCNNConfig:
