@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
+from ..core.evaluation import POSE_METHODS
 
 
 def add_parser(sub) -> None:
@@ -42,7 +42,11 @@ def add_parser(sub) -> None:
                                      "gives the pixel accuracy of the label maps rendered at its poses, over the "
                                      "static classes a map can hold (sky left out, holes wrong), Table 1's column.")
     po.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    po.add_argument("--method", choices=["noisy", "road-prior", "kalman"], default="noisy")
+    po.add_argument("--method", choices=[*POSE_METHODS, "all"], default="noisy",
+                    help="one row, or 'all' for the whole table (rows without weights are skipped and named)")
+    po.add_argument("--weights", type=Path, default=None,
+                    help="folder of the learned methods' weights (default: the ones the package ships)")
+    po.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     po.add_argument("--split", default="test", help="rounds to evaluate (tune on 'train', report 'test')")
     po.add_argument("--accel-sigma", type=float,
                     help="kalman: white acceleration noise, m/s^2 (default: the filter's, tuned on SynthTown)")
@@ -107,10 +111,10 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import RenderAccuracy, evaluate_poses
+    from ..core.evaluation import PoseMethods, RenderAccuracy, evaluate_poses
     from ..core.models.kalman import ConstantVelocityKalman
-    from ..core.road_prior import rectify_pose
     from ..core.semantic_map import SemanticMap
+    from ..core.weights import WeightsError
     from .render_cmd import parse_size
 
     if args.simulations < 1:
@@ -124,36 +128,72 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
         return 2
     names = ds.split(args.split)
     rounds = [ds.rounds[name] for name in names]
-    smap = SemanticMap.load(ds.map_path) if args.method == "road-prior" or not args.no_render else None
-    grid = smap.road_grid if args.method == "road-prior" else None
+    smap = SemanticMap.load(ds.map_path)
     tuning = {"accel_sigma": args.accel_sigma, "angular_accel_sigma": args.angular_accel_sigma}
     kalman = ConstantVelocityKalman(**{k: v for k, v in tuning.items() if v is not None})
-    methods = {"noisy": lambda r, noisy: noisy,
-               "road-prior": lambda r, noisy: [rectify_pose(p, grid)[0] for p in noisy],
-               "kalman": lambda r, noisy: kalman.filter(np.asarray(r.stamps_ns) / 1e9, noisy)}
+    methods = PoseMethods(ds, smap, args.weights, args.threads, kalman)
+    wanted = list(POSE_METHODS) if args.method == "all" else [args.method]
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
+    rows = []
     try:
-        summary = evaluate_poses(rounds, methods[args.method], args.simulations, args.seed, render=render)
+        for method in wanted:
+            missing = [w for w in methods.weight_files(method) if not w.is_file()]
+            if missing and args.method == "all":
+                print(f"{method}: skipped, no weights {missing[0]} (make them with `make train`)", file=sys.stderr)
+                continue
+            try:
+                summary = evaluate_poses(rounds, methods(method), args.simulations, args.seed, render=render)
+            except WeightsError as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+            row = {"method": method, **{k: round(v, 4) for k, v in summary.items()}}
+            rows.append(row)
+            if not args.json:
+                print(_pose_row_line(row), flush=True)
     finally:
+        methods.release()
         if render is not None:
             render.release()
-    result = {"eval": "pose", "method": args.method, "dataset": str(args.dataset), "split": args.split,
-              "frames": sum(len(r.poses) for r in rounds),
-              "simulations": args.simulations, "seed": args.seed, **{k: round(v, 4) for k, v in summary.items()}}
+    common = {"eval": "pose", "dataset": str(args.dataset), "split": args.split,
+              "frames": sum(len(r.poses) for r in rounds), "simulations": args.simulations, "seed": args.seed}
     if render is not None:
-        result["render"] = {"size": list(size), "every": args.render_every,
+        common["render"] = {"size": list(size), "every": args.render_every,
                             "denominator": "ground-truth pixels of static classes a map can hold (sky left out); "
                                            "holes count as wrong"}
-    if args.method == "kalman":
-        result.update(accel_sigma=kalman.accel_sigma, angular_accel_sigma=kalman.angular_accel_sigma)
-    if not args.json:
-        line = (f"{args.method}: median translation {summary['median_translation_m']:.3f} +- "
-                f"{summary['median_translation_m_sd']:.3f} m, median rotation {summary['median_rotation_deg']:.3f} +- "
-                f"{summary['median_rotation_deg_sd']:.3f} deg over {args.simulations} simulations of "
-                f"{result['frames']} {args.split} frames (the paper's 'Noisy pose' on Zpark: 3.45 m, 7.87 deg)")
-        if render is not None:
-            line += (f"; label maps rendered there: pixel accuracy {summary['render_pixel_accuracy']:.1%} +- "
-                     f"{summary['render_pixel_accuracy_sd']:.1%} of the static pixels a map holds (paper: 54 %)")
-        print(line)
+    if args.method == "all":
+        if not args.json:
+            print(_pose_table(rows, common))
+        result = {**common, "rows": rows}
+    else:
+        result = {**common, **rows[0]}
+        if args.method == "kalman":
+            result.update(accel_sigma=kalman.accel_sigma, angular_accel_sigma=kalman.angular_accel_sigma)
     print(json.dumps(result))
     return 0
+
+
+def _pose_row_line(row: dict) -> str:
+    line = (f"{row['method']}: median translation {row['median_translation_m']:.3f} +- "
+            f"{row['median_translation_m_sd']:.3f} m, median rotation {row['median_rotation_deg']:.3f} +- "
+            f"{row['median_rotation_deg_sd']:.3f} deg")
+    if "render_pixel_accuracy" in row:
+        line += (f"; render pixel accuracy {row['render_pixel_accuracy']:.1%} +- "
+                 f"{row['render_pixel_accuracy_sd']:.1%}")
+    if "nees_translation" in row:
+        line += f"; NEES translation {row['nees_translation']:.2f}, rotation {row['nees_rotation']:.2f}"
+    return line
+
+
+def _pose_table(rows: list[dict], common: dict) -> str:
+    """Rows like the paper's Table 1 (its Zpark figures for reference: noisy 3.45 m / 7.87 deg / 54 %,
+    CNN-RNN 1.005 m / 0.719 deg / 73 %)."""
+    head = f"{'method':20s} {'trans. (m)':>17s} {'rot. (deg)':>17s} {'pixel acc.':>15s} {'NEES t / r':>13s}"
+    lines = [f"Table 1 on {common['dataset']} ({common['split']}: {common['frames']} frames, "
+             f"{common['simulations']} simulations from seed {common['seed']}; mean +- S.D.)", head, "-" * len(head)]
+    for r in rows:
+        acc = (f"{100 * r['render_pixel_accuracy']:6.1f} +- {100 * r['render_pixel_accuracy_sd']:4.1f}"
+               if "render_pixel_accuracy" in r else "")
+        nees = f"{r['nees_translation']:5.2f} / {r['nees_rotation']:5.2f}" if "nees_translation" in r else ""
+        lines.append(f"{r['method']:20s} {r['median_translation_m']:8.3f} +- {r['median_translation_m_sd']:5.3f} "
+                     f"{r['median_rotation_deg']:8.3f} +- {r['median_rotation_deg_sd']:5.3f} {acc:>15s} {nees:>13s}")
+    return "\n".join(lines)

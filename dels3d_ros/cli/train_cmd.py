@@ -37,10 +37,35 @@ def add_parser(sub) -> None:
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_train_pose_cnn)
 
+    g = tsub.add_parser("pose-gru", help="the pose GRU over sequences of pose CNN (or GPS/IMU) poses",
+                        description="Train the pose GRU on whole train drives measured under fresh GPS/IMU noise: "
+                                    "by the trained pose CNN (variant cnn; its poses are simulated once and "
+                                    "cached in OUT) or by the noisy GPS/IMU alone (variant no-cnn, the paper's "
+                                    "'Pose RNN w/o CNN'). Windows of --length frames; validation on simulations "
+                                    "of their own. Resumes from OUT/checkpoint.pt.")
+    g.add_argument("dataset", type=Path)
+    g.add_argument("--variant", choices=sorted(POSE_GRU_VARIANTS), default="cnn")
+    g.add_argument("--pose-cnn", type=Path, default=Path("data/train/pose_cnn/pose_cnn.safetensors"),
+                   help="the pose CNN weights that measure the drives (variant cnn; default %(default)s)")
+    g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
+    g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
+    g.add_argument("--steps", type=int, default=3000)
+    g.add_argument("--batch-size", type=int, default=16)
+    g.add_argument("--length", type=int, default=100, help="frames per training window (the paper's 100)")
+    g.add_argument("--lr", type=float, default=1e-3)
+    g.add_argument("--validate-every", type=int, default=250)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=cmd_train_pose_gru)
+
 
 # variant -> (weights file stem, the sample options that make it)
 POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False})}
+
+POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
+VALIDATION_SIMULATIONS = 2
 
 
 def _commit() -> str:
@@ -57,7 +82,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
-    from ..core.losses import projection_loss
+    from ..core.losses import pose_cnn_loss, projection_loss
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import apply_correction
     from ..core.render import renderer_for_map
@@ -105,30 +130,36 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             rng = np.random.default_rng([args.seed, 0, step])
             return collate([samples.draw(int(i), rng) for i in rng.choice(train_ids, args.batch_size)])
 
-        def loss_of(model, batch) -> torch.Tensor:
+        def loss_of(model, batch, loss=pose_cnn_loss) -> torch.Tensor:
             r, t = apply_correction(batch["coarse_r"], batch["coarse_t"], model(batch["image"], batch["labels"]))
-            return projection_loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"],
-                                   batch["k"][0])
+            return loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"], batch["k"][0])
 
         def validate(model) -> float:
             return float(np.mean([loss_of(model, b).item() for b in val_batches]))
 
+        def validation_projection_px(model) -> float:
+            with torch.no_grad():
+                return float(np.mean([loss_of(model.eval(), b, projection_loss).item() for b in val_batches]))
+
         model = PoseCNN(PoseCNNConfig())
         result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                              show_progress=not args.quiet)
+        model.load_state_dict(best)
+        projection_px = validation_projection_px(model)
     finally:
         renderer.release()
     sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(PoseCNNConfig()),
                "input_size": list(size), "samples": vars(samples_config),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
-               "best_step": result.best_step, "validation_projection_loss_px": round(result.best_validation, 4),
+               "best_step": result.best_step, "validation_loss": round(result.best_validation, 4),
+               "validation_projection_loss_px": round(projection_px, 4),
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
-                      "best_step": result.best_step,
-                      "validation_projection_loss_px": round(result.best_validation, 4)}))
+                      "best_step": result.best_step, "validation_loss": round(result.best_validation, 4),
+                      "validation_projection_loss_px": round(projection_px, 4)}))
     return 0
 
 
@@ -136,3 +167,99 @@ def collate(items: list[dict]):
     import torch
 
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def cmd_train_pose_gru(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.datasets.training import PoseSequences
+    from ..core.inference import PoseCorrector, RenderAndCorrect
+    from ..core.losses import pose_sequence_loss
+    from ..core.models.pose_gru import PoseGRU, PoseGRUConfig
+    from ..core.render import renderer_for_map
+    from ..core.semantic_map import SemanticMap
+    from ..core.train import TrainConfig, train
+    from ..core.weights import save_weights
+
+    try:
+        ds = Dataset.load(args.dataset)
+        config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
+                             threads=args.threads)
+        if args.batch_size < 1 or args.length < 2 or args.simulations < 1:
+            raise ValueError("--batch-size and --simulations must be >= 1 and --length >= 2")
+        rounds = [ds.rounds[n] for n in ds.split("train")]
+        if min(len(r.poses) for r in rounds) < args.length:
+            raise ValueError(f"--length {args.length} is longer than the shortest train drive")
+        corrector = PoseCorrector(args.pose_cnn, args.threads) if args.variant == "cnn" else None
+    except (DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    stem = POSE_GRU_VARIANTS[args.variant]
+    out = args.out or Path("data/train") / stem
+    out.mkdir(parents=True, exist_ok=True)
+    source = f"pose_cnn {_file_digest(args.pose_cnn)}" if corrector else "gps_imu"
+    total = args.simulations + VALIDATION_SIMULATIONS
+    cache = out / "sequences.npz"
+    seqs = None
+    if cache.is_file():
+        seqs = PoseSequences.load(cache)
+        if seqs.source != source or len(seqs) != total * len(rounds):
+            print(f"{cache}: made by {seqs.source!r}, {len(seqs)} drives: simulating again", file=sys.stderr)
+            seqs = None
+    if seqs is None:
+        estimate = (lambda r, noisy: noisy)
+        renderer = None
+        if corrector:
+            smap = SemanticMap.load(ds.map_path)
+            renderer = renderer_for_map(smap)
+            estimate = RenderAndCorrect(ds, corrector, renderer, smap.road_grid)
+        try:
+            with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
+                      disable=None if not args.quiet else True) as bar:
+                seqs = PoseSequences.simulate(rounds, estimate, total, args.seed, source, progress=bar.update)
+        finally:
+            if renderer:
+                renderer.release()
+        seqs.save(cache)
+    n_val = VALIDATION_SIMULATIONS * len(rounds)
+    train_ids, val_ids = np.arange(len(seqs) - n_val), np.arange(len(seqs) - n_val, len(seqs))
+    lengths = np.diff(seqs.offsets)
+
+    def stack(windows: list[dict]) -> dict:
+        return {k: torch.stack([w[k] for w in windows]) for k in windows[0]}
+
+    def batch_at(step: int) -> dict:
+        rng = np.random.default_rng([args.seed, 0, step])
+        ids = rng.choice(train_ids, args.batch_size)
+        return stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - args.length + 1)), args.length)
+                      for k in ids])
+
+    val_batch = stack([seqs.window(int(k), 0, int(lengths[val_ids].min())) for k in val_ids])
+
+    def losses(model, batch):
+        r, t, log_var, _ = model(batch["meas_r"], batch["meas_t"], batch["dt"])
+        return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"])
+
+    model = PoseGRU(PoseGRUConfig())
+    result, best = train(model, batch_at, lambda m, b: losses(m, b)[0], lambda m: losses(m, val_batch)[1].item(),
+                         config, out / "checkpoint.pt", show_progress=not args.quiet)
+    sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(PoseGRUConfig()),
+               "measured_by": source, "command": " ".join(["dels3d", *sys.argv[1:]]),
+               "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
+               "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4),
+               "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
+               "validation_drives": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+    save_weights(out / f"{stem}.safetensors", best, sidecar)
+    print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
+                      "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))
+    return 0

@@ -18,7 +18,7 @@ import numpy as np
 from .datasets.format import RoundInfo
 from .geometry import Pose
 from .labels import DEFAULT_TABLE, ClassTable
-from .metrics import confusion, mean_and_sd, pose_errors, segmentation_scores
+from .metrics import confusion, mean_and_sd, nees, pose_errors, segmentation_scores
 from .noise import GpsImuNoise
 
 
@@ -103,20 +103,120 @@ class RenderAccuracy:
         self.renderer.release()
 
 
-def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, list[Pose]], list[Pose]],
+def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, list[Pose]], list],
                    simulations: int = 10, seed: int = 0, noise: GpsImuNoise | None = None,
                    render: Callable[[Sequence[Pose]], float] | None = None) -> dict[str, float]:
     """The paper's protocol (Sec. 5): GPS/IMU noise simulated around every frame's ground truth (simulation k
-    seeded seed + k), estimate(round, noisy poses) -> poses, median errors per simulation (and the render pixel
-    accuracy at the estimates), then mean and S.D. over the simulations."""
+    seeded seed + k), estimate(round, noisy poses) -> poses, or (pose, 6 x 6 covariance) pairs whose NEES is
+    then scored too; median errors per simulation (and the render pixel accuracy at the estimates), then
+    mean and S.D. over the simulations."""
     noise = noise or GpsImuNoise()
     truth = [p for r in rounds for p in r.poses]
     runs = []
     for k in range(simulations):
         rng = np.random.default_rng(seed + k)
         estimates = [p for r in rounds for p in estimate(r, [noise.perturb(q, rng) for q in r.poses])]
+        covariances = None
+        if estimates and isinstance(estimates[0], tuple):
+            estimates, covariances = zip(*estimates, strict=True)
         run = pose_errors(estimates, truth)
+        if covariances is not None:
+            run.update(nees(estimates, covariances, truth))
         if render is not None:
             run["render_pixel_accuracy"] = render(estimates)
         runs.append(run)
     return mean_and_sd(runs)
+
+
+# Table 1's rows in the paper's order, with ours around them; `_itN`: the pose CNN iterated N times.
+POSE_METHODS = ("noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "cnn_w_semantic",
+                "cnn_w_semantic_it2", "cnn_w_semantic_it3", "rnn_wo_cnn", "cnn_kf", "cnn_rnn", "cnn_rnn_it2",
+                "cnn_rnn_it3")
+WEIGHT_FILES = {"cnn_w_semantic": "pose_cnn.safetensors", "cnn_wo_semantic": "pose_cnn_no_semantic.safetensors",
+                "posenet": "posenet.safetensors", "cnn_rnn": "pose_gru.safetensors",
+                "rnn_wo_cnn": "pose_gru_no_cnn.safetensors"}
+
+
+class PoseMethods:
+    """Each pose method as estimate(round, noisy poses) -> poses (or (pose, covariance) pairs), built on first
+    use from the weights in weights_dir. The pose CNN's poses are computed once per drive and noise draw and
+    shared by the rows built on them (cnn_kf, cnn_rnn)."""
+
+    def __init__(self, dataset, smap, weights_dir, threads: int = 0, kalman=None, cnn_kalman=None) -> None:
+        from .models.kalman import ConstantVelocityKalman
+
+        self.dataset, self.smap, self.weights_dir, self.threads = dataset, smap, weights_dir, threads
+        self.kalman = kalman or ConstantVelocityKalman()
+        # the CNN's errors are centimetres to a metre, not GPS/IMU's metres: the filter is told so
+        self.cnn_kalman = cnn_kalman or ConstantVelocityKalman(position_sigma=0.5, rotation_sigma=np.deg2rad(0.5))
+        self._renderer = None
+        self._models: dict[str, object] = {}
+        self._cnn_poses: dict[tuple, list[Pose]] = {}
+
+    def weights(self, method: str):
+        from pathlib import Path
+
+        from .weights import SHIPPED_WEIGHTS
+
+        return Path(self.weights_dir or SHIPPED_WEIGHTS) / WEIGHT_FILES[method]
+
+    def weight_files(self, method: str) -> list:
+        """The weights files a method needs (none for the unlearned ones)."""
+        base = method.rsplit("_it", 1)[0]
+        needs = {"cnn_kf": ["cnn_w_semantic"], "cnn_rnn": ["cnn_w_semantic", "cnn_rnn"]}.get(base, [base])
+        return [self.weights(m) for m in needs if m in WEIGHT_FILES]
+
+    def _model(self, method: str, make):
+        if method not in self._models:
+            self._models[method] = make(self.weights(method), self.threads)
+        return self._models[method]
+
+    @property
+    def renderer(self):
+        from .render import renderer_for_map
+
+        if self._renderer is None:
+            self._renderer = renderer_for_map(self.smap)
+        return self._renderer
+
+    def _cnn(self, method: str, iterations: int, r: RoundInfo, noisy: list[Pose]) -> list[Pose]:
+        from .inference import PoseCorrector, RenderAndCorrect
+
+        key = (method, iterations, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
+        if key not in self._cnn_poses:
+            corrector = self._model(method, PoseCorrector)
+            grid = self.smap.road_grid if method == "cnn_w_semantic" else None
+            self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations)(r, noisy)
+        return self._cnn_poses[key]
+
+    def _gru(self, method: str, r: RoundInfo, measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        from .inference import PoseSmoother
+
+        return self._model(method, PoseSmoother).smooth(np.asarray(r.stamps_ns) / 1e9, measured)
+
+    def __call__(self, method: str) -> Callable[[RoundInfo, list[Pose]], list]:
+        from .road_prior import rectify_pose
+
+        if method not in POSE_METHODS:
+            raise ValueError(f"unknown pose method {method!r} (known: {', '.join(POSE_METHODS)})")
+        iterations = int(method.rsplit("_it", 1)[1]) if "_it" in method else 1
+        base = method.rsplit("_it", 1)[0]
+        stamps = lambda r: np.asarray(r.stamps_ns) / 1e9          # noqa: E731
+        return {
+            "noisy": lambda r, noisy: noisy,
+            "road-prior": lambda r, noisy: [rectify_pose(p, self.smap.road_grid)[0] for p in noisy],
+            "kalman": lambda r, noisy: self.kalman.filter(stamps(r), noisy),
+            "posenet": lambda r, noisy: self._posenet(r),
+            "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),
+            "cnn_w_semantic": lambda r, noisy: self._cnn("cnn_w_semantic", iterations, r, noisy),
+            "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy),
+            "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
+            "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, self._cnn("cnn_w_semantic", iterations, r, noisy)),
+        }[base]
+
+    def _posenet(self, r: RoundInfo) -> list[Pose]:
+        raise NotImplementedError("posenet: not built yet")
+
+    def release(self) -> None:
+        if self._renderer is not None:
+            self._renderer.release()

@@ -48,3 +48,15 @@ def segmentation_scores(conf: np.ndarray) -> dict[str, float]:
     return {"pixel_accuracy": float(tp.sum() / max(truth.sum(), 1)),
             "mean_class_accuracy": float(np.mean(acc[present])) if present.any() else 0.0,
             "mean_iou": float(np.mean(iou[present])) if present.any() else 0.0}
+
+
+def nees(estimates: Sequence[Pose], covariances: Sequence[np.ndarray], truths: Sequence[Pose]) -> dict[str, float]:
+    """Mean normalised estimation error squared of translation and of rotation (3 is ideal for 3 degrees of
+    freedom): e^T Sigma^-1 e with e in the map axes of the 6 x 6 ROS covariance's blocks."""
+    t, r = [], []
+    for est, cov, gt in zip(estimates, covariances, truths, strict=True):
+        e_t = est.t - gt.t
+        e_r = (gt.rotation * est.rotation.inv()).as_rotvec()
+        t.append(e_t @ np.linalg.solve(cov[:3, :3], e_t))
+        r.append(e_r @ np.linalg.solve(cov[3:, 3:], e_r))
+    return {"nees_translation": float(np.mean(t)), "nees_rotation": float(np.mean(r))}

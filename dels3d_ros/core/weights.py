@@ -42,3 +42,7 @@ def load_weights(model: nn.Module, path: Path) -> dict:
     model.load_state_dict(state)
     side = path.with_suffix(".json")
     return json.loads(side.read_text()) if side.is_file() else {}
+
+
+# The weights the package ships (made by `make train`), the nodes' and the evaluation's default.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights"

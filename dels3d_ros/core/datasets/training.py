@@ -142,3 +142,69 @@ class PoseSamples(torch.utils.data.Dataset):
                 "coarse_r": f32(coarse.rotation.as_matrix()), "coarse_t": torch.zeros(3),
                 "truth_r": f32(truth.rotation.as_matrix()), "truth_t": f32(truth.t - origin),
                 "k": f32(self.camera.matrix)}
+
+
+@dataclass
+class PoseSequences:
+    """Measured poses along whole drives with their truth, for the pose GRU: measured and truth (M, 4, 4),
+    stamps (M,) seconds, sequence k being rows offsets[k]:offsets[k + 1]; `source` says what measured them
+    (a stale cache is rebuilt)."""
+
+    measured: np.ndarray
+    truth: np.ndarray
+    stamps: np.ndarray
+    offsets: np.ndarray
+    source: str
+
+    @classmethod
+    def simulate(cls, rounds, estimate, simulations: int, seed: int, source: str,
+                 noise: GpsImuNoise | None = None, progress=None) -> PoseSequences:
+        """Per simulation k (seeded [seed, k]) and round: fresh GPS/IMU noise, then estimate(round, noisy poses)."""
+        noise = noise or GpsImuNoise()
+        measured, truth, stamps, offsets = [], [], [], [0]
+        for k in range(simulations):
+            rng = np.random.default_rng([seed, k])
+            for r in rounds:
+                poses = estimate(r, [noise.perturb(p, rng) for p in r.poses])
+                measured += [p.as_matrix() for p in poses]
+                truth += [p.as_matrix() for p in r.poses]
+                stamps += list(np.asarray(r.stamps_ns, dtype=np.float64) / 1e9)
+                offsets.append(len(measured))
+                if progress:
+                    progress(1)
+        return cls(np.stack(measured), np.stack(truth), np.asarray(stamps), np.asarray(offsets), source)
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def save(self, path: Path) -> None:
+        np.savez(path, measured=self.measured, truth=self.truth, stamps=self.stamps, offsets=self.offsets,
+                 source=np.array(self.source))
+
+    @classmethod
+    def load(cls, path: Path) -> PoseSequences:
+        """Validated: the arrays' shapes must agree; never unpickled."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                seqs = cls(z["measured"], z["truth"], z["stamps"], z["offsets"], str(z["source"]))
+        except (OSError, KeyError, ValueError) as e:
+            raise DatasetError(f"{path}: not a pose-sequences cache: {e}") from None
+        m = len(seqs.measured)
+        if not (seqs.measured.shape == (m, 4, 4) and seqs.truth.shape == (m, 4, 4) and seqs.stamps.shape == (m,)
+                and seqs.offsets[0] == 0 and seqs.offsets[-1] == m and np.all(np.diff(seqs.offsets) > 0)):
+            raise DatasetError(f"{path}: array shapes disagree: measured {seqs.measured.shape}, truth "
+                               f"{seqs.truth.shape}, stamps {seqs.stamps.shape}, offsets {seqs.offsets.shape}")
+        return seqs
+
+    def window(self, k: int, start: int, length: int) -> dict[str, torch.Tensor]:
+        """Rows start:start + length of sequence k as the pose GRU's tensors, positions relative to the first
+        measurement (float32 keeps millimetres there)."""
+        rows = slice(self.offsets[k] + start, self.offsets[k] + start + length)
+        meas, truth = self.measured[rows], self.truth[rows]
+        origin = meas[0, :3, 3]
+        dt = np.diff(self.stamps[rows], prepend=self.stamps[rows][0])
+
+        def f32(a) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+        return {"meas_r": f32(meas[:, :3, :3]), "meas_t": f32(meas[:, :3, 3] - origin), "dt": f32(dt),
+                "truth_r": f32(truth[:, :3, :3]), "truth_t": f32(truth[:, :3, 3] - origin)}

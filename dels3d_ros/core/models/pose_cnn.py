@@ -31,11 +31,14 @@ class PoseCNNConfig:
 
 
 class FilterPair(nn.Sequential):
-    """k x 1 then 1 x k convolutions, each stride 2 along its own axis: a 2x-downsampling stage."""
+    """k x 1 then 1 x k convolutions, each stride 2 along its own axis and batch-normalised: a 2x-downsampling
+    stage. (DeMoN has no normalisation; with it the net learns in the few thousand steps 2 CPU cores allow.)"""
 
     def __init__(self, c_in: int, c_out: int, k: int) -> None:
-        super().__init__(nn.Conv2d(c_in, c_out, (k, 1), stride=(2, 1), padding=(k // 2, 0)), nn.ReLU(inplace=True),
-                         nn.Conv2d(c_out, c_out, (1, k), stride=(1, 2), padding=(0, k // 2)), nn.ReLU(inplace=True))
+        super().__init__(nn.Conv2d(c_in, c_out, (k, 1), stride=(2, 1), padding=(k // 2, 0), bias=False),
+                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+                         nn.Conv2d(c_out, c_out, (1, k), stride=(1, 2), padding=(0, k // 2), bias=False),
+                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
 
 
 class PoseCNN(nn.Module):

@@ -38,3 +38,25 @@ def project(points_map: torch.Tensor, r: torch.Tensor, t: torch.Tensor, k: torch
     k = k.expand(len(points_map), 3, 3) if k.dim() == 2 else k
     uv = cam[..., :2] / z
     return uv * torch.stack([k[:, 0, 0], k[:, 1, 1]], -1)[:, None, :] + k[:, None, :2, 2]
+
+
+def so3_exp(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vectors -> (..., 3, 3) matrices (Rodrigues; the series near zero keeps gradients)."""
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]
+    theta = theta2.clamp_min(1e-12).sqrt()
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-12))
+    x, y, z = torch.unbind(w, -1)
+    o = torch.zeros_like(x)
+    k = torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).reshape(*w.shape[:-1], 3, 3)
+    return torch.eye(3, dtype=w.dtype, device=w.device) + a * k + b * (k @ k)
+
+
+def so3_log(r: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations (angle below pi) -> (..., 3) rotation vectors; atan2 keeps it exact near zero."""
+    s = 0.5 * torch.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    sin = (s * s).sum(-1, keepdim=True).add(1e-18).sqrt()
+    cos = 0.5 * (r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1)[..., None]
+    theta = torch.atan2(sin, cos)
+    return s * torch.where(sin < 1e-6, 1 + theta * theta / 6, theta / sin)

@@ -1,0 +1,208 @@
+"""The one path from weights to poses (load, preprocess, predict) that the nodes, the evaluation and the
+benchmarks all call, so that what is measured offline is what runs online."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .geometry import Pose
+from .models.pose_cnn import PoseCNN, PoseCNNConfig
+from .models.pose_gru import GRUState, PoseGRU, PoseGRUConfig
+from .models.rigid import IDENTITY_QUATERNION
+from .weights import WeightsError, load_weights
+
+
+def _sidecar(path: Path) -> dict:
+    side = Path(path).with_suffix(".json")
+    try:
+        return json.loads(side.read_text()) if side.is_file() else {}
+    except json.JSONDecodeError as e:
+        raise WeightsError(f"{side}: not JSON: {e}") from None
+
+
+def set_threads(threads: int) -> None:
+    """torch's intra-op threads (0: leave torch's default, every core)."""
+    if threads:
+        torch.set_num_threads(threads)
+
+
+class PoseCorrector:
+    """The pose CNN from a weights file: the camera image and the label map rendered at a coarse pose ->
+    the corrected pose (the coarse pose composed with the network's correction, in float64)."""
+
+    def __init__(self, path: Path, threads: int = 0) -> None:
+        side = _sidecar(path)
+        try:
+            config = PoseCNNConfig.from_dict(side.get("config", {}))
+        except (TypeError, ValueError) as e:
+            raise WeightsError(f"{path}: sidecar config: {e}") from None
+        self.model = PoseCNN(config).eval()
+        self.sidecar = load_weights(self.model, path)
+        self.input_size = tuple(side.get("input_size", (152, 128)))       # width, height
+        set_threads(threads)
+
+    def preprocess(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray]):
+        """uint8 RGB images (H, W, 3) and label maps (h, w) of any size -> the network's input tensors."""
+        size = self.input_size
+
+        def fit(a: np.ndarray, interpolation: int) -> np.ndarray:
+            return a if a.shape[1::-1] == size else cv2.resize(a, size, interpolation=interpolation)
+        image = np.stack([fit(im, cv2.INTER_AREA) for im in images]).astype(np.float32) / 255.0
+        label = np.stack([fit(lb, cv2.INTER_NEAREST) for lb in labels])
+        return torch.from_numpy(image).permute(0, 3, 1, 2), torch.from_numpy(label.astype(np.int64))
+
+    def correct(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray],
+                coarse: Sequence[Pose]) -> list[Pose]:
+        """One pass: each label map was rendered at its coarse pose; T = T_coarse o Delta (rigid.apply_correction)."""
+        with torch.inference_mode():
+            out = self.model(*self.preprocess(images, labels)).double().numpy()
+        q = out[:, :4] + IDENTITY_QUATERNION
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        return [c @ Pose(qk, o[4:]) for c, qk, o in zip(coarse, q, out, strict=True)]
+
+    def refine(self, image: np.ndarray, labels: np.ndarray, coarse: Pose, render: Callable[[Pose], np.ndarray],
+               iterations: int = 1) -> Pose:
+        """Iterative refinement (after CMRNet): render again at the corrected pose and correct again."""
+        pose = self.correct([image], [labels], [coarse])[0]
+        for _ in range(iterations - 1):
+            pose = self.correct([image], [render(pose)], [pose])[0]
+        return pose
+
+
+@dataclass(frozen=True)
+class StreamPolicy:
+    """When the GRU forgets the past: a gap in time or a measurement that jumps away from the estimate."""
+
+    max_gap_s: float = 1.0
+    max_jump_m: float = 15.0
+
+
+def covariance_in_map(pose: Pose, log_var: np.ndarray) -> np.ndarray:
+    """6 x 6 ROS covariance (x, y, z, rot x, rot y, rot z, map axes) from per-axis log variances in the
+    pose's own frame: each 3 x 3 block is R diag(exp(log_var)) R^T."""
+    r = pose.rotation.as_matrix()
+    cov = np.zeros((6, 6))
+    for i in (0, 3):
+        cov[i:i + 3, i:i + 3] = r @ np.diag(np.exp(log_var[i:i + 3])) @ r.T
+    return cov
+
+
+class PoseSmoother:
+    """The pose GRU from a weights file, streaming: update(stamp, measurement) -> (pose, 6 x 6 covariance,
+    whether the state was reset first). Positions are kept relative to the stream's first pose (float32)."""
+
+    def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy()) -> None:
+        side = _sidecar(path)
+        try:
+            config = PoseGRUConfig.from_dict(side.get("config", {}))
+        except (TypeError, ValueError) as e:
+            raise WeightsError(f"{path}: sidecar config: {e}") from None
+        self.model = PoseGRU(config).eval()
+        self.sidecar = load_weights(self.model, path)
+        self.policy = policy
+        set_threads(threads)
+        self.reset()
+
+    def reset(self) -> None:
+        self.state: GRUState | None = None
+        self.origin = np.zeros(3)
+        self.last_stamp = None
+        self.last_pose: Pose | None = None
+
+    def _tensors(self, poses: Sequence[Pose]) -> tuple[torch.Tensor, torch.Tensor]:
+        r = torch.tensor(np.stack([p.rotation.as_matrix() for p in poses]), dtype=torch.float32)[None]
+        t = torch.tensor(np.stack([p.t - self.origin for p in poses]), dtype=torch.float32)[None]
+        return r, t
+
+    def _poses(self, r: torch.Tensor, t: torch.Tensor, log_var: torch.Tensor) -> list[tuple[Pose, np.ndarray]]:
+        out = []
+        for rk, tk, vk in zip(r[0].double().numpy(), t[0].double().numpy(), log_var[0].double().numpy(), strict=True):
+            m = np.eye(4)
+            m[:3, :3] = _orthonormal(rk)
+            m[:3, 3] = tk + self.origin
+            pose = Pose.from_matrix(m)
+            out.append((pose, covariance_in_map(pose, vk)))
+        return out
+
+    def needs_reset(self, stamp_s: float, measurement: Pose) -> bool:
+        if self.state is None:
+            return False
+        dt = stamp_s - self.last_stamp
+        return (not 0 < dt <= self.policy.max_gap_s
+                or np.linalg.norm(measurement.t - self.last_pose.t) > self.policy.max_jump_m)
+
+    def update(self, stamp_s: float, measurement: Pose) -> tuple[Pose, np.ndarray, bool]:
+        reset = self.needs_reset(stamp_s, measurement)
+        if reset:
+            self.reset()
+        if self.state is None:
+            self.origin = measurement.t.copy()
+        dt = 0.0 if self.last_stamp is None else stamp_s - self.last_stamp
+        r, t = self._tensors([measurement])
+        with torch.inference_mode():
+            er, et, lv, self.state = self.model(r, t, torch.tensor([[dt]], dtype=torch.float32), self.state)
+        pose, cov = self._poses(er, et, lv)[0]
+        self.last_stamp, self.last_pose = stamp_s, pose
+        return pose, cov, reset
+
+    def smooth(self, stamps_s: Sequence[float], measurements: Sequence[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        """A whole sequence at once (no resets inside; the evaluation's path): equal to streaming it."""
+        self.reset()
+        self.origin = measurements[0].t.copy()
+        dt = np.diff(np.asarray(stamps_s, dtype=np.float64), prepend=stamps_s[0])
+        r, t = self._tensors(measurements)
+        with torch.inference_mode():
+            er, et, lv, _ = self.model(r, t, torch.tensor(dt[None], dtype=torch.float32))
+        out = self._poses(er, et, lv)
+        self.reset()
+        return out
+
+
+def _orthonormal(r: np.ndarray) -> np.ndarray:
+    """The nearest rotation to a float32-accumulated product of rotations."""
+    u, _, vt = np.linalg.svd(r)
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
+class RenderAndCorrect:
+    """What the renderer and pose CNN nodes do to a drive, as one call: for each frame the label map rendered
+    at the road-rectified coarse pose, then the CNN, `iterations` times (the evaluation's and the pose GRU
+    training's estimator: estimate(round, coarse poses) -> poses)."""
+
+    def __init__(self, dataset, corrector: PoseCorrector, renderer, grid=None, iterations: int = 1,
+                 lod_pixels: float = 8.0, batch: int = 32) -> None:
+        self.dataset, self.corrector, self.renderer, self.grid = dataset, corrector, renderer, grid
+        self.iterations, self.lod_pixels, self.batch = iterations, lod_pixels, batch
+        self.camera = dataset.camera.scaled(*corrector.input_size)
+        self._images: dict[str, list[np.ndarray]] = {}
+
+    def images(self, round_name: str) -> list[np.ndarray]:
+        """The round's images at the network's size, read once."""
+        if round_name not in self._images:
+            size = self.corrector.input_size
+            self._images[round_name] = [
+                cv2.resize(self.dataset.image(round_name, f), size, interpolation=cv2.INTER_AREA)
+                for f in self.dataset.rounds[round_name].frames]
+        return self._images[round_name]
+
+    def render(self, pose: Pose) -> np.ndarray:
+        return self.renderer.render(pose, self.camera, lod_pixels=self.lod_pixels).labels
+
+    def __call__(self, round_info, coarse: Sequence[Pose]) -> list[Pose]:
+        from .road_prior import rectify_pose
+
+        images = self.images(round_info.name)
+        poses = [rectify_pose(p, self.grid)[0] for p in coarse]
+        for _ in range(self.iterations):
+            labels = [self.render(p) for p in poses]
+            poses = [q for k in range(0, len(poses), self.batch)
+                     for q in self.corrector.correct(images[k:k + self.batch], labels[k:k + self.batch],
+                                                     poses[k:k + self.batch])]
+        return poses
