@@ -10,13 +10,15 @@ NODES = {
     "bag_replay": "dels3d_ros.nodes.bag_replay:main",
     "recorder": "dels3d_ros.nodes.recorder:main",
     "image_relay": "dels3d_ros.nodes.image_relay:main",
+    "pose_cnn": "dels3d_ros.nodes.pose_cnn:main",
+    "pose_gru": "dels3d_ros.nodes.pose_gru:main",
 }
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
-    package_data={PACKAGE + ".nodes": ["fastdds.xml"]},
+    package_data={PACKAGE + ".nodes": ["fastdds.xml"], PACKAGE: ["weights/*.safetensors", "weights/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

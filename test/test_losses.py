@@ -6,7 +6,7 @@ torch = pytest.importorskip("torch")
 from dels3d_ros.core.camera import PinholeCamera  # noqa: E402
 from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.labels import DEFAULT_TABLE  # noqa: E402
-from dels3d_ros.core.losses import loss_points, projection_loss  # noqa: E402
+from dels3d_ros.core.losses import alignment_loss, loss_points, pose_cnn_loss, projection_loss  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction, quaternion_to_matrix  # noqa: E402
 
 CAM = PinholeCamera(250.0, 250.0, 151.5, 127.5, 304, 256)
@@ -93,3 +93,21 @@ def test_the_network_output_corrects_the_coarse_pose_in_se3():
     m = quaternion_to_matrix(q)
     assert torch.allclose(m @ m.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(5, 3, 3), atol=1e-9)
     assert torch.allclose(torch.det(m), torch.ones(5, dtype=torch.float64))
+
+
+def test_alignment_loss_is_zero_at_the_truth_grows_with_the_offset_and_a_far_camera_does_not_pay():
+    truth, pts = scene(np.random.default_rng(4))
+    w = torch.ones(1, pts.shape[1], dtype=torch.float64)
+    r_gt, t_gt = pose_tensors(truth)
+    assert alignment_loss(pts, w, r_gt, t_gt, r_gt, t_gt).item() == pytest.approx(0.0, abs=1e-9)
+    shifted = [alignment_loss(pts, w, *pose_tensors(Pose(truth.q, truth.t + [0.0, d, 0.0])), r_gt, t_gt).item()
+               for d in (0.1, 0.5, 2.0)]
+    assert shifted == pytest.approx([0.1, 0.5, 2.0])                   # a pure shift moves every point by it
+    # the projection loss's way out: a camera 500 m behind sees every point near the principal point
+    offset = Pose(truth.q, truth.t + [5.0, 0.0, 0.0])
+    far = Pose(truth.q, truth.t + [-500.0, 0.0, 0.0])
+    proj = [projection_loss(pts, w, *pose_tensors(p), r_gt, t_gt, K).item() for p in (offset, far)]
+    align = [alignment_loss(pts, w, *pose_tensors(p), r_gt, t_gt).item() for p in (offset, far)]
+    assert proj[1] < proj[0] and align[1] > 50 * align[0]
+    both = pose_cnn_loss(pts, w, *pose_tensors(far), r_gt, t_gt, K).item()
+    assert both == pytest.approx(align[1] + 0.05 * proj[1])

@@ -34,3 +34,47 @@ def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, 
         load_weights(PoseCNN(PoseCNNConfig(fc_channels=(512, 128))), out / "pose_cnn.safetensors")
     with pytest.raises(WeightsError, match="make train"):
         load_weights(net, tmp_path / "nope.safetensors")
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "dels3d_ros.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_dataset, tmp_path):
+    weights = tmp_path / "weights"
+    small = ["--steps", "3", "--validate-every", "3", "--threads", "2", "--quiet"]
+    cnn = ["--batch-size", "2", "--size", "96x80"]
+    for variant, stem in (("semantic", "pose_cnn"), ("no-semantic", "pose_cnn_no_semantic"), ("posenet", "posenet")):
+        res = run("train", "pose-cnn", str(tiny_dataset), "--variant", variant, "--out", str(tmp_path / stem),
+                  *cnn, *small)
+        assert res.returncode == 0, res.stderr
+        weights.mkdir(exist_ok=True)
+        for ext in (".safetensors", ".json"):
+            (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
+    for variant, stem in (("cnn", "pose_gru"), ("no-cnn", "pose_gru_no_cnn")):
+        res = run("train", "pose-gru", str(tiny_dataset), "--variant", variant, "--pose-cnn",
+                  str(weights / "pose_cnn.safetensors"), "--out", str(tmp_path / stem), "--simulations", "1",
+                  "--length", "10", "--batch-size", "2", *small)
+        assert res.returncode == 0, res.stderr
+        side = json.loads((tmp_path / stem / f"{stem}.json").read_text())
+        assert side["variant"] == variant and side["train_drives"] == 3 and side["validation_drives"] == 6
+        for ext in (".safetensors", ".json"):
+            (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
+    res = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "all", "--weights", str(weights),
+              "--simulations", "2", "--render-every", "8", "--threads", "2")
+    assert res.returncode == 0, res.stderr
+    assert "Table 1 on" in res.stdout
+    table = json.loads(res.stdout.strip().splitlines()[-1])
+    rows = {r["method"]: r for r in table["rows"]}
+    assert table["eval"] == "pose" and list(rows)[:3] == ["noisy", "road-prior", "kalman"]
+    assert set(rows) == {"noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "cnn_w_semantic",
+                         "cnn_w_semantic_it2", "cnn_w_semantic_it3", "rnn_wo_cnn", "cnn_kf", "cnn_rnn",
+                         "cnn_rnn_it2", "cnn_rnn_it3"}
+    for row in rows.values():
+        assert {"median_translation_m", "median_rotation_deg", "median_translation_m_sd",
+                "render_pixel_accuracy"} <= set(row)
+    assert {"nees_translation", "nees_rotation"} <= set(rows["cnn_rnn"]) and "nees_rotation" in rows["cnn_w_semantic"]
+    assert rows["posenet"]["median_translation_m_sd"] == 0.0          # the image alone: no noise to vary with
+    missing = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn", "--weights",
+                  str(tmp_path / "none"), "--simulations", "1", "--no-render")
+    assert missing.returncode == 2 and "make train" in missing.stderr

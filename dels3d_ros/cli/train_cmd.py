@@ -23,7 +23,8 @@ def add_parser(sub) -> None:
     c.add_argument("--variant", choices=sorted(POSE_CNN_VARIANTS), default="semantic",
                    help="semantic: the label map rendered at the road-rectified pose, class-weighted loss "
                         "(the paper's 'Pose CNN w semantic'); no-semantic: no road prior, every map point "
-                        "weighs 1 (default %(default)s)")
+                        "weighs 1; posenet: the absolute pose from the image alone, same backbone, PoseNet's "
+                        "loss (default %(default)s)")
     c.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     c.add_argument("--steps", type=int, default=5000)
     c.add_argument("--batch-size", type=int, default=8)
@@ -62,7 +63,8 @@ def add_parser(sub) -> None:
 
 # variant -> (weights file stem, the sample options that make it)
 POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
-                     "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False})}
+                     "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False}),
+                     "posenet": ("posenet", {})}
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
 VALIDATION_SIMULATIONS = 2
@@ -79,12 +81,13 @@ def _commit() -> str:
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
+    from scipy.spatial.transform import Rotation
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
-    from ..core.losses import pose_cnn_loss, projection_loss
+    from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
-    from ..core.models.rigid import apply_correction
+    from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
     from ..core.train import TrainConfig, train
@@ -141,25 +144,53 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             with torch.no_grad():
                 return float(np.mean([loss_of(model.eval(), b, projection_loss).item() for b in val_batches]))
 
-        model = PoseCNN(PoseCNNConfig())
+        model_config = PoseCNNConfig(with_labels=args.variant != "posenet")
+        extra = {}
+        if args.variant == "posenet":
+            # PoseNet regresses the pose in the map: positions relative to the train drives' centre
+            positions = frames.poses[train_ids, :3, 3]
+            center = positions.mean(0)
+            extra["frame"] = {"center": [round(float(v), 4) for v in center], "scale_m": 1.0}
+            augment = PhotometricAugment()
+
+            def posenet_batch(ids, rng) -> dict:
+                images = [augment(frames.images[i], rng) if rng is not None else frames.images[i] / 255.0
+                          for i in ids]
+                quats = Rotation.from_matrix(frames.poses[ids, :3, :3]).as_quat()
+                return {"image": torch.tensor(np.stack(images), dtype=torch.float32).permute(0, 3, 1, 2),
+                        "q": torch.tensor(quats, dtype=torch.float32),
+                        "t": torch.tensor(frames.poses[ids, :3, 3] - center, dtype=torch.float32)}
+            val_batches = [posenet_batch(val_ids[k:k + args.batch_size], None)
+                           for k in range(0, len(val_ids), args.batch_size)]
+
+            def batch_at(step: int) -> dict:
+                rng = np.random.default_rng([args.seed, 0, step])
+                return posenet_batch(rng.choice(train_ids, args.batch_size), rng)
+
+            def loss_of(model, batch) -> torch.Tensor:
+                out = model(batch["image"])
+                return absolute_pose_loss(out[:, :4] + out.new_tensor(IDENTITY_QUATERNION), out[:, 4:],
+                                          batch["q"], batch["t"])
+
+        model = PoseCNN(model_config)
         result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                              show_progress=not args.quiet)
         model.load_state_dict(best)
-        projection_px = validation_projection_px(model)
+        figures = {"validation_loss": round(result.best_validation, 4)}
+        if args.variant != "posenet":
+            figures["validation_projection_loss_px"] = round(validation_projection_px(model), 4)
     finally:
         renderer.release()
-    sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(PoseCNNConfig()),
+    sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(model_config), **extra,
                "input_size": list(size), "samples": vars(samples_config),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
-               "best_step": result.best_step, "validation_loss": round(result.best_validation, 4),
-               "validation_projection_loss_px": round(projection_px, 4),
-               "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
+               "best_step": result.best_step, **figures, "history": [list(h) for h in result.history],
+               "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
-                      "best_step": result.best_step, "validation_loss": round(result.best_validation, 4),
-                      "validation_projection_loss_px": round(projection_px, 4)}))
+                      "best_step": result.best_step, **figures}))
     return 0
 
 

@@ -208,14 +208,31 @@ class PoseMethods:
             "kalman": lambda r, noisy: self.kalman.filter(stamps(r), noisy),
             "posenet": lambda r, noisy: self._posenet(r),
             "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),
-            "cnn_w_semantic": lambda r, noisy: self._cnn("cnn_w_semantic", iterations, r, noisy),
+            "cnn_w_semantic": lambda r, noisy: self._with_covariance(r, self._cnn("cnn_w_semantic", iterations, r,
+                                                                                   noisy)),
             "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy),
             "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
             "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, self._cnn("cnn_w_semantic", iterations, r, noisy)),
         }[base]
 
+    @staticmethod
+    def _with_covariance(r: RoundInfo, poses: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        """The pose CNN node's covariance (from its recent residuals) beside each pose."""
+        from .inference import ResidualCovariance
+
+        cov = ResidualCovariance()
+        return [(p, cov.update(s, p)[0]) for s, p in zip(np.asarray(r.stamps_ns) / 1e9, poses, strict=True)]
+
     def _posenet(self, r: RoundInfo) -> list[Pose]:
-        raise NotImplementedError("posenet: not built yet")
+        """The image alone: the same poses in every simulation (no GPS/IMU input)."""
+        from .inference import PoseRegressor
+
+        key = ("posenet", r.name)
+        if key not in self._cnn_poses:
+            model = self._model("posenet", PoseRegressor)
+            images = [self.dataset.image(r.name, f) for f in r.frames]
+            self._cnn_poses[key] = [p for k in range(0, len(images), 32) for p in model.predict(images[k:k + 32])]
+        return self._cnn_poses[key]
 
     def release(self) -> None:
         if self._renderer is not None:

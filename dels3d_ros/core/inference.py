@@ -206,3 +206,71 @@ class RenderAndCorrect:
                      for q in self.corrector.correct(images[k:k + self.batch], labels[k:k + self.batch],
                                                      poses[k:k + self.batch])]
         return poses
+
+
+@dataclass
+class ResidualCovariance:
+    """A per-frame covariance for a stream of poses whose errors are independent from frame to frame (the
+    pose CNN's): each pose is compared with the constant-velocity prediction from the two before it; that
+    residual is e_k - (1 + a) e_{k-1} + a e_{k-2} (a: the ratio of the time steps), so its variance is
+    (1 + (1 + a)^2 + a^2) sigma^2. The recent residuals' spread, shrunk towards a prior while few, gives
+    sigma^2 per map axis for translation and rotation. A gap in time restarts it."""
+
+    window: int = 30
+    prior_sigma_m: float = 1.0
+    prior_sigma_rad: float = 0.02
+    prior_weight: float = 3.0          # in residuals' worth
+    max_gap_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.history: list[tuple[float, Pose]] = []
+        self.residuals: list[np.ndarray] = []
+
+    def update(self, stamp_s: float, pose: Pose) -> tuple[np.ndarray, bool]:
+        """The covariance (6 x 6, map axes) to publish with pose, and whether the stream restarted first."""
+        reset = bool(self.history) and not 0 < stamp_s - self.history[-1][0] <= self.max_gap_s
+        if reset:
+            self.reset()
+        if len(self.history) == 2:
+            (t2, p2), (t1, p1) = self.history
+            a = (stamp_s - t1) / max(t1 - t2, 1e-6)
+            predicted_t = p1.t + a * (p1.t - p2.t)
+            turn = (p1.rotation * p2.rotation.inv()).as_rotvec()
+            predicted_r = p1.rotation.from_rotvec(a * turn) * p1.rotation
+            residual = np.r_[pose.t - predicted_t, (pose.rotation * predicted_r.inv()).as_rotvec()]
+            self.residuals = (self.residuals + [residual ** 2 / (1 + (1 + a) ** 2 + a ** 2)])[-self.window:]
+        self.history = (self.history + [(stamp_s, pose)])[-2:]
+        n = len(self.residuals)
+        prior = np.r_[[self.prior_sigma_m ** 2] * 3, [self.prior_sigma_rad ** 2] * 3]
+        variance = (np.sum(self.residuals, axis=0) + self.prior_weight * prior) / (n + self.prior_weight)
+        return np.diag(variance), reset
+
+
+class PoseRegressor:
+    """The PoseNet baseline from a weights file: the camera image alone -> an absolute pose in the map."""
+
+    def __init__(self, path: Path, threads: int = 0) -> None:
+        side = _sidecar(path)
+        try:
+            config = PoseCNNConfig.from_dict(side.get("config", {}))
+            self.center = np.asarray(side["frame"]["center"], dtype=np.float64)
+            self.scale = float(side["frame"]["scale_m"])
+        except (TypeError, ValueError, KeyError) as e:
+            raise WeightsError(f"{path}: sidecar without a usable config and frame: {e!r}") from None
+        self.model = PoseCNN(config).eval()
+        self.sidecar = load_weights(self.model, path)
+        self.input_size = tuple(side.get("input_size", (152, 128)))
+        set_threads(threads)
+
+    def predict(self, images: Sequence[np.ndarray]) -> list[Pose]:
+        size = self.input_size
+        x = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) if im.shape[1::-1] != size else im
+                      for im in images]).astype(np.float32) / 255.0
+        with torch.inference_mode():
+            out = self.model(torch.from_numpy(x).permute(0, 3, 1, 2)).double().numpy()
+        q = out[:, :4] + IDENTITY_QUATERNION
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        return [Pose(qk, self.center + self.scale * o[4:]) for qk, o in zip(q, out, strict=True)]

@@ -80,3 +80,12 @@ def pose_sequence_loss(est_r: torch.Tensor, est_t: torch.Tensor, log_var: torch.
 def _norm(v: torch.Tensor) -> torch.Tensor:
     """Euclidean norm with a finite gradient at zero."""
     return (v * v).sum(-1).add(1e-12).sqrt()
+
+
+def absolute_pose_loss(q_est: torch.Tensor, t_est: torch.Tensor, q_gt: torch.Tensor, t_gt: torch.Tensor,
+                       beta: float = 100.0) -> torch.Tensor:
+    """PoseNet's loss (Kendall et al. 2015): |t_est - t|_2 + beta |q_est / |q_est| - q|_2, metres, with the
+    quaternion's sign (q and -q are one rotation) taken as the nearer one."""
+    q_est = q_est / q_est.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    q_err = torch.minimum((q_est - q_gt).norm(dim=-1), (q_est + q_gt).norm(dim=-1))
+    return (_norm(t_est - t_gt) + beta * q_err).mean()

@@ -9,7 +9,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, TileInfo
 from dels3d_msgs.msg import RoadGrid as RoadGridMsg
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, PoseWithCovarianceStamped
 from geometry_msgs.msg import Pose as PoseMsg
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
@@ -97,6 +97,14 @@ def pose_to_msg(pose: Pose) -> PoseMsg:
     m.position.x, m.position.y, m.position.z = (float(v) for v in pose.t)
     m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(v) for v in pose.q)
     return m
+
+
+def pose_with_covariance_to_msg(pose: Pose, covariance: np.ndarray, hdr: Header) -> PoseWithCovarianceStamped:
+    """covariance: 6 x 6, (x, y, z, rotation about x, y, z), the parent frame's axes."""
+    msg = PoseWithCovarianceStamped(header=hdr)
+    msg.pose.pose = pose_to_msg(pose)
+    msg.pose.covariance = [float(v) for v in np.asarray(covariance, dtype=np.float64).reshape(36)]
+    return msg
 
 
 def msg_to_pose(msg: PoseMsg) -> Pose:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -17,6 +19,37 @@ from .dds import use_project_profile
 def declare(node: Node, name: str, default, description: str):
     """Declare a parameter with its description (so `ros2 param describe` explains it); its value."""
     return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+
+@dataclass(frozen=True)
+class Param:
+    """A node parameter, written once: its name, default, description and (for numbers) inclusive range."""
+
+    name: str
+    default: object
+    description: str
+    range: tuple[float, float] | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description)
+        if self.range is not None and isinstance(self.default, int) and not isinstance(self.default, bool):
+            d.integer_range = [IntegerRange(from_value=int(self.range[0]), to_value=int(self.range[1]), step=1)]
+        elif self.range is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(self.range[0]),
+                                                         to_value=float(self.range[1]), step=0.0)]
+        return d
+
+
+def declare_params(node: Node, params: Sequence[Param]) -> dict[str, object]:
+    """Declare every parameter with its description and range; their values (StartupError names one out of range)."""
+    values = {}
+    for p in params:
+        try:
+            values[p.name] = node.declare_parameter(p.name, p.default, p.descriptor()).value
+        except InvalidParameterValueException as e:
+            allowed = f" (allowed: {p.range[0]}..{p.range[1]})" if p.range else ""
+            raise StartupError(f"parameter {p.name}: {e}{allowed}") from None
+    return values
 
 
 class StartupError(Exception):

@@ -19,6 +19,7 @@ class PoseCNNConfig:
     stage_kernels: tuple[int, ...] = (7, 5, 3, 3, 3)
     fc_channels: tuple[int, ...] = (1024, 128)
     pooled_size: tuple[int, int] = (3, 4)                   # rows, cols before the fully connected layers
+    with_labels: bool = True                                # False: the image alone (the PoseNet baseline)
 
     @classmethod
     def from_dict(cls, doc: dict) -> PoseCNNConfig:
@@ -53,8 +54,8 @@ class PoseCNN(nn.Module):
         self.config = config
         c, k = config.stage_channels, config.stage_kernels
         self.image_stem = FilterPair(3, c[0], k[0])
-        self.label_stem = FilterPair(config.num_classes, c[0], k[0])
-        stages, c_in = [], 2 * c[0]
+        self.label_stem = FilterPair(config.num_classes, c[0], k[0]) if config.with_labels else None
+        stages, c_in = [], (2 if config.with_labels else 1) * c[0]
         for c_out, kk in zip(c[1:], k[1:], strict=True):
             stages.append(FilterPair(c_in, c_out, kk))
             c_in = c_out
@@ -69,8 +70,10 @@ class PoseCNN(nn.Module):
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
-    def forward(self, image: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-        onehot = nn.functional.one_hot(labels.long().clamp(0, self.config.num_classes - 1),
-                                       self.config.num_classes).permute(0, 3, 1, 2).to(image.dtype)
-        x = torch.cat([self.image_stem(image), self.label_stem(onehot)], 1)
+    def forward(self, image: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:
+        x = self.image_stem(image)
+        if self.label_stem is not None:
+            onehot = nn.functional.one_hot(labels.long().clamp(0, self.config.num_classes - 1),
+                                           self.config.num_classes).permute(0, 3, 1, 2).to(image.dtype)
+            x = torch.cat([x, self.label_stem(onehot)], 1)
         return self.head(self.fc(self.pool(self.stages(x)).flatten(1)))

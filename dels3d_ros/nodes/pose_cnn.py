@@ -1,0 +1,97 @@
+"""pose_cnn: the camera image and the label map rendered at the coarse pose, paired by exact stamp, into
+the pose CNN; the corrected pose goes out on /dels3d/pose/cnn with the image's stamp. Its covariance is
+the spread of the recent corrections' disagreement with a constant-velocity track of the CNN's own poses
+(core/inference.ResidualCovariance), not a constant."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from dels3d_msgs.msg import LabelMap
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+
+from ..core.inference import PoseCorrector, ResidualCovariance
+from ..core.pairing import ExactStampPairer
+from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+
+PARAMS = (
+    Param("weights", "", "pose CNN weights (.safetensors); empty: the ones the package ships"),
+    Param("threads", 1, "torch threads for the network", (1, 64)),
+    Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
+          (1, 1000)),
+)
+IMAGE_ENCODINGS = ("rgb8", "bgr8")
+
+
+class PoseCNNNode(GuardedNode):
+    def __init__(self) -> None:
+        super().__init__("pose_cnn")
+        p = declare_params(self, PARAMS)
+        path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_cnn.safetensors")
+        try:
+            self.corrector = PoseCorrector(path, int(p["threads"]))
+        except WeightsError as e:
+            raise StartupError(str(e)) from None
+        self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
+        self.covariance = ResidualCovariance()
+        self.diag = Diagnostics(self)
+        self.stats = self.diag.group("pose_cnn")
+        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
+        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), camera_qos)
+        self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
+        self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"
+                               f"{self.corrector.input_size[1]}")
+
+    def on_input(self, name: str, msg) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        pair = self.pairer.add(name, stamp, msg)
+        self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
+        if pair is not None:
+            self.on_pair(pair["image"], pair["render"])
+
+    def on_pair(self, image_msg: Image, render: LabelMap) -> None:
+        t0 = time.perf_counter()
+        try:
+            if image_msg.encoding not in IMAGE_ENCODINGS:
+                raise ValueError(f"image encoding {image_msg.encoding!r} (expected one of {IMAGE_ENCODINGS})")
+            image = conv.msg_to_image(image_msg)
+            if image_msg.encoding == "bgr8":
+                image = image[..., ::-1]
+            labels = conv.msg_to_image(render.labels)
+            if labels.ndim != 2:
+                raise ValueError(f"label map encoding {render.labels.encoding!r} (expected mono8)")
+            if abs(image.shape[1] / image.shape[0] - labels.shape[1] / labels.shape[0]) > 0.02:
+                raise ValueError(f"image {image.shape[1]}x{image.shape[0]} and label map "
+                                 f"{labels.shape[1]}x{labels.shape[0]} differ in aspect")
+            coarse = conv.msg_to_pose(render.pose)
+        except ValueError as e:
+            self.stats.count("dropped")
+            self.stats.error(f"frame dropped: {e}")
+            self.get_logger().warning(f"frame dropped: {e}", throttle_duration_sec=5.0)
+            return
+        pose = self.corrector.correct([image], [labels], [coarse])[0]
+        stamp_s = image_msg.header.stamp.sec + image_msg.header.stamp.nanosec * 1e-9
+        cov, reset = self.covariance.update(stamp_s, pose)
+        if reset:
+            self.stats.count("covariance_resets")
+        self.pub.publish(conv.pose_with_covariance_to_msg(pose, cov, conv.header(image_msg.header.stamp, "map")))
+        self.stats.count("published")
+        self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+
+NODE = PoseCNNNode   # for `dels3d stack --single-process`
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(PoseCNNNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""pose_gru: the pose CNN's poses through the pose GRU, streaming with its state carried from frame to
+frame (reset on a gap in time, a stamp going back, or a jump); the refined pose, with the covariance the
+GRU predicts for it, goes out on /dels3d/pose/refined with the image's stamp: what a planner subscribes to."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from geometry_msgs.msg import PoseWithCovarianceStamped
+
+from ..core.inference import PoseSmoother, StreamPolicy
+from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+
+PARAMS = (
+    Param("weights", "", "pose GRU weights (.safetensors); empty: the ones the package ships"),
+    Param("threads", 1, "torch threads for the network", (1, 64)),
+    Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
+    Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
+)
+
+
+class PoseGRUNode(GuardedNode):
+    def __init__(self) -> None:
+        super().__init__("pose_gru")
+        p = declare_params(self, PARAMS)
+        path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_gru.safetensors")
+        try:
+            self.smoother = PoseSmoother(path, int(p["threads"]),
+                                         StreamPolicy(float(p["max_gap_s"]), float(p["max_jump_m"])))
+        except WeightsError as e:
+            raise StartupError(str(e)) from None
+        self.diag = Diagnostics(self)
+        self.stats = self.diag.group("pose_gru")
+        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
+        self.get_logger().info(f"pose GRU from {path}")
+
+    def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        t0 = time.perf_counter()
+        try:
+            pose = conv.msg_to_pose(msg.pose.pose)
+        except ValueError as e:
+            self.stats.count("dropped")
+            self.stats.error(f"pose dropped: {e}")
+            self.get_logger().warning(f"pose dropped: {e}", throttle_duration_sec=5.0)
+            return
+        stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        refined, cov, reset = self.smoother.update(stamp_s, pose)
+        if reset:
+            self.stats.count("resets")
+            self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
+                                   throttle_duration_sec=5.0)
+        self.pub.publish(conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, "map")))
+        self.stats.count("published")
+        self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+
+NODE = PoseGRUNode   # for `dels3d stack --single-process`
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(PoseGRUNode, args))
+
+
+if __name__ == "__main__":
+    main()

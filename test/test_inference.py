@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from dels3d_ros.core.geometry import Pose  # noqa: E402
+from dels3d_ros.core.inference import PoseCorrector, covariance_in_map  # noqa: E402
+from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
+from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
+from dels3d_ros.core.weights import WeightsError, save_weights  # noqa: E402
+
+SMALL = PoseCNNConfig(stage_channels=(8, 8, 16, 16, 16), fc_channels=(32, 16))
+
+
+def test_the_served_correction_is_the_trained_one_composed_in_float64(tmp_path):
+    torch.manual_seed(0)
+    net = PoseCNN(SMALL)
+    with torch.no_grad():
+        net.head.weight.normal_(0, 0.05)
+        net.head.bias.copy_(torch.tensor([0.02, -0.01, 0.03, 0.0, 0.4, -0.2, 1.1]))
+    save_weights(tmp_path / "cnn.safetensors", net.state_dict(), {"config": vars(SMALL), "input_size": [96, 80]})
+    corrector = PoseCorrector(tmp_path / "cnn.safetensors", threads=1)
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (512, 608, 3), dtype=np.uint8)            # full size: the corrector resizes
+    labels = rng.integers(0, 30, (256, 304), dtype=np.uint8)
+    coarse = Pose.from_euler(0.1, -0.05, 2.0, [412.3, -87.6, 1.7])
+    served = corrector.correct([image], [labels], [coarse])[0]
+    with torch.no_grad():
+        out = net.eval()(*corrector.preprocess([image], [labels]))
+    r, t = apply_correction(torch.tensor(coarse.rotation.as_matrix()[None]), torch.tensor(coarse.t[None]),
+                            out.double())
+    assert np.allclose(served.rotation.as_matrix(), r[0].numpy(), atol=1e-6)
+    assert np.allclose(served.t, t[0].numpy(), atol=1e-5)
+    assert np.linalg.norm(served.t - coarse.t) > 0.5                        # the correction did act
+    calls = []
+
+    def render(pose):
+        calls.append(pose)
+        return labels
+    twice = corrector.refine(image, labels, coarse, render, iterations=3)
+    assert len(calls) == 2 and np.linalg.norm(calls[0].t - served.t) < 1e-9
+    assert np.linalg.norm(twice.t - served.t) > 0.5
+
+
+def test_weights_that_do_not_fit_name_the_tensors_and_a_missing_file_says_how_to_make_it(tmp_path):
+    save_weights(tmp_path / "cnn.safetensors", PoseCNN(SMALL).state_dict(), {"input_size": [96, 80]})
+    with pytest.raises(WeightsError, match=r"does not fit PoseCNN: .*shapes \['fc.0.bias \(32,\) != \(1024,\)"):
+        PoseCorrector(tmp_path / "cnn.safetensors")                        # the sidecar has no config: defaults
+    with pytest.raises(WeightsError, match="make train"):
+        PoseCorrector(tmp_path / "absent.safetensors")
+    (tmp_path / "bad.json").write_text("{")
+    (tmp_path / "bad.safetensors").write_bytes(b"x")
+    with pytest.raises(WeightsError, match="not JSON"):
+        PoseCorrector(tmp_path / "bad.safetensors")
+
+
+def test_covariances_turn_with_the_pose_into_the_map_axes():
+    pose = Pose.from_euler(0.0, 0.0, np.pi / 2, [0, 0, 0])                # x of the pose = y of the map
+    cov = covariance_in_map(pose, np.log([4.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4]))
+    assert cov[1, 1] == pytest.approx(4.0) and cov[0, 0] == pytest.approx(1.0) and cov[3, 3] == pytest.approx(1e-4)

@@ -1,0 +1,89 @@
+"""map_server, renderer, pose_cnn and pose_gru as real processes over real DDS, with the weights the
+package ships; this process plays a noisy drive of a town the weights never saw (SynthTown tiny)."""
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from node_process import NodeProcess, PosePlayer, spin_until
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import Image
+from std_msgs.msg import Bool
+
+from dels3d_ros.cli.processes import stop
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.geometry import rotation_error, translation_error
+from dels3d_ros.core.noise import GpsImuNoise
+from dels3d_ros.nodes import conversions as conv
+from dels3d_ros.nodes.qos import LATCHED
+
+
+class Drive(PosePlayer):
+    """Plays images beside camera_info and GPS/IMU poses; collects the two pose outputs by stamp."""
+
+    def __init__(self):
+        super().__init__()
+        self.image_pub = self.create_publisher(Image, "/camera/image_raw", 10)
+        self.cnn: dict[int, PoseWithCovarianceStamped] = {}
+        self.refined: dict[int, PoseWithCovarianceStamped] = {}
+        self.ready = False
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", lambda m: self.keep(self.cnn, m), 50)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
+                                 lambda m: self.keep(self.refined, m), 50)
+        self.create_subscription(Bool, "/dels3d/render/ready", lambda m: setattr(self, "ready", m.data), LATCHED)
+
+    @staticmethod
+    def keep(store, msg):
+        store[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
+
+    def frame(self, ds, round_name, k, pose, stamp_ns):
+        sec, ns = divmod(stamp_ns, 10**9)
+        hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
+        self.image_pub.publish(conv.image_to_msg(ds.image(round_name, ds.rounds[round_name].frames[k]), "rgb8", hdr))
+        self.send(ds, pose, stamp_ns)
+
+
+@pytest.fixture(scope="module")
+def graph(tiny_dataset):
+    rclpy.init()
+    procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
+             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
+             NodeProcess("pose_cnn", {"threads": 1}), NodeProcess("pose_gru", {})]
+    node = Drive()
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    yield Dataset.load(tiny_dataset), node, ex, procs
+    ex.shutdown()
+    node.destroy_node()
+    for proc in procs:
+        stop(proc.p)
+    rclpy.shutdown()
+
+
+def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise(graph):
+    ds, node, ex, procs = graph
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    rng = np.random.default_rng(0)
+    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 0
+                      and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
+    node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)          # camera_info, and tiles around the start
+    assert spin_until(ex, lambda: node.ready, 60), procs[1].output
+    for k in range(len(r.frames)):
+        node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
+        spin_until(ex, lambda s=r.stamps_ns[k]: s in node.refined, 5.0)
+    assert all(s in node.cnn and s in node.refined for s in r.stamps_ns), (
+        len(node.cnn), len(node.refined), procs[2].output[-2000:], procs[3].output[-2000:])
+
+    def errors(poses):
+        t = [translation_error(p, g) for p, g in zip(poses, r.poses, strict=True)]
+        a = [np.rad2deg(rotation_error(p, g)) for p, g in zip(poses, r.poses, strict=True)]
+        return np.median(t), np.median(a)
+    got = {key: [conv.msg_to_pose(store[s].pose.pose) for s in r.stamps_ns]
+           for key, store in (("cnn", node.cnn), ("refined", node.refined))}
+    before, cnn, refined = errors(noisy), errors(got["cnn"]), errors(got["refined"])
+    assert cnn[0] < before[0] and cnn[1] < before[1], (before, cnn)
+    assert refined[0] < before[0] and refined[1] < before[1], (before, refined)
+    cov = np.array(node.refined[r.stamps_ns[-1]].pose.covariance).reshape(6, 6)
+    assert np.all(np.linalg.eigvalsh(cov) > 0) and node.refined[r.stamps_ns[-1]].header.frame_id == "map"
