@@ -9,7 +9,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup demo test lint colcon-check clean
+.PHONY: setup demo test lint train colcon-check clean
 setup: $(VENV)/.stamp-layout
 
 # Debian packages: installed only when one is missing, so a set-up machine skips apt entirely.
@@ -67,6 +67,18 @@ $(VENV)/.stamp-layout: $(VENV)/.stamp-package package.xml setup.py
 
 demo: setup
 	$(VENV)/bin/dels3d demo
+
+# The shipped weights, from scratch on SynthTown small (the README says how long each step takes here).
+TRAIN_DATA := data/synthtown-small
+DELS3D := $(VENV)/bin/dels3d
+train: setup
+	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn --steps 2000
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 4000 --validate-every 500
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 4000 --validate-every 500
+	$(DELS3D) train ship
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -1,7 +1,9 @@
 renderer:
   ros__parameters:
-    output_width: 304          # the pose CNN's input size
-    output_height: 256
+    output_width: 152          # the coarse label map: the pose CNN's input size
+    output_height: 128
+    refined_width: 304         # the refined label map: the segmenter's prior
+    refined_height: 256
     render_depth: false
     tile_radius: 150.0         # m of map kept loaded around the vehicle
     refetch_distance: 25.0     # m moved before asking map_server again

@@ -71,7 +71,7 @@ def test_every_replayed_frame_gets_a_label_map_with_its_stamp_and_the_recording_
     assert sorted(drive) == sorted(expected)          # one label map per frame, with the frame's stamp
     assert all(s <= warmup for s in stamps if s not in expected)
     maps = [m for m, s in zip(maps, stamps, strict=True) if s in expected]
-    assert all(m.labels.encoding == "mono8" and (m.labels.width, m.labels.height) == (304, 256) for m in maps)
+    assert all(m.labels.encoding == "mono8" and (m.labels.width, m.labels.height) == (152, 128) for m in maps)
     assert sum(m.coverage > 0.05 for m in maps) >= 0.8 * len(maps)
     mcap = [m.ros_msg for m in read_ros2_messages(str(next((tmp_path / "rec").glob("*.mcap"))))]
     assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in mcap] == stamps

@@ -55,7 +55,7 @@ def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_ve
     drive(ds, node, ex, frames, period=0.1)
     got = [node.out.get(r.stamps_ns[k]) for k in frames]
     assert all(m is not None for m in got)
-    assert all(m.labels.width == 304 and m.labels.height == 256 and m.labels.encoding == "mono8" for m in got)
+    assert all(m.labels.width == 152 and m.labels.height == 128 and m.labels.encoding == "mono8" for m in got)
     # tiles were fetched as the pose moved around the loop: the frames see the map all the way round
     # (a render never waits for tiles, so a frame right after a tile boundary may see less)
     assert sum(m.coverage > 0.05 for m in got) >= 0.9 * len(got), [round(m.coverage, 2) for m in got]
@@ -116,7 +116,7 @@ def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
     node.pose_pub.publish(alone)             # rendered with the last valid camera
     node.send(ds, r.poses[3], r.stamps_ns[3] + 2)
     assert spin_until(ex, lambda: r.stamps_ns[3] + 2 in node.out and 10 in node.out, 10), renderer.output
-    assert node.out[10].camera_info.k[0] == pytest.approx(ds.camera.scaled(304, 256).fx)
+    assert node.out[10].camera_info.k[0] == pytest.approx(ds.camera.scaled(152, 128).fx)
     assert not {7, 8, 9} & set(node.out) and renderer.p.poll() is None
 
     def dropped(group, n):

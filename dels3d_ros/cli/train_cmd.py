@@ -60,6 +60,16 @@ def add_parser(sub) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_train_pose_gru)
 
+    sh = tsub.add_parser("ship", help="copy trained weights into the package, float16, with their sidecars",
+                         description="Copy each model's best weights from FROM/<model>/<model>.safetensors into TO "
+                                     "(the folder the nodes and `dels3d eval` load by default), stored as float16 "
+                                     "(the pose CNN is 14 MB in float32; the limit is 10 MB per model), the sidecar "
+                                     "saying so. Models without weights in FROM are skipped and named.")
+    sh.add_argument("--from", dest="source", type=Path, default=Path("data/train"))
+    sh.add_argument("--to", type=Path, default=None, help="default: the package's weights folder")
+    sh.add_argument("--models", nargs="+", default=list(SHIPPED_MODELS), choices=list(SHIPPED_MODELS))
+    sh.set_defaults(func=cmd_train_ship)
+
 
 # variant -> (weights file stem, the sample options that make it)
 POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
@@ -67,6 +77,8 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "posenet": ("posenet", {})}
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
+SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn")
+MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
 
 
@@ -293,4 +305,31 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))
+    return 0
+
+
+def cmd_train_ship(args: argparse.Namespace) -> int:
+    import torch
+    from safetensors.torch import load_file
+
+    from ..core.weights import SHIPPED_WEIGHTS, save_weights
+
+    to = args.to or SHIPPED_WEIGHTS
+    shipped = []
+    for stem in args.models:
+        src = args.source / stem / f"{stem}.safetensors"
+        if not src.is_file():
+            print(f"{stem}: skipped, no {src}", file=sys.stderr)
+            continue
+        state = {k: v.half() if v.dtype == torch.float32 else v for k, v in load_file(str(src)).items()}
+        side = json.loads(src.with_suffix(".json").read_text()) if src.with_suffix(".json").is_file() else {}
+        side["stored_as"] = "float16 (trained in float32; `dels3d train ship`)"
+        save_weights(to / src.name, state, side)
+        size = (to / src.name).stat().st_size
+        if size > MAX_SHIPPED_BYTES:
+            print(f"error: {to / src.name} is {size / 2**20:.1f} MiB, over the 10 MiB a shipped model may take",
+                  file=sys.stderr)
+            return 1
+        shipped.append({"model": stem, "bytes": size})
+    print(json.dumps({"ship": str(to), "models": shipped}))
     return 0

@@ -46,8 +46,14 @@ class Renderer(GuardedNode):
 
     def __init__(self) -> None:
         super().__init__("renderer")
-        self.size = (int(declare(self, "output_width", 304, "label map width (network input), pixels")),
-                     int(declare(self, "output_height", 256, "label map height (network input), pixels")))
+        # the coarse label map is the pose CNN's input, drawn at its size (a larger render subsampled is not
+        # the same picture: 87 % of its pixels agree); the refined one is the segmenter's prior
+        self.sizes = {"render_coarse": (int(declare(self, "output_width", 152, "coarse label map width, pixels "
+                                                                             "(the pose CNN's input)")),
+                                        int(declare(self, "output_height", 128, "coarse label map height, pixels"))),
+                      "render_refined": (int(declare(self, "refined_width", 304, "refined label map width, pixels")),
+                                         int(declare(self, "refined_height", 256, "refined label map height, "
+                                                                                  "pixels")))}
         self.with_depth = bool(declare(self, "render_depth", False, "also fill the 32FC1 depth image"))
         self.radius = float(declare(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
         self.refetch = float(declare(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
@@ -66,7 +72,8 @@ class Renderer(GuardedNode):
 
         self.diag = Diagnostics(self)
         self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs")}
-        self.camera: PinholeCamera | None = None
+        self.camera: PinholeCamera | None = None      # at the source image's size
+        self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
         self.road_grid = None
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
@@ -111,7 +118,8 @@ class Renderer(GuardedNode):
             cam = conv.msg_to_camera(msg)
         except ValueError as e:
             return self._reject("inputs", f"camera_info dropped: {e}")
-        self.camera = cam.scaled(*self.size)
+        self.camera = cam
+        self.cameras = {group: cam.scaled(*size) for group, size in self.sizes.items()}
         self.frame_id = msg.header.frame_id or self.frame_id
         while self._before_camera_info:
             self.on_pose(*self._before_camera_info.popleft())
@@ -167,12 +175,13 @@ class Renderer(GuardedNode):
         moved = False
         if use_road_prior:
             pose, moved = rectify_pose(pose, self.road_grid)
-        result = self.gl.render(pose, self.camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
+        camera = self.cameras[group]
+        result = self.gl.render(pose, camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
         xy = pose.t[:2]
         outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
         missing = self._tiles_missing(pose)
-        out = self._to_msg(result, input_pose, msg.header.stamp, outside)
+        out = self._to_msg(result, input_pose, msg.header.stamp, outside, camera)
         out.tiles_missing = missing
         self.pubs[group].publish(out)
         stats.count("rendered")
@@ -182,12 +191,12 @@ class Renderer(GuardedNode):
             stats.count("rendered_with_tiles_missing")
         stats.processed((time.perf_counter() - t0) * 1e3)
 
-    def _to_msg(self, result: RenderResult, input_pose: Pose, stamp, outside: bool) -> LabelMap:
+    def _to_msg(self, result: RenderResult, input_pose: Pose, stamp, outside: bool, camera: PinholeCamera) -> LabelMap:
         hdr = conv.header(stamp, self.frame_id)
         msg = LabelMap(header=hdr, pose=conv.pose_to_msg(result.pose), input_pose=conv.pose_to_msg(input_pose),
                        moved_to_road=result.moved_to_road, outside_map=outside, coverage=result.coverage,
                        labels=conv.image_to_msg(result.labels, "mono8", hdr),
-                       camera_info=conv.camera_to_msg(self.camera, hdr))
+                       camera_info=conv.camera_to_msg(camera, hdr))
         if result.depth is not None:
             msg.depth = conv.image_to_msg(result.depth, "32FC1", hdr)
         return msg
