@@ -75,7 +75,7 @@ train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn
-	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn --steps 2000
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 4000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 4000 --validate-every 500
 	$(DELS3D) train ship

@@ -87,3 +87,33 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     assert refined[0] < before[0] and refined[1] < before[1], (before, refined)
     cov = np.array(node.refined[r.stamps_ns[-1]].pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0) and node.refined[r.stamps_ns[-1]].header.frame_id == "map"
+
+
+def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(graph):
+    ds, node, ex, procs = graph
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    stamp = r.stamps_ns[-1] + 10**9
+    sec, ns = divmod(stamp, 10**9)
+    hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
+    image = ds.image(name, r.frames[0])
+    node.image_pub.publish(conv.image_to_msg(image[..., 0].astype(np.uint16), "mono16", hdr))   # wrong encoding
+    node.send(ds, r.poses[0], stamp)                                                          # its label map
+    nan = PoseWithCovarianceStamped()
+    nan.header = conv.header(hdr.stamp, "map")
+    nan.pose.pose = conv.pose_to_msg(r.poses[0])
+    nan.pose.pose.position.x = float("nan")
+    cnn_in = node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 10)
+    assert spin_until(ex, lambda: cnn_in.get_subscription_count() > 0, 10)
+    cnn_in.publish(nan)
+
+    def dropped(group):
+        values = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+                  if s.name == f"{group}: {group}"]
+        return bool(values) and int(values[-1].get("dropped", 0)) >= 1
+    assert spin_until(ex, lambda: dropped("pose_cnn") and dropped("pose_gru"), 10), (procs[2].output[-1500:],
+                                                                                      procs[3].output[-1500:])
+    assert stamp not in node.cnn and all(p.p.poll() is None for p in procs)
+    after = stamp + 10**8                                     # and the next good frame goes through
+    node.frame(ds, name, 1, r.poses[1], after)
+    assert spin_until(ex, lambda: after in node.refined, 10)

@@ -50,7 +50,7 @@ def add_parser(sub) -> None:
                    help="the pose CNN weights that measure the drives (variant cnn; default %(default)s)")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
-    g.add_argument("--steps", type=int, default=3000)
+    g.add_argument("--steps", type=int, default=1500)
     g.add_argument("--batch-size", type=int, default=16)
     g.add_argument("--length", type=int, default=100, help="frames per training window (the paper's 100)")
     g.add_argument("--lr", type=float, default=1e-3)
