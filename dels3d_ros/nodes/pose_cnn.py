@@ -15,6 +15,8 @@ from sensor_msgs.msg import Image
 
 from ..core.inference import PoseCorrector, ResidualCovariance
 from ..core.pairing import ExactStampPairer
+from ..core.render import renderer_for_map
+from ..core.semantic_map import SemanticMap
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -23,6 +25,9 @@ from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 PARAMS = (
     Param("weights", "", "pose CNN weights (.safetensors); empty: the ones the package ships"),
     Param("threads", 1, "torch threads for the network", (1, 64)),
+    Param("iterations", 1, "pose CNN passes: each one after the first renders the map again at the last "
+                           "pass's pose (needs map_path)", (1, 5)),
+    Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
 )
@@ -30,6 +35,8 @@ IMAGE_ENCODINGS = ("rgb8", "bgr8")
 
 
 class PoseCNNNode(GuardedNode):
+    owns_gl_context = True   # with iterations > 1 it renders (EGL: on the thread that made the context)
+
     def __init__(self) -> None:
         super().__init__("pose_cnn")
         p = declare_params(self, PARAMS)
@@ -38,6 +45,15 @@ class PoseCNNNode(GuardedNode):
             self.corrector = PoseCorrector(path, int(p["threads"]))
         except WeightsError as e:
             raise StartupError(str(e)) from None
+        self.iterations = int(p["iterations"])
+        self.renderer = None
+        if self.iterations > 1:
+            if not p["map_path"]:
+                raise StartupError(f"iterations {self.iterations} needs map_path (the map to render again from)")
+            try:
+                self.renderer = renderer_for_map(SemanticMap.load(p["map_path"]))
+            except (OSError, ValueError) as e:
+                raise StartupError(f"map_path {p['map_path']}: {e}") from None
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
         self.covariance = ResidualCovariance()
         self.diag = Diagnostics(self)
@@ -76,7 +92,12 @@ class PoseCNNNode(GuardedNode):
             self.stats.error(f"frame dropped: {e}")
             self.get_logger().warning(f"frame dropped: {e}", throttle_duration_sec=5.0)
             return
-        pose = self.corrector.correct([image], [labels], [coarse])[0]
+        if self.renderer is None:
+            pose = self.corrector.correct([image], [labels], [coarse])[0]
+        else:
+            camera = conv.msg_to_camera(render.camera_info)
+            pose = self.corrector.refine(image, labels, coarse, lambda q: self.renderer.render(
+                q, camera, lod_pixels=8.0).labels, self.iterations)
         stamp_s = image_msg.header.stamp.sec + image_msg.header.stamp.nanosec * 1e-9
         cov, reset = self.covariance.update(stamp_s, pose)
         if reset:
@@ -84,6 +105,12 @@ class PoseCNNNode(GuardedNode):
         self.pub.publish(conv.pose_with_covariance_to_msg(pose, cov, conv.header(image_msg.header.stamp, "map")))
         self.stats.count("published")
         self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+
+    def destroy_node(self) -> None:
+        if self.renderer is not None:
+            self.renderer.release()
+        super().destroy_node()
 
 
 NODE = PoseCNNNode   # for `dels3d stack --single-process`
