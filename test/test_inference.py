@@ -58,3 +58,23 @@ def test_covariances_turn_with_the_pose_into_the_map_axes():
     pose = Pose.from_euler(0.0, 0.0, np.pi / 2, [0, 0, 0])                # x of the pose = y of the map
     cov = covariance_in_map(pose, np.log([4.0, 1.0, 1.0, 1e-4, 1e-4, 1e-4]))
     assert cov[1, 1] == pytest.approx(4.0) and cov[0, 0] == pytest.approx(1.0) and cov[3, 3] == pytest.approx(1e-4)
+
+
+def test_the_cnn_covariance_from_its_residuals_matches_independent_errors_and_restarts_on_a_gap():
+    from scipy.spatial.transform import Rotation
+
+    from dels3d_ros.core.inference import ResidualCovariance
+
+    rng = np.random.default_rng(5)
+    est = ResidualCovariance(window=400)
+    sigma_t, sigma_r = 0.3, 0.01
+    for k in range(400):
+        truth = Pose.from_euler(0.0, 0.0, 0.002 * k, [2.0 * k, 0.1 * k, 1.5])
+        noisy = Pose.from_rotation(Rotation.from_rotvec(rng.normal(0, sigma_r, 3)) * truth.rotation,
+                                   truth.t + rng.normal(0, sigma_t, 3))
+        cov, reset = est.update(0.25 * k, noisy)
+        assert not reset
+    assert np.allclose(np.sqrt(np.diag(cov)[:3]), sigma_t, rtol=0.15)
+    assert np.allclose(np.sqrt(np.diag(cov)[3:]), sigma_r, rtol=0.15)
+    cov, reset = est.update(0.25 * 400 + 5.0, noisy)                       # 5 s later: the prior again
+    assert reset and cov[0, 0] == pytest.approx(est.prior_sigma_m ** 2)
