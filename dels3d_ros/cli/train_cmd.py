@@ -54,6 +54,8 @@ def add_parser(sub) -> None:
     g.add_argument("--batch-size", type=int, default=16)
     g.add_argument("--length", type=int, default=100, help="frames per training window (the paper's 100)")
     g.add_argument("--lr", type=float, default=1e-3)
+    g.add_argument("--rotation-weight", type=float, default=20.0,
+                   help="metres one radian of rotation error costs in the loss (default %(default)s)")
     g.add_argument("--validate-every", type=int, default=250)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
@@ -80,6 +82,7 @@ POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn")
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
+MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
 
 
 def _commit() -> str:
@@ -282,22 +285,28 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         return {k: torch.stack([w[k] for w in windows]) for k in windows[0]}
 
     def batch_at(step: int) -> dict:
+        # every few frames of a drive, too: a vehicle up to MAX_STRIDE times as fast, or as many times fewer
+        # frames per second, than the train drives
         rng = np.random.default_rng([args.seed, 0, step])
         ids = rng.choice(train_ids, args.batch_size)
-        return stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - args.length + 1)), args.length)
+        stride = int(rng.integers(1, MAX_STRIDE + 1))
+        length = min(args.length, int(lengths[ids].min() - 1) // stride + 1)
+        return stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - (length - 1) * stride)), length, stride)
                       for k in ids])
 
     val_batch = stack([seqs.window(int(k), 0, int(lengths[val_ids].min())) for k in val_ids])
 
     def losses(model, batch):
         r, t, log_var, _ = model(batch["meas_r"], batch["meas_t"], batch["dt"])
-        return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"])
+        return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"],
+                                  metres_per_radian=args.rotation_weight)
 
     model = PoseGRU(PoseGRUConfig())
     result, best = train(model, batch_at, lambda m, b: losses(m, b)[0], lambda m: losses(m, val_batch)[1].item(),
                          config, out / "checkpoint.pt", show_progress=not args.quiet)
     sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(PoseGRUConfig()),
-               "measured_by": source, "command": " ".join(["dels3d", *sys.argv[1:]]),
+               "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
+               "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
                "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4),
                "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),

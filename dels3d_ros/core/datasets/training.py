@@ -196,10 +196,11 @@ class PoseSequences:
                                f"{seqs.truth.shape}, stamps {seqs.stamps.shape}, offsets {seqs.offsets.shape}")
         return seqs
 
-    def window(self, k: int, start: int, length: int) -> dict[str, torch.Tensor]:
-        """Rows start:start + length of sequence k as the pose GRU's tensors, positions relative to the first
-        measurement (float32 keeps millimetres there)."""
-        rows = slice(self.offsets[k] + start, self.offsets[k] + start + length)
+    def window(self, k: int, start: int, length: int, stride: int = 1) -> dict[str, torch.Tensor]:
+        """length rows of sequence k from start, every stride-th (a faster vehicle or a lower frame rate), as
+        the pose GRU's tensors, positions relative to the first measurement (float32 keeps millimetres)."""
+        first = self.offsets[k] + start
+        rows = slice(first, first + (length - 1) * stride + 1, stride)
         meas, truth = self.measured[rows], self.truth[rows]
         origin = meas[0, :3, 3]
         dt = np.diff(self.stamps[rows], prepend=self.stamps[rows][0])
