@@ -41,6 +41,22 @@ def test_gl_renderer_agrees_with_the_numpy_reference(tiny_dataset):
         renderer.release()
 
 
+def test_two_renderers_in_one_process_each_draw_their_own_map(tiny_dataset):
+    ds = Dataset.load(tiny_dataset)
+    smap = SemanticMap.load(ds.map_path)
+    cam, pose = ds.camera.scaled(152, 128), ds.rounds["round_02"].poses[3]
+    first = LabelRenderer.for_map(smap)
+    alone = first.render(pose, cam).labels
+    second = LabelRenderer.for_map(smap)          # makes its own context current
+    try:
+        assert np.array_equal(first.render(pose, cam).labels, alone)
+        assert np.array_equal(second.render(pose, cam).labels, alone)
+        assert np.array_equal(first.render(pose, cam).labels, alone)
+    finally:
+        second.release()
+        first.release()
+
+
 @pytest.mark.parametrize("distance", [4.0, 10.0])
 def test_splats_are_squares_of_the_class_size_in_pixels(gl, distance):
     for label, size in ((9, 0.05), (15, 0.1)):

@@ -208,8 +208,14 @@ class LabelRenderer:
     def add_tile(self, tile_id: str, xyz: np.ndarray, labels: np.ndarray) -> None:
         self.upload_tile(tile_id, prepare_tile(xyz, labels) if len(labels) else None)
 
+    def _make_current(self) -> None:
+        # Another renderer made in this process made its own context current; GL calls under the wrong
+        # context draw nothing (measured: 0.5 % of pixels agreed) until this one is made current again.
+        self.ctx.__enter__()
+
     def upload_tile(self, tile_id: str, tile: PreparedTile | None) -> None:
         """Put a prepared tile on the GPU (on the GL thread); None (an empty tile) just drops tile_id."""
+        self._make_current()
         self.drop_tile(tile_id)
         if tile is None:
             return
@@ -220,6 +226,7 @@ class LabelRenderer:
     def drop_tile(self, tile_id: str) -> None:
         tile = self.tiles.pop(tile_id, None)
         if tile is not None:
+            self._make_current()
             tile.vao.release()
             tile.buffer.release()
 
@@ -236,6 +243,7 @@ class LabelRenderer:
 
     def set_splat(self, splat: np.ndarray) -> None:
         """Per-class world splat sizes, (256,) metres."""
+        self._make_current()
         self.prog["splat"].write(np.asarray(splat, np.float32).tobytes())
 
     def render(self, camera_to_map: Pose, cam: PinholeCamera, with_depth: bool = False,
@@ -244,6 +252,7 @@ class LabelRenderer:
         lod_pixels pixels, a 4 m cell at distance d draws only LOD_OVERSAMPLE (d0 / d)^2 of its points with
         splats grown by d / d0, so the cost follows the image resolution, not the map density."""
         lod_distance = LOD_SPLAT * cam.fx / lod_pixels if lod_pixels else None
+        self._make_current()
         fbo, labels_tex, depth_tex = self._target(cam.width, cam.height)
         fbo.use()
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -292,6 +301,7 @@ class LabelRenderer:
         buf.release()
 
     def release(self) -> None:
+        self._make_current()
         for tid in list(self.tiles):
             self.drop_tile(tid)
         for fbo, a, b in self._targets.values():
