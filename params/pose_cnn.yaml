@@ -2,6 +2,6 @@ pose_cnn:
   ros__parameters:
     weights: ""              # empty: the weights the package ships (dels3d_ros/weights/pose_cnn.safetensors)
     threads: 1               # torch threads; the renderer and the GRU share the other core
-    iterations: 1            # pose CNN passes; more than one renders again from map_path
-    map_path: ""
+    iterations: 2            # pose CNN passes (declared default 1); more than one renders again from map_path
+    map_path: data/synthtown-small/map
     pairing_capacity: 30     # frames waiting for their image or label map

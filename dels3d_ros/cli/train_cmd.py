@@ -48,6 +48,8 @@ def add_parser(sub) -> None:
     g.add_argument("--variant", choices=sorted(POSE_GRU_VARIANTS), default="cnn")
     g.add_argument("--pose-cnn", type=Path, default=Path("data/train/pose_cnn/pose_cnn.safetensors"),
                    help="the pose CNN weights that measure the drives (variant cnn; default %(default)s)")
+    g.add_argument("--iterations", type=int, default=2,
+                   help="pose CNN passes that measure the drives, as the pose_cnn node runs it (default %(default)s)")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
     g.add_argument("--steps", type=int, default=1500)
@@ -240,8 +242,8 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         ds = Dataset.load(args.dataset)
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
                              threads=args.threads)
-        if args.batch_size < 1 or args.length < 2 or args.simulations < 1:
-            raise ValueError("--batch-size and --simulations must be >= 1 and --length >= 2")
+        if args.batch_size < 1 or args.length < 2 or args.simulations < 1 or args.iterations < 1:
+            raise ValueError("--batch-size, --simulations and --iterations must be >= 1 and --length >= 2")
         rounds = [ds.rounds[n] for n in ds.split("train")]
         if min(len(r.poses) for r in rounds) < args.length:
             raise ValueError(f"--length {args.length} is longer than the shortest train drive")
@@ -253,7 +255,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     stem = POSE_GRU_VARIANTS[args.variant]
     out = args.out or Path("data/train") / stem
     out.mkdir(parents=True, exist_ok=True)
-    source = f"pose_cnn {_file_digest(args.pose_cnn)}" if corrector else "gps_imu"
+    source = f"pose_cnn {_file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
     total = args.simulations + VALIDATION_SIMULATIONS
     cache = out / "sequences.npz"
     seqs = None
@@ -268,7 +270,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         if corrector:
             smap = SemanticMap.load(ds.map_path)
             renderer = renderer_for_map(smap)
-            estimate = RenderAndCorrect(ds, corrector, renderer, smap.road_grid)
+            estimate = RenderAndCorrect(ds, corrector, renderer, smap.road_grid, args.iterations)
         try:
             with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
                       disable=None if not args.quiet else True) as bar:
