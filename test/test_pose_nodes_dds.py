@@ -66,10 +66,17 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     r = ds.rounds[name]
     rng = np.random.default_rng(0)
     noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
-    assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 0
+    assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 1        # pose_gru and this node
                       and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
     node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)          # camera_info, and tiles around the start
     assert spin_until(ex, lambda: node.ready, 60), procs[1].output
+    # warm-up: a frame before the drive, again until its refined pose comes (every DDS link has matched)
+    warmup = r.stamps_ns[0] - 5 * 10**9
+
+    def warmed_up():
+        node.frame(ds, name, 0, noisy[0], warmup)
+        return spin_until(ex, lambda: warmup in node.refined, 1.0)
+    assert spin_until(ex, warmed_up, 30), [p.output[-1500:] for p in procs[2:]]
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
         spin_until(ex, lambda s=r.stamps_ns[k]: s in node.refined, 5.0)
@@ -97,7 +104,7 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
     sec, ns = divmod(stamp, 10**9)
     hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
     image = ds.image(name, r.frames[0])
-    node.image_pub.publish(conv.image_to_msg(image[..., 0].astype(np.uint16), "mono16", hdr))   # wrong encoding
+    node.image_pub.publish(conv.image_to_msg(image[..., 0], "mono8", hdr))          # not a colour image
     node.send(ds, r.poses[0], stamp)                                                          # its label map
     nan = PoseWithCovarianceStamped()
     nan.header = conv.header(hdr.stamp, "map")
@@ -113,7 +120,9 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
         return bool(values) and int(values[-1].get("dropped", 0)) >= 1
     assert spin_until(ex, lambda: dropped("pose_cnn") and dropped("pose_gru"), 10), (procs[2].output[-1500:],
                                                                                       procs[3].output[-1500:])
-    assert stamp not in node.cnn and all(p.p.poll() is None for p in procs)
+    # nothing came out for the bad frame: /dels3d/pose/cnn holds only this test's NaN pose for its stamp
+    assert stamp not in node.refined and np.isnan(node.cnn[stamp].pose.pose.position.x)
+    assert all(p.p.poll() is None for p in procs)
     after = stamp + 10**8                                     # and the next good frame goes through
     node.frame(ds, name, 1, r.poses[1], after)
     assert spin_until(ex, lambda: after in node.refined, 10)
