@@ -76,8 +76,8 @@ train: setup
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn
-	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 4000 --validate-every 500
-	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 4000 --validate-every 500
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500
 	$(DELS3D) train ship
 
 lint: setup

@@ -22,8 +22,9 @@ def add_parser(bsub) -> None:
     b.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     b.add_argument("--weights", type=Path, default=None, help="weights folder (default: the shipped ones)")
     b.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the nodes')")
-    b.add_argument("--iterations", type=int, default=1, help="pose CNN passes in the correction case")
-    b.add_argument("--render-size", default="304x256", help="the renderer node's output (default %(default)s)")
+    b.add_argument("--iterations", type=int, default=2,
+                   help="pose CNN passes in the correction case (default %(default)s, the params file's)")
+    b.add_argument("--render-size", default="152x128", help="the renderer node's coarse output (default %(default)s)")
     b.add_argument("--frames", type=int, default=100)
     b.add_argument("--warmup", type=int, default=10)
     b.add_argument("--json", action="store_true")

@@ -56,7 +56,7 @@ def add_parser(sub) -> None:
     g.add_argument("--batch-size", type=int, default=16)
     g.add_argument("--length", type=int, default=100, help="frames per training window (the paper's 100)")
     g.add_argument("--lr", type=float, default=1e-3)
-    g.add_argument("--rotation-weight", type=float, default=20.0,
+    g.add_argument("--rotation-weight", type=float, default=40.0,
                    help="metres one radian of rotation error costs in the loss (default %(default)s)")
     g.add_argument("--validate-every", type=int, default=250)
     g.add_argument("--seed", type=int, default=0)

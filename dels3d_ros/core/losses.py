@@ -64,7 +64,7 @@ def loss_points(depth: np.ndarray, labels: np.ndarray, camera: PinholeCamera, ca
 
 
 def pose_sequence_loss(est_r: torch.Tensor, est_t: torch.Tensor, log_var: torch.Tensor, truth_r: torch.Tensor,
-                       truth_t: torch.Tensor, metres_per_radian: float = 20.0,
+                       truth_t: torch.Tensor, metres_per_radian: float = 40.0,
                        nll_weight: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
     """The pose GRU's loss: |e_t| + metres_per_radian |e_r| per frame (errors in the estimate's frame) plus the
     Gaussian negative log-likelihood of those errors under the predicted variances, which sees the errors
