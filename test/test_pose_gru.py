@@ -39,16 +39,17 @@ def test_so3_exp_and_log_invert_each_other_with_finite_gradients_at_zero():
 
 def test_an_untrained_gru_returns_its_measurements_and_streaming_equals_the_whole_sequence(tmp_path):
     stamps, _, measured = drive(rng=np.random.default_rng(1), sigma=0.5)
+    torch.manual_seed(0)                      # the weights must not depend on which tests ran before
     net = PoseGRU()
     assert [m.hidden_size for m in net.cells] == [32, 32]                 # the paper's 2 x 32
     save_weights(tmp_path / "zero.safetensors", net.state_dict(), {"config": vars(PoseGRUConfig())})
     out = PoseSmoother(tmp_path / "zero.safetensors").smooth(stamps, measured)
     assert max(np.linalg.norm(p.t - m.t) for (p, _), m in zip(out, measured, strict=True)) < 1e-4
-    torch.manual_seed(0)
     with torch.no_grad():                                                 # a net that does something
         net.head.weight.normal_(0, 0.3)
     save_weights(tmp_path / "gru.safetensors", net.state_dict(), {"config": vars(PoseGRUConfig())})
-    smoother = PoseSmoother(tmp_path / "gru.safetensors")
+    # a random net may wander off its measurements: no jump resets here, this is about carrying the state
+    smoother = PoseSmoother(tmp_path / "gru.safetensors", policy=StreamPolicy(max_jump_m=1e6))
     whole = smoother.smooth(stamps, measured)
     streamed = [smoother.update(s, m) for s, m in zip(stamps, measured, strict=True)]
     moved = max(np.linalg.norm(p.t - m.t) for (p, _), m in zip(whole, measured, strict=True))
