@@ -27,6 +27,19 @@ def _sidecar(path: Path) -> dict:
         raise WeightsError(f"{side}: not JSON: {e}") from None
 
 
+def load_model(path: Path, config_cls, model_cls):
+    """(model in eval mode, its sidecar): the architecture from the sidecar's config (strictly), the weights
+    from the file (strictly); WeightsError names what does not fit."""
+    side = _sidecar(path)
+    try:
+        config = config_cls.from_dict(side.get("config", {}))
+    except (TypeError, ValueError) as e:
+        raise WeightsError(f"{path}: sidecar config: {e}") from None
+    model = model_cls(config).eval()
+    load_weights(model, path)
+    return model, side
+
+
 def set_threads(threads: int) -> None:
     """torch's intra-op threads (0: leave torch's default, every core)."""
     if threads:
@@ -38,14 +51,8 @@ class PoseCorrector:
     the corrected pose (the coarse pose composed with the network's correction, in float64)."""
 
     def __init__(self, path: Path, threads: int = 0) -> None:
-        side = _sidecar(path)
-        try:
-            config = PoseCNNConfig.from_dict(side.get("config", {}))
-        except (TypeError, ValueError) as e:
-            raise WeightsError(f"{path}: sidecar config: {e}") from None
-        self.model = PoseCNN(config).eval()
-        self.sidecar = load_weights(self.model, path)
-        self.input_size = tuple(side.get("input_size", (152, 128)))       # width, height
+        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN)
+        self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))       # width, height
         set_threads(threads)
 
     def preprocess(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray]):
@@ -99,13 +106,7 @@ class PoseSmoother:
     whether the state was reset first). Positions are kept relative to the stream's first pose (float32)."""
 
     def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy()) -> None:
-        side = _sidecar(path)
-        try:
-            config = PoseGRUConfig.from_dict(side.get("config", {}))
-        except (TypeError, ValueError) as e:
-            raise WeightsError(f"{path}: sidecar config: {e}") from None
-        self.model = PoseGRU(config).eval()
-        self.sidecar = load_weights(self.model, path)
+        self.model, self.sidecar = load_model(path, PoseGRUConfig, PoseGRU)
         self.policy = policy
         set_threads(threads)
         self.reset()
@@ -253,16 +254,13 @@ class PoseRegressor:
     """The PoseNet baseline from a weights file: the camera image alone -> an absolute pose in the map."""
 
     def __init__(self, path: Path, threads: int = 0) -> None:
-        side = _sidecar(path)
+        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN)
         try:
-            config = PoseCNNConfig.from_dict(side.get("config", {}))
-            self.center = np.asarray(side["frame"]["center"], dtype=np.float64)
-            self.scale = float(side["frame"]["scale_m"])
+            self.center = np.asarray(self.sidecar["frame"]["center"], dtype=np.float64)
+            self.scale = float(self.sidecar["frame"]["scale_m"])
         except (TypeError, ValueError, KeyError) as e:
-            raise WeightsError(f"{path}: sidecar without a usable config and frame: {e!r}") from None
-        self.model = PoseCNN(config).eval()
-        self.sidecar = load_weights(self.model, path)
-        self.input_size = tuple(side.get("input_size", (152, 128)))
+            raise WeightsError(f"{path}: sidecar without the map frame PoseNet regresses in: {e!r}") from None
+        self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))
         set_threads(threads)
 
     def predict(self, images: Sequence[np.ndarray]) -> list[Pose]:

@@ -4,10 +4,12 @@ DeMoN-style stages of 1D filter pairs (k x 1 then 1 x k, each stride 2 along its
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import nn
+
+from . import config_from_dict
 
 
 @dataclass(frozen=True)
@@ -24,11 +26,7 @@ class PoseCNNConfig:
     @classmethod
     def from_dict(cls, doc: dict) -> PoseCNNConfig:
         """Strict: an unknown key is an error naming it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(doc) - known)
-        if unknown:
-            raise ValueError(f"pose CNN config: unknown keys {unknown} (known: {sorted(known)})")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()})
+        return config_from_dict(cls, doc, "pose CNN")
 
 
 class FilterPair(nn.Sequential):

@@ -8,11 +8,12 @@ An untrained net (zero head) returns the measurements as they are."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from . import config_from_dict
 from .rigid import so3_exp, so3_log
 
 
@@ -31,11 +32,7 @@ class PoseGRUConfig:
     @classmethod
     def from_dict(cls, doc: dict) -> PoseGRUConfig:
         """Strict: an unknown key is an error naming it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(doc) - known)
-        if unknown:
-            raise ValueError(f"pose GRU config: unknown keys {unknown} (known: {sorted(known)})")
-        return cls(**doc)
+        return config_from_dict(cls, doc, "pose GRU")
 
 
 @dataclass
