@@ -79,6 +79,7 @@ train: setup
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500
 	$(DELS3D) train ship
+	$(DELS3D) train ship --models pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_cnn --to data/weights
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -71,7 +71,9 @@ def add_parser(sub) -> None:
                                      "saying so. Models without weights in FROM are skipped and named.")
     sh.add_argument("--from", dest="source", type=Path, default=Path("data/train"))
     sh.add_argument("--to", type=Path, default=None, help="default: the package's weights folder")
-    sh.add_argument("--models", nargs="+", default=list(SHIPPED_MODELS), choices=list(SHIPPED_MODELS))
+    sh.add_argument("--models", nargs="+", default=list(PACKAGED_MODELS), choices=list(SHIPPED_MODELS),
+                    help="default: %(default)s; the CNN baselines (pose_cnn_no_semantic, posenet) are 7 MB each "
+                         "and ship only on request, e.g. --models posenet --to DIR for `eval pose --weights DIR`")
     sh.set_defaults(func=cmd_train_ship)
 
 
@@ -82,6 +84,8 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn")
+# the package carries what the nodes run and the small GRU baseline; the 7 MB CNN baselines stay in data/
+PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_cnn")
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
