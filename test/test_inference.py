@@ -7,7 +7,7 @@ from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.inference import PoseCorrector, covariance_in_map  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
-from dels3d_ros.core.weights import WeightsError, save_weights  # noqa: E402
+from dels3d_ros.core.weights import WeightsError, compact_state, save_weights  # noqa: E402
 
 SMALL = PoseCNNConfig(stage_channels=(8, 8, 16, 16, 16), fc_channels=(32, 16))
 
@@ -78,3 +78,19 @@ def test_the_cnn_covariance_from_its_residuals_matches_independent_errors_and_re
     assert np.allclose(np.sqrt(np.diag(cov)[3:]), sigma_r, rtol=0.15)
     cov, reset = est.update(0.25 * 400 + 5.0, noisy)                       # 5 s later: the prior again
     assert reset and cov[0, 0] == pytest.approx(est.prior_sigma_m ** 2)
+
+
+def test_shipped_weights_keep_big_matrices_as_int8_and_load_back_within_their_rounding(tmp_path):
+    torch.manual_seed(0)
+    net = PoseCNN(SMALL)
+    state = net.state_dict()
+    compact = compact_state(state, int8_from=1000)
+    big = [k for k, v in state.items() if v.dim() == 2 and v.numel() >= 1000]
+    assert big == ["fc.0.weight"] and compact["fc.0.weight"].dtype == torch.int8
+    assert compact["fc.0.bias"].dtype == torch.float16 and compact["stages.0.0.weight"].dtype == torch.float16
+    save_weights(tmp_path / "cnn.safetensors", compact, {"config": vars(SMALL)})
+    loaded = PoseCorrector(tmp_path / "cnn.safetensors").model.state_dict()
+    w = state["fc.0.weight"]
+    step = w.abs().amax(1, keepdim=True) / 127          # one int8 step per row (its scale is float16: +6 %)
+    assert ((loaded["fc.0.weight"] - w).abs() <= 0.6 * step).all()
+    assert torch.equal(loaded["stages.0.1.num_batches_tracked"], state["stages.0.1.num_batches_tracked"])

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..core.evaluation import POSE_METHODS
+from ..core.evaluation import POSE_METHODS, SEG_METHODS
 
 
 def add_parser(sub) -> None:
@@ -60,6 +60,27 @@ def add_parser(sub) -> None:
     po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
     po.add_argument("--json", action="store_true")
     po.set_defaults(func=cmd_eval_pose)
+
+    se = esub.add_parser("seg", help="segmentation scores of a segmenter on the test rounds (Table 2)",
+                         description="The paper's Table 2 on the test rounds: mIoU, pixel accuracy, mean class "
+                                     "accuracy and per-class IoU over the labelled pixels, at the segmenter's input "
+                                     "size. Rows: lraspp (the baseline, image alone), render_pose_rnn (the label map "
+                                     "rendered at the CNN + GRU poses, alone), segcnn_wo_pose (the segment CNN, "
+                                     "image alone) and the segment CNN with the label map rendered at the true pose "
+                                     "(gt), the pose CNN's poses or the CNN + GRU's. Rows whose poses come from "
+                                     "simulated GPS/IMU noise: mean +- S.D. over the simulations. ms_per_frame: "
+                                     "the network alone, one 304 x 256 frame, every row timed in this run.")
+    se.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    se.add_argument("--method", choices=[*SEG_METHODS, "all"], default="all")
+    se.add_argument("--weights", type=Path, default=None,
+                    help="folder of the segmentation and localization weights (default: the package's)")
+    se.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the node's)")
+    se.add_argument("--split", default="test")
+    se.add_argument("--every", type=int, default=1, help="use every N-th frame (default %(default)s)")
+    se.add_argument("--simulations", type=int, default=10)
+    se.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
+    se.add_argument("--json", action="store_true")
+    se.set_defaults(func=cmd_eval_seg)
 
 
 def cmd_eval_render(args: argparse.Namespace) -> int:
@@ -196,4 +217,102 @@ def _pose_table(rows: list[dict], common: dict) -> str:
         nees = f"{r['nees_translation']:5.2f} / {r['nees_rotation']:5.2f}" if "nees_translation" in r else ""
         lines.append(f"{r['method']:20s} {r['median_translation_m']:8.3f} +- {r['median_translation_m_sd']:5.3f} "
                      f"{r['median_rotation_deg']:8.3f} +- {r['median_rotation_deg_sd']:5.3f} {acc:>15s} {nees:>13s}")
+    return "\n".join(lines)
+
+
+def cmd_eval_seg(args: argparse.Namespace) -> int:
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.evaluation import SEG_PRIOR_POSES, SEG_WEIGHT_FILES, PoseMethods, SegEvaluation
+    from ..core.inference import Segmenter
+    from ..core.semantic_map import SemanticMap
+    from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+
+    if args.simulations < 1:
+        print("error: --simulations must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        ds = Dataset.load(args.dataset)
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    folder = Path(args.weights or SHIPPED_WEIGHTS)
+    methods = PoseMethods(ds, SemanticMap.load(ds.map_path), args.weights, args.threads)
+    wanted = list(SEG_METHODS) if args.method == "all" else [args.method]
+    evaluation, rows = None, []
+    try:
+        for method in wanted:
+            needs = [folder / SEG_WEIGHT_FILES[method]] if method in SEG_WEIGHT_FILES else []
+            pose_source = SEG_PRIOR_POSES[method]
+            if pose_source not in (None, "gt"):
+                needs += methods.weight_files(pose_source)
+            missing = [w for w in needs if not w.is_file()]
+            if missing:
+                print(f"{method}: {'skipped, ' if args.method == 'all' else ''}no weights {missing[0]} "
+                      f"(make them with `make train`)", file=sys.stderr)
+                if args.method == "all":
+                    continue
+                return 2
+            try:
+                segmenter = Segmenter(needs[0], args.threads) if method in SEG_WEIGHT_FILES else None
+            except WeightsError as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+            size = segmenter.input_size if segmenter else (304, 256)
+            if evaluation is None or evaluation.size != size:
+                evaluation = SegEvaluation(ds, ds.split(args.split), methods, size, args.every)
+            summary = evaluation.run(method, segmenter.segment if segmenter else None, args.simulations, args.seed)
+            row = {"method": method, **{k: round(v, 2) if isinstance(v, float) else v for k, v in summary.items()},
+                   "ms_per_frame": _network_ms(segmenter, evaluation) if segmenter else None}
+            rows.append(row)
+            if not args.json:
+                print(_seg_row_line(row), flush=True)
+    finally:
+        methods.release()
+    if not rows:
+        print("error: no row has weights (make them with `make train`)", file=sys.stderr)
+        return 2
+    common = {"eval": "seg", "dataset": str(args.dataset), "split": args.split,
+              "frames": len(evaluation.images), "every": args.every, "simulations": args.simulations,
+              "seed": args.seed, "threads": args.threads}
+    if not args.json:
+        print(_seg_table(rows, common))
+    print(json.dumps({**common, "rows": rows} if args.method == "all" else {**common, **rows[0]}))
+    return 0
+
+
+def _network_ms(segmenter, evaluation, repeats: int = 15) -> float:
+    """Median time of the network alone on one frame (the segmenter's preprocessing and argmax included)."""
+    import time
+
+    import numpy as np
+
+    image, prior = evaluation.images[:1], evaluation.truth[:1]
+    times = []
+    for _ in range(repeats + 2):
+        t0 = time.perf_counter()
+        segmenter.segment(image, prior)
+        times.append(time.perf_counter() - t0)
+    return round(1000 * float(np.median(times[2:])), 2)
+
+
+def _seg_row_line(row: dict) -> str:
+    sd = f" +- {row['miou_sd']:.2f}" if row["simulations"] > 1 else ""
+    ms = f", {row['ms_per_frame']:.1f} ms" if row["ms_per_frame"] is not None else ""
+    return (f"{row['method']}: mIoU {row['miou']:.2f}{sd}, pixel accuracy {row['pix_acc']:.2f}, mean class "
+            f"accuracy {row['mean_acc']:.2f}{ms}")
+
+
+def _seg_table(rows: list[dict], common: dict) -> str:
+    """Rows like the paper's Table 2, classes as columns (IoU, percent)."""
+    classes = list(dict.fromkeys(c for r in rows for c in r["per_class"]))
+    head = (f"{'method':16s} {'mIoU':>14s} {'pix.':>6s} {'mean':>6s} {'ms':>6s} "
+            + " ".join(f"{c[:7]:>7s}" for c in classes))
+    lines = [f"Table 2 on {common['dataset']} ({common['split']}: {common['frames']} frames, every "
+             f"{common['every']}; noisy-pose rows over {common['simulations']} simulations from seed "
+             f"{common['seed']}; IoU %)", head, "-" * len(head)]
+    for r in rows:
+        miou = f"{r['miou']:6.2f} +- {r['miou_sd']:4.2f}" if r["simulations"] > 1 else f"{r['miou']:6.2f}"
+        ms = f"{r['ms_per_frame']:6.1f}" if r["ms_per_frame"] is not None else f"{'-':>6s}"
+        lines.append(f"{r['method']:16s} {miou:>14s} {r['pix_acc']:6.2f} {r['mean_acc']:6.2f} {ms} "
+                     + " ".join(f"{r['per_class'].get(c, 0.0):7.1f}" for c in classes))
     return "\n".join(lines)

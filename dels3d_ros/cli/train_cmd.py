@@ -64,6 +64,10 @@ def add_parser(sub) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_train_pose_gru)
 
+    from .train_seg_cmd import add_parsers as add_segmentation_parsers
+
+    add_segmentation_parsers(tsub)
+
     sh = tsub.add_parser("ship", help="copy trained weights into the package, float16, with their sidecars",
                          description="Copy each model's best weights from FROM/<model>/<model>.safetensors into TO "
                                      "(the folder the nodes and `dels3d eval` load by default), stored as float16 "
@@ -324,10 +328,9 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
 
 def cmd_train_ship(args: argparse.Namespace) -> int:
-    import torch
     from safetensors.torch import load_file
 
-    from ..core.weights import SHIPPED_WEIGHTS, save_weights
+    from ..core.weights import SHIPPED_WEIGHTS, compact_state, save_weights
 
     to = args.to or SHIPPED_WEIGHTS
     shipped = []
@@ -336,9 +339,10 @@ def cmd_train_ship(args: argparse.Namespace) -> int:
         if not src.is_file():
             print(f"{stem}: skipped, no {src}", file=sys.stderr)
             continue
-        state = {k: v.half() if v.dtype == torch.float32 else v for k, v in load_file(str(src)).items()}
+        state = compact_state(load_file(str(src)))
         side = json.loads(src.with_suffix(".json").read_text()) if src.with_suffix(".json").is_file() else {}
-        side["stored_as"] = "float16 (trained in float32; `dels3d train ship`)"
+        side["stored_as"] = ("float16, matrices of 1 M+ weights int8 with a scale per row "
+                             "(trained in float32; `dels3d train ship`)")
         save_weights(to / src.name, state, side)
         size = (to / src.name).stat().st_size
         if size > MAX_SHIPPED_BYTES:

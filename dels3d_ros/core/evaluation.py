@@ -237,3 +237,79 @@ class PoseMethods:
     def release(self) -> None:
         if self._renderer is not None:
             self._renderer.release()
+
+
+# Table 2's rows: the baseline, the label map alone, and the segment CNN without and with a label prior.
+SEG_METHODS = ("lraspp", "render_pose_rnn", "segcnn_wo_pose", "segcnn_gt_pose", "segcnn_pose_cnn",
+               "segcnn_pose_rnn")
+SEG_WEIGHT_FILES = {"lraspp": "lraspp.safetensors", "segcnn_wo_pose": "segnet.safetensors",
+                    "segcnn_gt_pose": "segnet_gt.safetensors", "segcnn_pose_cnn": "segnet_pose_cnn.safetensors",
+                    "segcnn_pose_rnn": "segnet_pose_rnn.safetensors"}
+# where each row's label maps are rendered: none, the truth, or a localization row's poses under noise
+SEG_PRIOR_POSES = {"lraspp": None, "segcnn_wo_pose": None, "segcnn_gt_pose": "gt",
+                   "segcnn_pose_cnn": "cnn_w_semantic_it2", "segcnn_pose_rnn": "cnn_rnn_it2",
+                   "render_pose_rnn": "cnn_rnn_it2"}
+
+
+def segmentation_row(conf: np.ndarray, table: ClassTable = DEFAULT_TABLE) -> dict:
+    """mIoU, pixel accuracy, mean class accuracy (percent) and the IoU of each class in the truth."""
+    scores = segmentation_scores(conf)
+    tp = np.diag(conf).astype(np.float64)
+    union = conf.sum(0) + conf.sum(1) - tp
+    per_class = {c.name: round(100 * tp[c.id] / union[c.id], 2) for c in table.classes if conf[c.id].sum() > 0}
+    return {"miou": 100 * scores["mean_iou"], "pix_acc": 100 * scores["pixel_accuracy"],
+            "mean_acc": 100 * scores["mean_class_accuracy"], "per_class": per_class}
+
+
+class SegEvaluation:
+    """Table 2's protocol on a dataset's rounds: each row's class ids against the ground truth over its
+    labelled pixels, at the segmenter's size. Rows with a prior from noisy poses run `simulations` noise
+    draws (simulation k seeded seed + k, as `eval pose`) and report mean +- S.D."""
+
+    def __init__(self, dataset, rounds: Sequence[str], pose_methods: PoseMethods, size: tuple[int, int] = (304, 256),
+                 every: int = 1, lod_pixels: float = 8.0) -> None:
+        import cv2
+
+        self.dataset, self.pose_methods, self.size, self.lod_pixels = dataset, pose_methods, size, lod_pixels
+        self.rounds = [dataset.rounds[n] for n in rounds]
+        self.every = max(1, every)
+        self.camera = dataset.camera.scaled(*size)
+        self.frames = {r.name: r.frames[:: self.every] for r in self.rounds}
+        self.images = [cv2.resize(dataset.image(r.name, f), size, interpolation=cv2.INTER_AREA)
+                       for r in self.rounds for f in self.frames[r.name]]
+        self.truth = [cv2.resize(dataset.labels(r.name, f), size, interpolation=cv2.INTER_NEAREST)
+                      for r in self.rounds for f in self.frames[r.name]]
+
+    def _priors(self, source: str | None, rng: np.random.Generator | None, noise: GpsImuNoise):
+        if source is None:
+            return None
+        poses = []
+        for r in self.rounds:
+            if source == "gt":
+                est = r.poses
+            else:
+                est = self.pose_methods(source)(r, [noise.perturb(q, rng) for q in r.poses])
+                est = [p[0] if isinstance(p, tuple) else p for p in est]
+            poses += est[:: self.every]
+        renderer = self.pose_methods.renderer
+        return [renderer.render(p, self.camera, lod_pixels=self.lod_pixels).labels for p in poses]
+
+    def run(self, method: str, segment: Callable | None, simulations: int = 10, seed: int = 0,
+            noise: GpsImuNoise | None = None, batch: int = 16) -> dict:
+        """segment(images, priors) -> class ids (None for `render_pose_rnn`, the label map itself)."""
+        noise = noise or GpsImuNoise()
+        source = SEG_PRIOR_POSES[method]
+        runs = []
+        for k in range(simulations if source not in (None, "gt") else 1):
+            priors = self._priors(source, np.random.default_rng(seed + k), noise)
+            conf = np.zeros((256, 256), np.int64)
+            for i in range(0, len(self.images), batch):
+                pred = priors[i:i + batch] if segment is None else \
+                    segment(self.images[i:i + batch], priors[i:i + batch] if priors is not None else None)
+                for p, gt in zip(pred, self.truth[i:i + batch], strict=True):
+                    conf += confusion(p, gt, gt > 0)
+            runs.append(segmentation_row(conf))
+        per_class = {name: float(np.mean([r["per_class"].get(name, 0.0) for r in runs]))
+                     for name in runs[0]["per_class"]}
+        summary = mean_and_sd([{k: v for k, v in r.items() if k != "per_class"} for r in runs])
+        return {**summary, "per_class": per_class, "simulations": len(runs)}

@@ -13,9 +13,11 @@ import numpy as np
 import torch
 
 from .geometry import Pose
+from .models.lraspp import LRASPP, LRASPPConfig
 from .models.pose_cnn import PoseCNN, PoseCNNConfig
 from .models.pose_gru import GRUState, PoseGRU, PoseGRUConfig
 from .models.rigid import IDENTITY_QUATERNION
+from .models.segnet import SegCNN, SegCNNConfig
 from .weights import WeightsError, load_weights
 
 
@@ -272,3 +274,43 @@ class PoseRegressor:
         q = out[:, :4] + IDENTITY_QUATERNION
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         return [Pose(qk, self.center + self.scale * o[4:]) for qk, o in zip(q, out, strict=True)]
+
+
+# sidecar "model" -> (config, network) of the segmentation models
+SEGMENTATION_MODELS = {"segnet": (SegCNNConfig, SegCNN), "lraspp": (LRASPPConfig, LRASPP)}
+
+
+class Segmenter:
+    """A segmentation model from a weights file (the segment CNN, with or without a label prior, or the
+    LR-ASPP baseline): camera images (+ label maps rendered at their poses) -> class ids at the input size."""
+
+    def __init__(self, path: Path, threads: int = 0) -> None:
+        kind = _sidecar(path).get("model", "segnet")
+        if kind not in SEGMENTATION_MODELS:
+            raise WeightsError(f"{path}: sidecar model {kind!r} is not a segmentation model "
+                               f"({', '.join(SEGMENTATION_MODELS)})")
+        self.model, self.sidecar = load_model(path, *SEGMENTATION_MODELS[kind])
+        self.model = self.model.to(memory_format=torch.channels_last)     # faster convolutions on CPU, both models
+        self.input_size = tuple(self.sidecar.get("input_size", (304, 256)))          # width, height
+        self.uses_prior = bool(getattr(self.model.config, "with_prior", False))
+        set_threads(threads)
+
+    def segment(self, images: Sequence[np.ndarray], priors: Sequence[np.ndarray] | None = None) -> np.ndarray:
+        """uint8 RGB images (H, W, 3) and label maps of any size -> class ids (B, h, w) uint8 at the input size;
+        void (0) is never predicted. A model without a prior ignores priors."""
+        size = self.input_size
+        x = np.stack([im if im.shape[1::-1] == size else cv2.resize(im, size, interpolation=cv2.INTER_AREA)
+                      for im in images]).astype(np.float32) / 255.0
+        prior = None
+        if self.uses_prior:
+            if priors is None:
+                raise ValueError("this segment CNN needs a label map per image")
+            prior = torch.from_numpy(np.stack([
+                lb if lb.shape[1::-1] == size else cv2.resize(lb, size, interpolation=cv2.INTER_NEAREST)
+                for lb in priors]).astype(np.int64))
+        image = torch.from_numpy(x).permute(0, 3, 1, 2)                  # channels-last already
+        with torch.inference_mode():
+            if isinstance(self.model, SegCNN):
+                return self.model.labels(image, prior).to(torch.uint8).numpy()
+            scores = self.model(image)
+        return (scores[:, 1:].argmax(1) + 1).to(torch.uint8).numpy()

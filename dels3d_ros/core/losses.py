@@ -89,3 +89,14 @@ def absolute_pose_loss(q_est: torch.Tensor, t_est: torch.Tensor, q_gt: torch.Ten
     q_est = q_est / q_est.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     q_err = torch.minimum((q_est - q_gt).norm(dim=-1), (q_est + q_gt).norm(dim=-1))
     return (_norm(t_est - t_gt) + beta * q_err).mean()
+
+
+def segmentation_loss(scores: torch.Tensor, labels: torch.Tensor, intermediate: list[torch.Tensor] = (),
+                      intermediate_weight: float = 0.4) -> torch.Tensor:
+    """Softmax cross-entropy over the labelled pixels (id 0, unlabelled, is ignored), plus the intermediate
+    heads' (paper Sec. 4.3) against the labels taken down to their size (nearest)."""
+    loss = torch.nn.functional.cross_entropy(scores, labels, ignore_index=0)
+    for s in intermediate:
+        small = torch.nn.functional.interpolate(labels[:, None].float(), size=s.shape[-2:], mode="nearest")
+        loss = loss + intermediate_weight * torch.nn.functional.cross_entropy(s, small[:, 0].long(), ignore_index=0)
+    return loss

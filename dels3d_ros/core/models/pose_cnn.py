@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from . import config_from_dict
+from .layers import FilterPair
 
 
 @dataclass(frozen=True)
@@ -27,17 +28,6 @@ class PoseCNNConfig:
     def from_dict(cls, doc: dict) -> PoseCNNConfig:
         """Strict: an unknown key is an error naming it."""
         return config_from_dict(cls, doc, "pose CNN")
-
-
-class FilterPair(nn.Sequential):
-    """k x 1 then 1 x k convolutions, each stride 2 along its own axis and batch-normalised: a 2x-downsampling
-    stage. (DeMoN has no normalisation; with it the net learns in the few thousand steps 2 CPU cores allow.)"""
-
-    def __init__(self, c_in: int, c_out: int, k: int) -> None:
-        super().__init__(nn.Conv2d(c_in, c_out, (k, 1), stride=(2, 1), padding=(k // 2, 0), bias=False),
-                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
-                         nn.Conv2d(c_out, c_out, (1, k), stride=(1, 2), padding=(0, k // 2), bias=False),
-                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
 
 
 class PoseCNN(nn.Module):

@@ -1,0 +1,17 @@
+"""Building blocks shared by the pose and segment CNNs."""
+
+from __future__ import annotations
+
+from torch import nn
+
+
+class FilterPair(nn.Sequential):
+    """k x 1 then 1 x k convolutions (DeMoN's 1D filter pairs), each batch-normalised, each with `stride` along
+    its own axis: stride 2 is a 2x-downsampling stage. (DeMoN has no normalisation; with it the nets learn
+    in the few thousand steps 2 CPU cores allow.)"""
+
+    def __init__(self, c_in: int, c_out: int, k: int, stride: int = 2) -> None:
+        super().__init__(nn.Conv2d(c_in, c_out, (k, 1), stride=(stride, 1), padding=(k // 2, 0), bias=False),
+                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+                         nn.Conv2d(c_out, c_out, (1, k), stride=(1, stride), padding=(0, k // 2), bias=False),
+                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
