@@ -12,6 +12,7 @@ NODES = {
     "image_relay": "dels3d_ros.nodes.image_relay:main",
     "pose_cnn": "dels3d_ros.nodes.pose_cnn:main",
     "pose_gru": "dels3d_ros.nodes.pose_gru:main",
+    "segmenter": "dels3d_ros.nodes.segmenter:main",
 }
 
 setup(

@@ -35,3 +35,15 @@ def test_bad_configuration_and_unknown_inputs_are_named():
         ExactStampPairer(("a", "b"), capacity=0)
     with pytest.raises(KeyError, match="unknown input 'c'"):
         ExactStampPairer(("a", "b")).add("c", 1, None)
+
+
+def test_an_item_that_waited_too_long_for_its_partner_is_handed_over_alone_and_its_partner_is_late():
+    p = ExactStampPairer(("image", "label_map"))
+    p.add("image", 1, "i1", arrival=10.0)
+    p.add("image", 2, "i2", arrival=10.4)
+    p.add("label_map", 3, "l3", arrival=10.5)                 # a label map waiting for its image is not taken
+    assert p.take_stale("image", arrived_before=10.2) == [(1, {"image": "i1"})]
+    assert p.take_stale("image", arrived_before=10.2) == []
+    assert p.add("label_map", 1, "l1", arrival=10.6) is None and p.late == 1
+    assert p.add("label_map", 2, "l2", arrival=10.7) == {"image": "i2", "label_map": "l2"}
+    assert p.pending == 1

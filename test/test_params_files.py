@@ -6,7 +6,7 @@ import yaml
 pytest.importorskip("torch")
 
 
-@pytest.mark.parametrize("node", ["pose_cnn", "pose_gru"])
+@pytest.mark.parametrize("node", ["pose_cnn", "pose_gru", "segmenter"])
 def test_the_params_file_holds_exactly_the_parameters_the_node_declares_within_their_ranges(node):
     params = importlib.import_module(f"dels3d_ros.nodes.{node}").PARAMS
     with open(f"params/{node}.yaml") as f:

@@ -72,8 +72,9 @@ def add_parser(sub) -> None:
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_bench_render_scale)
 
-    from . import bench_pose
+    from . import bench_pose, bench_seg
     bench_pose.add_parser(bsub)
+    bench_seg.add_parser(bsub)
 
 
 def machine_info() -> dict:

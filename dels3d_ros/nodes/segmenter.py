@@ -1,0 +1,132 @@
+"""segmenter: the camera image and the label map rendered at the refined pose, paired by exact stamp, into the
+segment CNN; class ids go out on /dels3d/segmentation (mono8) and the class colours blended over the image on
+/dels3d/segmentation/color (rgb8), both at the network's input size with the image's stamp. An image whose
+label map has not come within `prior_timeout_s` is segmented from the image alone (the image-only model),
+counted and said in /diagnostics, rather than waited for."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import cv2
+import numpy as np
+from dels3d_msgs.msg import LabelMap
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+
+from ..core.inference import Segmenter
+from ..core.labels import DEFAULT_TABLE
+from ..core.pairing import ExactStampPairer
+from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from . import conversions as conv
+from .diagnostics import Diagnostics
+from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+
+PARAMS = (
+    Param("weights", "", "segment CNN with the label prior (.safetensors); empty: the package's segnet_pose_rnn"),
+    Param("fallback_weights", "", "image-only segment CNN for frames without a label map; empty: the package's "
+                                  "segnet"),
+    Param("threads", 1, "torch threads for the networks", (1, 64)),
+    Param("prior_timeout_s", 0.5, "how long an image waits for its label map before it is segmented alone, s",
+          (0.0, 10.0)),
+    Param("overlay_alpha", 0.5, "weight of the class colours over the image on /dels3d/segmentation/color",
+          (0.0, 1.0)),
+    Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
+          (1, 1000)),
+)
+IMAGE_ENCODINGS = ("rgb8", "bgr8")
+MAX_ASPECT_DIFFERENCE = 0.02      # a label map of another size but this aspect is rescaled; of another aspect, refused
+
+
+class SegmenterNode(GuardedNode):
+    def __init__(self) -> None:
+        super().__init__("segmenter")
+        p = declare_params(self, PARAMS)
+        paths = (p["weights"] or str(SHIPPED_WEIGHTS / "segnet_pose_rnn.safetensors"),
+                 p["fallback_weights"] or str(SHIPPED_WEIGHTS / "segnet.safetensors"))
+        try:
+            self.with_prior, self.image_only = (Segmenter(path, int(p["threads"])) for path in paths)
+        except WeightsError as e:
+            raise StartupError(str(e)) from None
+        if not self.with_prior.uses_prior or self.image_only.uses_prior:
+            raise StartupError(f"weights {paths[0]} must take a label prior and fallback_weights {paths[1]} not")
+        self.size = self.with_prior.input_size
+        self.timeout_s, self.alpha = float(p["prior_timeout_s"]), float(p["overlay_alpha"])
+        self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
+        self.diag = Diagnostics(self)
+        self.stats = self.diag.group("segmenter")
+        self.stats.values["prior"] = "waiting for the first frame"
+        self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
+        self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
+        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), camera_qos)
+        self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
+        self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
+        self.get_logger().info(f"segment CNN from {paths[0]} (image alone: {paths[1]}), {self.size[0]}x{self.size[1]}")
+
+    def on_input(self, name: str, msg) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        pair = self.pairer.add(name, stamp, msg, time.monotonic())
+        self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
+        if pair is not None:
+            self.segment(pair["image"], pair["render"])
+
+    def on_timer(self) -> None:
+        for _, alone in self.pairer.take_stale("image", time.monotonic() - self.timeout_s):
+            self.segment(alone["image"], None)
+
+    def segment(self, image_msg: Image, render: LabelMap | None) -> None:
+        t0 = time.perf_counter()
+        try:
+            image = self.image(image_msg)
+            labels = None if render is None else self.label_map(render, image.shape)
+        except ValueError as e:
+            self.stats.count("dropped")
+            self.stats.error(f"frame dropped: {e}")
+            self.get_logger().warning(f"frame dropped: {e}", throttle_duration_sec=5.0)
+            return
+        image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
+        if labels is None:
+            ids = self.image_only.segment([image])[0]
+            self.stats.count("without_prior")
+            self.stats.values["prior"] = f"image only: no label map within {self.timeout_s} s"
+        else:
+            ids = self.with_prior.segment([image], [labels])[0]
+            self.stats.values["prior"] = "label map rendered at the refined pose"
+        hdr = conv.header(image_msg.header.stamp, image_msg.header.frame_id)
+        self.pub.publish(conv.image_to_msg(ids, "mono8", hdr))
+        color = DEFAULT_TABLE.colorize(ids).astype(np.float32)
+        blended = (self.alpha * color + (1 - self.alpha) * image).astype(np.uint8)
+        self.color_pub.publish(conv.image_to_msg(blended, "rgb8", hdr))
+        self.stats.count("published")
+        self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+    @staticmethod
+    def image(msg: Image) -> np.ndarray:
+        if msg.encoding not in IMAGE_ENCODINGS:
+            raise ValueError(f"image encoding {msg.encoding!r} (expected one of {IMAGE_ENCODINGS})")
+        image = conv.msg_to_image(msg)
+        return image[..., ::-1] if msg.encoding == "bgr8" else image
+
+    def label_map(self, render: LabelMap, image_shape: tuple[int, ...]) -> np.ndarray:
+        labels = conv.msg_to_image(render.labels)
+        if labels.ndim != 2 or render.labels.encoding != "mono8":
+            raise ValueError(f"label map encoding {render.labels.encoding!r} (expected mono8)")
+        h, w = image_shape[:2]
+        if abs(w / h - labels.shape[1] / labels.shape[0]) > MAX_ASPECT_DIFFERENCE:
+            raise ValueError(f"image {w}x{h} and label map {labels.shape[1]}x{labels.shape[0]} differ in aspect")
+        if labels.shape[1::-1] != self.size:                   # another camera size: rescaled, nearest
+            labels = cv2.resize(labels, self.size, interpolation=cv2.INTER_NEAREST)
+        return labels
+
+
+NODE = SegmenterNode   # for `dels3d stack --single-process`
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(SegmenterNode, args))
+
+
+if __name__ == "__main__":
+    main()
