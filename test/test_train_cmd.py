@@ -78,3 +78,44 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
     missing = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn", "--weights",
                   str(tmp_path / "none"), "--simulations", "1", "--no-render")
     assert missing.returncode == 2 and "make train" in missing.stderr
+
+
+def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_prints_table_2(tiny_dataset, tmp_path):
+    from dels3d_ros.core.weights import SHIPPED_WEIGHTS
+
+    weights = tmp_path / "weights"
+    weights.mkdir()
+    for stem in ("pose_cnn", "pose_gru"):                          # the localization the pose-rnn prior comes from
+        for ext in (".safetensors", ".json"):
+            (weights / (stem + ext)).write_bytes((SHIPPED_WEIGHTS / (stem + ext)).read_bytes())
+    small = ["--steps", "2", "--validate-every", "2", "--batch-size", "2", "--size", "96x80", "--crop", "48x40",
+             "--threads", "2", "--quiet"]
+    runs = (("segnet", "none", "segnet"), ("segnet", "pose-rnn", "segnet_pose_rnn"), ("lraspp", None, "lraspp"))
+    for model, prior, stem in runs:
+        extra = ["--prior", prior, "--init", str(weights / "segnet.safetensors"), "--weights", str(weights),
+                 "--simulations", "1"] if prior else []
+        res = run("train", model, str(tiny_dataset), "--out", str(tmp_path / stem), *small, *extra)
+        assert res.returncode == 0, res.stderr
+        side = json.loads((tmp_path / stem / f"{stem}.json").read_text())
+        assert side["model"] == model and side["input_size"] == [96, 80]
+        assert "mean_iou" in side["validation_scores_percent"]
+        for ext in (".safetensors", ".json"):
+            (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
+    side = json.loads((weights / "segnet_pose_rnn.json").read_text())
+    assert side["initialised_from"].endswith("segnet.safetensors") and "prior_gain" in side["fresh_tensors"]
+    assert side["frames_source"].startswith("cnn_rnn_it2 ")
+    res = run("eval", "seg", "--dataset", str(tiny_dataset), "--weights", str(weights), "--simulations", "2",
+              "--every", "4", "--threads", "2")
+    assert res.returncode == 0, res.stderr
+    assert "Table 2 on" in res.stdout and "segcnn_gt_pose: skipped" in res.stderr
+    table = json.loads(res.stdout.strip().splitlines()[-1])
+    rows = {r["method"]: r for r in table["rows"]}
+    assert table["eval"] == "seg" and list(rows) == ["lraspp", "render_pose_rnn", "segcnn_wo_pose", "segcnn_pose_rnn"]
+    for row in rows.values():
+        assert {"miou", "pix_acc", "mean_acc", "per_class", "ms_per_frame"} <= set(row)
+        assert 0 <= row["miou"] <= 100 and "building" in row["per_class"]
+    assert rows["segcnn_pose_rnn"]["simulations"] == 2 and rows["segcnn_wo_pose"]["simulations"] == 1
+    assert rows["render_pose_rnn"]["ms_per_frame"] is None and rows["lraspp"]["ms_per_frame"] > 0
+    missing = run("train", "segnet", str(tiny_dataset), "--prior", "gt", "--init", str(tmp_path / "none"),
+                  "--out", str(tmp_path / "gt"), *small)
+    assert missing.returncode == 2 and "--prior none" in missing.stderr
