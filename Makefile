@@ -71,6 +71,8 @@ demo: setup
 # The shipped weights, from scratch on SynthTown small (the README says how long each step takes here).
 TRAIN_DATA := data/synthtown-small
 DELS3D := $(VENV)/bin/dels3d
+ALL_MODELS := pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
+  segnet_pose_rnn lraspp
 train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
@@ -79,7 +81,13 @@ train: setup
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500
 	$(DELS3D) train ship
-	$(DELS3D) train ship --models pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_cnn --to data/weights
+	$(DELS3D) train segnet $(TRAIN_DATA) --prior none --steps 3000
+	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-rnn --steps 1500
+	$(DELS3D) train segnet $(TRAIN_DATA) --prior gt --steps 1500
+	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-cnn --steps 1500
+	$(DELS3D) train lraspp $(TRAIN_DATA) --steps 4500
+	$(DELS3D) train ship
+	$(DELS3D) train ship --models $(ALL_MODELS) --to data/weights
 
 lint: setup
 	$(VENV)/bin/ruff check .

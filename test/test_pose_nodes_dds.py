@@ -1,6 +1,7 @@
-"""map_server, renderer, pose_cnn and pose_gru as real processes over real DDS, with the weights the
-package ships; this process plays a noisy drive of a town the weights never saw (SynthTown tiny)."""
+"""map_server, renderer, pose_cnn, pose_gru and segmenter as real processes over real DDS, with the weights
+the package ships; this process plays a noisy drive of a town the weights never saw (SynthTown tiny)."""
 
+import cv2
 import numpy as np
 import pytest
 import rclpy
@@ -17,6 +18,15 @@ from dels3d_ros.core.noise import GpsImuNoise
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
+SEG_TIMEOUT_S = 3.0
+
+
+def diagnostics(node, group: str) -> dict:
+    """The latest /diagnostics values of a node's group (node_name: group)."""
+    values = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+              if s.name == f"{group}: {group}"]
+    return values[-1] if values else {}
+
 
 class Drive(PosePlayer):
     """Plays images beside camera_info and GPS/IMU poses; collects the two pose outputs by stamp."""
@@ -26,6 +36,8 @@ class Drive(PosePlayer):
         self.image_pub = self.create_publisher(Image, "/camera/image_raw", 10)
         self.cnn: dict[int, PoseWithCovarianceStamped] = {}
         self.refined: dict[int, PoseWithCovarianceStamped] = {}
+        self.seg: dict[int, Image] = {}
+        self.create_subscription(Image, "/dels3d/segmentation", lambda m: self.keep(self.seg, m), 50)
         self.ready = False
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", lambda m: self.keep(self.cnn, m), 50)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
@@ -48,7 +60,8 @@ def graph(tiny_dataset):
     rclpy.init()
     procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
              NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
-             NodeProcess("pose_cnn", {"threads": 1}), NodeProcess("pose_gru", {})]
+             NodeProcess("pose_cnn", {"threads": 1}), NodeProcess("pose_gru", {}),
+             NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S})]
     node = Drive()
     ex = SingleThreadedExecutor()
     ex.add_node(node)
@@ -94,6 +107,17 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     assert refined[0] < before[0] and refined[1] < before[1], (before, refined)
     cov = np.array(node.refined[r.stamps_ns[-1]].pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0) and node.refined[r.stamps_ns[-1]].header.frame_id == "map"
+    # the segmenter: every frame, with its stamp, from the label map rendered at the refined pose
+    assert spin_until(ex, lambda: all(s in node.seg for s in r.stamps_ns), 20), (len(node.seg), procs[4].output[-2000:])
+    correct = labelled = 0
+    for k, s in enumerate(r.stamps_ns):
+        ids = conv.msg_to_image(node.seg[s])
+        assert node.seg[s].encoding == "mono8" and ids.shape == (256, 304)
+        gt = cv2.resize(ds.labels(name, r.frames[k]), (304, 256), interpolation=cv2.INTER_NEAREST)
+        correct, labelled = correct + int(((ids == gt) & (gt > 0)).sum()), labelled + int((gt > 0).sum())
+    assert correct / labelled > 0.6, correct / labelled
+    assert spin_until(ex, lambda: "without_prior" not in diagnostics(node, "segmenter")
+                      and "refined pose" in diagnostics(node, "segmenter").get("prior", ""), 5)
 
 
 def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(graph):
@@ -115,14 +139,19 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
     cnn_in.publish(nan)
 
     def dropped(group):
-        values = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                  if s.name == f"{group}: {group}"]
-        return bool(values) and int(values[-1].get("dropped", 0)) >= 1
-    assert spin_until(ex, lambda: dropped("pose_cnn") and dropped("pose_gru"), 10), (procs[2].output[-1500:],
-                                                                                      procs[3].output[-1500:])
+        return int(diagnostics(node, group).get("dropped", 0)) >= 1
+    assert spin_until(ex, lambda: dropped("pose_cnn") and dropped("pose_gru") and dropped("segmenter"),
+                      SEG_TIMEOUT_S + 10), (procs[2].output[-1500:], procs[3].output[-1500:], procs[4].output[-1500:])
     # nothing came out for the bad frame: /dels3d/pose/cnn holds only this test's NaN pose for its stamp
     assert stamp not in node.refined and np.isnan(node.cnn[stamp].pose.pose.position.x)
     assert all(p.p.poll() is None for p in procs)
+    assert stamp not in node.seg
     after = stamp + 10**8                                     # and the next good frame goes through
     node.frame(ds, name, 1, r.poses[1], after)
-    assert spin_until(ex, lambda: after in node.refined, 10)
+    assert spin_until(ex, lambda: after in node.refined and after in node.seg, 10)
+    alone = after + 10**8                                     # an image whose label map never comes
+    sec, ns = divmod(alone, 10**9)
+    node.image_pub.publish(conv.image_to_msg(image, "rgb8", conv.header(conv.Time(sec=sec, nanosec=ns), "camera")))
+    assert spin_until(ex, lambda: alone in node.seg, SEG_TIMEOUT_S + 5)
+    assert spin_until(ex, lambda: int(diagnostics(node, "segmenter").get("without_prior", 0)) == 1
+                      and "image only" in diagnostics(node, "segmenter")["prior"], 5)

@@ -76,8 +76,8 @@ def add_parser(sub) -> None:
     sh.add_argument("--from", dest="source", type=Path, default=Path("data/train"))
     sh.add_argument("--to", type=Path, default=None, help="default: the package's weights folder")
     sh.add_argument("--models", nargs="+", default=list(PACKAGED_MODELS), choices=list(SHIPPED_MODELS),
-                    help="default: %(default)s; the CNN baselines (pose_cnn_no_semantic, posenet) are 7 MB each "
-                         "and ship only on request, e.g. --models posenet --to DIR for `eval pose --weights DIR`")
+                    help="default: %(default)s; the big baselines (pose_cnn_no_semantic, posenet, lraspp) are 6-7 MB "
+                         "each and ship only on request, e.g. --models posenet --to DIR for `eval pose --weights DIR`")
     sh.set_defaults(func=cmd_train_ship)
 
 
@@ -87,9 +87,12 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "posenet": ("posenet", {})}
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
-SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn")
-# the package carries what the nodes run and the small GRU baseline; the 7 MB CNN baselines stay in data/
-PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_cnn")
+SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn",
+                  "segnet", "segnet_gt", "segnet_pose_cnn", "segnet_pose_rnn", "lraspp")
+# the package carries what the nodes run and the small baselines (the segment CNNs are 0.4 MB each); the
+# 6-7 MB baselines (the two pose CNN variants, LR-ASPP) stay in data/weights
+PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
+                   "segnet_pose_rnn")
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
