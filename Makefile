@@ -93,7 +93,7 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 test: lint
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q --durations=15
 
 # colcon build of this repo (both packages) with the venv as underlay, as on a full ROS 2 install.
 colcon-check: setup
