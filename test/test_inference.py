@@ -7,7 +7,7 @@ from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.inference import PoseCorrector, covariance_in_map  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
-from dels3d_ros.core.weights import WeightsError, compact_state, save_weights  # noqa: E402
+from dels3d_ros.core.weights import WeightsError, compact_state, load_weights, save_weights  # noqa: E402
 
 SMALL = PoseCNNConfig(stage_channels=(8, 8, 16, 16, 16), fc_channels=(32, 16))
 
@@ -89,7 +89,9 @@ def test_shipped_weights_keep_big_matrices_as_int8_and_load_back_within_their_ro
     assert big == ["fc.0.weight"] and compact["fc.0.weight"].dtype == torch.int8
     assert compact["fc.0.bias"].dtype == torch.float16 and compact["stages.0.0.weight"].dtype == torch.float16
     save_weights(tmp_path / "cnn.safetensors", compact, {"config": vars(SMALL)})
-    loaded = PoseCorrector(tmp_path / "cnn.safetensors").model.state_dict()
+    fresh = PoseCNN(SMALL)
+    load_weights(fresh, tmp_path / "cnn.safetensors")
+    loaded = fresh.state_dict()
     w = state["fc.0.weight"]
     step = w.abs().amax(1, keepdim=True) / 127          # one int8 step per row (its scale is float16: +6 %)
     assert ((loaded["fc.0.weight"] - w).abs() <= 0.6 * step).all()

@@ -122,3 +122,23 @@ def test_lraspp_has_torchvisions_block_table_and_parameter_count():
     assert sum(p.numel() for p in LRASPP(LRASPPConfig(num_classes=21)).parameters()) == 3_221_538
     out = LRASPP().eval()(torch.rand(1, 3, 64, 80))
     assert out.shape == (1, 30, 64, 80)
+
+
+def test_folding_the_batch_norms_keeps_every_network_s_outputs():
+    from dels3d_ros.core.inference import fold_batch_norms
+    from dels3d_ros.core.models.pose_cnn import PoseCNN
+
+    torch.manual_seed(0)
+    image, labels = torch.rand(1, 3, 64, 80), torch.randint(0, 30, (1, 64, 80))
+    for net, args in ((_randomised(SegCNN()), (image, labels)), (LRASPP().eval(), (image,)),
+                      (PoseCNN().eval(), (image, labels))):
+        with torch.no_grad():
+            for m in net.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.running_var.uniform_(0.5, 2.0)
+                    m.weight.uniform_(0.5, 1.5)
+            before = net(*args)
+            folded = fold_batch_norms(net)
+            # all but the segment CNN's refinement norm, which follows a sum of three layers
+            assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules()) <= 1
+            assert torch.allclose(folded(*args), before, atol=1e-4, rtol=1e-4)

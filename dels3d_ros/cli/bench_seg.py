@@ -92,7 +92,6 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
     results = [_stats(case, t) for case, t in times.items()]
     out = {"bench": "seg", "results": results, "threads": args.threads, "input_size": list(size),
            "weights": {case: source for case, (_, source) in models.items()},
-           "parameters": {case: sum(p.numel() for p in seg.model.parameters()) for case, (seg, _) in models.items()},
            **machine_info()}
     out["versions"]["torch"] = version("torch")
     if not args.json:

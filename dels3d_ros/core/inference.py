@@ -30,8 +30,8 @@ def _sidecar(path: Path) -> dict:
 
 
 def load_model(path: Path, config_cls, model_cls):
-    """(model in eval mode, its sidecar): the architecture from the sidecar's config (strictly), the weights
-    from the file (strictly); WeightsError names what does not fit."""
+    """(model in eval mode, batch norms folded, its sidecar): the architecture from the sidecar's config
+    (strictly), the weights from the file (strictly); WeightsError names what does not fit."""
     side = _sidecar(path)
     try:
         config = config_cls.from_dict(side.get("config", {}))
@@ -39,7 +39,19 @@ def load_model(path: Path, config_cls, model_cls):
         raise WeightsError(f"{path}: sidecar config: {e}") from None
     model = model_cls(config).eval()
     load_weights(model, path)
-    return model, side
+    return fold_batch_norms(model), side
+
+
+def fold_batch_norms(model: torch.nn.Module) -> torch.nn.Module:
+    """Each convolution followed by a batch norm (in eval mode) becomes one convolution: the same outputs
+    with one pass less over the feature maps."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for seq in [m for m in model.modules() if isinstance(m, torch.nn.Sequential)]:
+        for i in range(len(seq) - 1):
+            if isinstance(seq[i], torch.nn.Conv2d) and isinstance(seq[i + 1], torch.nn.BatchNorm2d):
+                seq[i], seq[i + 1] = fuse_conv_bn_eval(seq[i], seq[i + 1]), torch.nn.Identity()
+    return model
 
 
 def set_threads(threads: int) -> None:
