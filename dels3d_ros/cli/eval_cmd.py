@@ -302,11 +302,17 @@ def _seg_row_line(row: dict) -> str:
             f"accuracy {row['mean_acc']:.2f}{ms}")
 
 
+def _short(name: str) -> str:
+    """A class name in 7 characters: 'traffic-light' -> 't-light', 'building' -> 'buildin'."""
+    *first, last = name.split("-")
+    return ("".join(w[0] for w in first) + "-" + last if first else last)[:7]
+
+
 def _seg_table(rows: list[dict], common: dict) -> str:
     """Rows like the paper's Table 2, classes as columns (IoU, percent)."""
     classes = list(dict.fromkeys(c for r in rows for c in r["per_class"]))
     head = (f"{'method':16s} {'mIoU':>14s} {'pix.':>6s} {'mean':>6s} {'ms':>6s} "
-            + " ".join(f"{c[:7]:>7s}" for c in classes))
+            + " ".join(f"{_short(c):>7s}" for c in classes))
     lines = [f"Table 2 on {common['dataset']} ({common['split']}: {common['frames']} frames, every "
              f"{common['every']}; noisy-pose rows over {common['simulations']} simulations from seed "
              f"{common['seed']}; IoU %)", head, "-" * len(head)]

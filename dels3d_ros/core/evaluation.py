@@ -309,7 +309,7 @@ class SegEvaluation:
                 for p, gt in zip(pred, self.truth[i:i + batch], strict=True):
                     conf += confusion(p, gt, gt > 0)
             runs.append(segmentation_row(conf))
-        per_class = {name: float(np.mean([r["per_class"].get(name, 0.0) for r in runs]))
+        per_class = {name: round(float(np.mean([r["per_class"].get(name, 0.0) for r in runs])), 2)
                      for name in runs[0]["per_class"]}
         summary = mean_and_sd([{k: v for k, v in r.items() if k != "per_class"} for r in runs])
         return {**summary, "per_class": per_class, "simulations": len(runs)}
