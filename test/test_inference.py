@@ -63,7 +63,7 @@ def test_covariances_turn_with_the_pose_into_the_map_axes():
 def test_the_cnn_covariance_from_its_residuals_matches_independent_errors_and_restarts_on_a_gap():
     from scipy.spatial.transform import Rotation
 
-    from dels3d_ros.core.inference import ResidualCovariance
+    from dels3d_ros.core.inference import CORRELATED_ERROR_INFLATION, ResidualCovariance
 
     rng = np.random.default_rng(5)
     est = ResidualCovariance(window=400)
@@ -78,6 +78,12 @@ def test_the_cnn_covariance_from_its_residuals_matches_independent_errors_and_re
     assert np.allclose(np.sqrt(np.diag(cov)[3:]), sigma_r, rtol=0.15)
     cov, reset = est.update(0.25 * 400 + 5.0, noisy)                       # 5 s later: the prior again
     assert reset and cov[0, 0] == pytest.approx(est.prior_sigma_m ** 2)
+    # after two passes the CNN's errors are correlated: its covariance is inflated by what the train split showed
+    inflated = ResidualCovariance.for_passes(2)
+    t_gain, r_gain = CORRELATED_ERROR_INFLATION[2]
+    assert r_gain > t_gain > 1.0 and inflated.inflation == (t_gain, r_gain)
+    assert np.allclose(np.diag(inflated.update(0.0, noisy)[0]), np.diag(est.update(0.0, noisy)[0]) *
+                       np.repeat([t_gain, r_gain], 3))
 
 
 def test_shipped_weights_keep_big_matrices_as_int8_and_load_back_within_their_rounding(tmp_path):

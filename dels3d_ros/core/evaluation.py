@@ -209,18 +209,18 @@ class PoseMethods:
             "posenet": lambda r, noisy: self._posenet(r),
             "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),
             "cnn_w_semantic": lambda r, noisy: self._with_covariance(r, self._cnn("cnn_w_semantic", iterations, r,
-                                                                                   noisy)),
+                                                                                   noisy), iterations),
             "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy),
             "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
             "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, self._cnn("cnn_w_semantic", iterations, r, noisy)),
         }[base]
 
     @staticmethod
-    def _with_covariance(r: RoundInfo, poses: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+    def _with_covariance(r: RoundInfo, poses: list[Pose], passes: int) -> list[tuple[Pose, np.ndarray]]:
         """The pose CNN node's covariance (from its recent residuals) beside each pose."""
         from .inference import ResidualCovariance
 
-        cov = ResidualCovariance()
+        cov = ResidualCovariance.for_passes(passes)
         return [(p, cov.update(s, p)[0]) for s, p in zip(np.asarray(r.stamps_ns) / 1e9, poses, strict=True)]
 
     def _posenet(self, r: RoundInfo) -> list[Pose]:

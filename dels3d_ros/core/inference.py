@@ -223,6 +223,14 @@ class RenderAndCorrect:
         return poses
 
 
+# What the residual covariance's variances are multiplied by (translation, rotation) for the pose CNN's poses
+# after 1, 2, 3 passes: the errors left by later passes follow the scene and are correlated from frame to
+# frame, which second differences do not see. Measured on the train split, not the test round:
+# `dels3d eval pose --split train --method cnn_w_semantic[_itN] --simulations 3 --no-render` gave NEES 4.33 / 5.37,
+# 4.47 / 8.55 and 5.20 / 13.96 without it: these are those / 3.
+CORRELATED_ERROR_INFLATION = {1: (1.44, 1.79), 2: (1.49, 2.85), 3: (1.73, 4.65)}
+
+
 @dataclass
 class ResidualCovariance:
     """A per-frame covariance for a stream of poses whose errors are independent from frame to frame (the
@@ -236,6 +244,12 @@ class ResidualCovariance:
     prior_sigma_rad: float = 0.02
     prior_weight: float = 3.0          # in residuals' worth
     max_gap_s: float = 1.0
+    inflation: tuple[float, float] = (1.0, 1.0)     # translation, rotation variance multipliers
+
+    @classmethod
+    def for_passes(cls, passes: int) -> ResidualCovariance:
+        """The covariance of the pose CNN's poses after that many passes (CORRELATED_ERROR_INFLATION)."""
+        return cls(inflation=CORRELATED_ERROR_INFLATION[min(max(passes, 1), max(CORRELATED_ERROR_INFLATION))])
 
     def __post_init__(self) -> None:
         self.reset()
@@ -261,7 +275,7 @@ class ResidualCovariance:
         n = len(self.residuals)
         prior = np.r_[[self.prior_sigma_m ** 2] * 3, [self.prior_sigma_rad ** 2] * 3]
         variance = (np.sum(self.residuals, axis=0) + self.prior_weight * prior) / (n + self.prior_weight)
-        return np.diag(variance), reset
+        return np.diag(variance * np.repeat(self.inflation, 3)), reset
 
 
 class PoseRegressor:

@@ -55,7 +55,7 @@ class PoseCNNNode(GuardedNode):
             except (OSError, ValueError) as e:
                 raise StartupError(f"map_path {p['map_path']}: {e}") from None
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
-        self.covariance = ResidualCovariance()
+        self.covariance = ResidualCovariance.for_passes(self.iterations)
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
