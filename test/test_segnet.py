@@ -57,7 +57,7 @@ def test_the_intermediate_heads_supervise_training_only_and_cost_nothing_at_infe
         head.register_forward_hook(lambda *a: calls.append(1))
     image, prior = torch.rand(2, 3, 64, 80), torch.randint(0, 30, (2, 64, 80))
     scores, intermediate = net.train()(image, prior)
-    assert len(calls) == 2 and [s.shape[-2:] for s in intermediate] == [(4, 5), (16, 20)]
+    assert len(calls) == 2 and [s.shape[-2:] for s in intermediate] == [(2, 3), (16, 20)]   # 1/32, 1/4
     assert segmentation_loss(scores, prior, intermediate) > segmentation_loss(scores, prior)
     calls.clear()
     net.eval()(image, prior)

@@ -27,9 +27,9 @@ class SegCNNConfig:
     with_prior: bool = True                            # False: the image alone ("SegCNN w/o pose")
     prior_channels: int = 32                           # the one-hot label map embedded to 32 channels (the paper)
     stem_channels: int = 24                            # the first image layer, 3 x 3 stride 2: 1/2
-    encoder_channels: tuple[int, ...] = (32, 64, 128)  # filter pairs, stride 2 each: 1/4, 1/8, 1/16
-    encoder_kernels: tuple[int, ...] = (3, 3, 3)
-    decoder_channels: tuple[int, ...] = (64, 32)       # back up with mirror connections: 1/8, 1/4
+    encoder_channels: tuple[int, ...] = (32, 96, 192, 256)  # filter pairs, stride 2 each: 1/4 ... 1/32
+    encoder_kernels: tuple[int, ...] = (3, 3, 3, 3)
+    decoder_channels: tuple[int, ...] = (192, 96, 32)       # back up with mirror connections: 1/16, 1/8, 1/4
     refine_channels: int = 24                          # the refinement net, at 1/2
 
     @classmethod
