@@ -83,12 +83,13 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
                       and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
     node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)          # camera_info, and tiles around the start
     assert spin_until(ex, lambda: node.ready, 60), procs[1].output
-    # warm-up: a frame before the drive, again until its refined pose comes (every DDS link has matched)
+    # warm-up: a frame before the drive, again until its refined pose and segmentation come (every DDS link
+    # has matched)
     warmup = r.stamps_ns[0] - 5 * 10**9
 
     def warmed_up():
         node.frame(ds, name, 0, noisy[0], warmup)
-        return spin_until(ex, lambda: warmup in node.refined, 1.0)
+        return spin_until(ex, lambda: warmup in node.refined and warmup in node.seg, 1.0)
     assert spin_until(ex, warmed_up, 30), [p.output[-1500:] for p in procs[2:]]
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
@@ -108,7 +109,9 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     cov = np.array(node.refined[r.stamps_ns[-1]].pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0) and node.refined[r.stamps_ns[-1]].header.frame_id == "map"
     # the segmenter: every frame, with its stamp, from the label map rendered at the refined pose
-    assert spin_until(ex, lambda: all(s in node.seg for s in r.stamps_ns), 20), (len(node.seg), procs[4].output[-2000:])
+    assert spin_until(ex, lambda: all(s in node.seg for s in r.stamps_ns), 20), (
+        [k for k, s in enumerate(r.stamps_ns) if s not in node.seg], diagnostics(node, "segmenter"),
+        procs[4].output[-2000:])
     correct = labelled = 0
     for k, s in enumerate(r.stamps_ns):
         ids = conv.msg_to_image(node.seg[s])
