@@ -1,8 +1,14 @@
-# The node graph of `dels3d stack`: each node with its params file and optional overrides.
-# Later nodes (pose_cnn, pose_gru, segmenter) are added here as entries.
+# The node graph of `dels3d stack`: each node with its params file and optional overrides (parameters).
+# Image + GPS/IMU pose in; refined pose and segmentation out (docs: README, "The node graph").
 restart: false
 nodes:
-  - name: map_server
+  - name: map_server      # the semantic map: tiles on request, the road grid, a viewer cloud
     params: params/map_server.yaml
-  - name: renderer
+  - name: renderer        # label maps at the coarse pose (pose CNN input) and at the refined pose (segmenter prior)
     params: params/renderer.yaml
+  - name: pose_cnn        # image + coarse label map -> corrected pose
+    params: params/pose_cnn.yaml
+  - name: pose_gru        # corrected poses over time -> refined pose with covariance
+    params: params/pose_gru.yaml
+  - name: segmenter       # image + label map at the refined pose -> per-pixel classes
+    params: params/segmenter.yaml

@@ -1,46 +1,55 @@
-"""`dels3d demo`: SynthTown small's test drive replayed through map_server + renderer, the coarse label
-maps recorded, and their accuracy against the ground truth read back from the recording."""
+"""`dels3d demo`: SynthTown small's test drive replayed through the whole graph (map_server, renderer,
+pose_cnn, pose_gru, segmenter), its outputs recorded, and the figures read back from the recording into
+the terminal and an HTML report."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
-import signal
+import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-from .processes import start_node, stop
+from .processes import start_node
 from .synth_cmd import ensure_dataset
+
+MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="replay a SynthTown drive through the graph, record it, print the figures",
+    p = sub.add_parser("demo", help="replay a SynthTown drive through the whole graph, record it, report",
                        description="Generate (first run, about 2 minutes) or reuse SynthTown small, export its test "
-                                   "round as a drive bag, bring up the stack (map_server + renderer), replay the "
-                                   "drive, record /dels3d/render/coarse, and print from the recording the pixel "
-                                   "accuracy of the label maps rendered at the noisy GPS/IMU pose, the frame count, "
-                                   "frame rate and latency. Exits by itself.")
-    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file")
-    p.add_argument("--rate", type=float, default=2.0, help="replay speed factor (default %(default)s)")
-    p.add_argument("--out", type=Path, help="where to keep the recording (default: a temporary folder)")
+                                   "round as a drive bag, bring up the whole graph of the stack file, replay the "
+                                   "drive, record the poses, label maps and segmentations, and print from the "
+                                   "recording the pose errors, the label maps' pixel accuracy, the segmentation "
+                                   "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
+    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"),
+                   help="SynthTown dataset folder (generated as preset small when missing; default %(default)s)")
+    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
+    p.add_argument("--out", type=Path, default=Path("data/demo"),
+                   help="folder for the recording and the report, replaced (default %(default)s)")
+    p.add_argument("--settle", type=float, default=3.0, help="seconds to wait after the replay for the last outputs")
+    p.add_argument("--json", action="store_true", help="also print the figures as JSON on the last line")
     p.set_defaults(func=cmd_demo)
 
 
 def prepare_drive(dataset: Path):
-    """SynthTown small (generated when missing), its first test round and that round's drive bag."""
+    """The dataset (SynthTown small generated when missing), its first test round and that round's drive bag
+    (exported once, into the dataset's folder)."""
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
 
     ds = Dataset.load(ensure_dataset("small", out=dataset))
     test_round = ds.split("test")[0]
-    bag = Path("data/bags") / f"{dataset.name}-{test_round}"
+    bag = Path(dataset) / "drives" / test_round
     if not (bag / "metadata.yaml").is_file():
         print(f"exporting {test_round} to {bag} ...", flush=True)
+        shutil.rmtree(bag, ignore_errors=True)
         bag.parent.mkdir(parents=True, exist_ok=True)
         export_round(ds, test_round, bag, seed=0, show_progress=False)
     return ds, test_round, bag
@@ -52,77 +61,94 @@ def own_domain() -> None:
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics: dels3d topic list)", flush=True)
 
 
+def stack_for(params: Path, dataset: Path, recording: Path | None = None):
+    """The stack file's graph reading `dataset`'s map, plus a recorder of the demo's topics when asked."""
+    from ..core.drive_report import RECORDED_TOPICS
+    from .stack_cmd import NodeSpec, StackConfig
+
+    config = StackConfig.load(params)
+    for spec in config.nodes:
+        if spec.name in MAP_PATH_NODES:
+            spec.parameters["map_path"] = str(Path(dataset) / "map")
+    if recording is not None:
+        config.nodes.append(NodeSpec("recorder", None, {"output": str(recording), "topics": RECORDED_TOPICS}))
+    return config
+
+
+def replay_through_stack(config, bag: Path, rate: float, settle_s: float, echo: bool = True) -> bool:
+    """Bring up the graph, wait until the recorder (if any) holds the graph's topics, replay the drive once the
+    renderer has the tiles around its first pose, wait settle_s for the last outputs, stop. True if it played."""
+    from ..core.drive_report import RECORDED_TOPICS
+    from .stack_cmd import ProcessStack
+
+    with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
+        stack = ProcessStack(config, Path(tmp), echo=echo)
+        try:
+            if "recorder" in stack.procs:
+                # the graph's own topics exist once every node is up (weights loaded); the drive's topics
+                # appear with the replay, which waits for its subscribers
+                for topic in (t for t in RECORDED_TOPICS if t.startswith("/dels3d/")):
+                    if not stack.wait_for_line("recorder", f"recording {topic}", 120.0):
+                        print(f"error: the graph never published {topic} (see the node logs above)", file=sys.stderr)
+                        return False
+            replay = start_node("bag_replay", {
+                "bag_path": str(bag), "rate": rate, "wait_for_subscribers": 1,
+                "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
+                "topics": '["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose", "/ground_truth/pose"]'})
+            if replay.wait() != 0:
+                print("error: the replay failed (see its log above)", file=sys.stderr)
+                return False
+            time.sleep(settle_s)
+            return True
+        finally:
+            stack.stop()      # the recorder first (last started), so it closes the recording
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .stack_cmd import ProcessStack, StackConfig
+    from ..core.drive_report import DriveRecording, drive_figures
+    from ..core.report_html import write_report
+    from ..core.semantic_map import SemanticMap
+    from ..nodes.recorder import interface_msg_dirs
 
     ds, test_round, bag = prepare_drive(args.dataset)
     own_domain()
-    out = args.out or Path(tempfile.mkdtemp(prefix="dels3d-demo-")) / "recording"
-    with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
-        stack = ProcessStack(StackConfig.load(args.params), Path(tmp))
-        recorder = start_node("recorder", {"output": str(out), "topics": '["/dels3d/render/coarse", "/gnss_imu/pose"]'})
-        try:
-            time.sleep(2.0)      # let the map latch and the recorder find its topics
-            # the drive starts once the renderer holds the tiles around its first pose (and the road prior)
-            replay = start_node("bag_replay", {"bag_path": str(bag), "rate": args.rate, "wait_for_subscribers": 1,
-                                               "wait_for_ready": "/dels3d/render/ready",
-                                               "initial_pose_from": "/gnss_imu/pose",
-                                               "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
-            if replay.wait() != 0:
-                print("error: the replay failed (see its log above)")
-                return 1
-            time.sleep(1.5)      # the last label maps are in flight
-        finally:
-            recorder.send_signal(signal.SIGINT)
-            recorder.wait(30)
-            stack.stop()
-            stop(recorder)
-    return _report(ds, test_round, out)
-
-
-def _report(ds, round_name: str, recording: Path) -> int:
-    """Figures read back from the recording."""
-    import cv2
-
-    from ..core.bags import BagSource, typestore_with
-    from ..core.evaluation import RenderScores
-    from ..nodes.recorder import interface_msg_dirs
-
-    typestore = typestore_with(interface_msg_dirs())
-
-    r = ds.rounds[round_name]
-    frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
-    received_pose, maps = {}, []
-    for m in BagSource(recording).messages():
-        if m.topic == "/gnss_imu/pose":
-            msg = typestore.deserialize_cdr(m.data, m.msgtype)
-            received_pose[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = m.log_time_ns
-        else:
-            maps.append((m.log_time_ns, typestore.deserialize_cdr(m.data, m.msgtype)))
-    if not maps:
-        print("error: no label map was recorded")
+    recording = args.out / "recording"
+    shutil.rmtree(recording, ignore_errors=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    if not replay_through_stack(stack_for(args.params, args.dataset, recording), bag, args.rate, args.settle):
         return 1
-    scores = RenderScores()
-    latencies = []
-    incomplete = 0
-    for log_time, lm in maps:
-        stamp = lm.header.stamp.sec * 10**9 + lm.header.stamp.nanosec
-        labels = np.asarray(lm.labels.data, np.uint8).reshape(lm.labels.height, lm.labels.width)
-        gt = cv2.resize(ds.labels(round_name, frame_of[stamp]), (lm.labels.width, lm.labels.height),
-                        interpolation=cv2.INTER_NEAREST)
-        scores.add(labels, gt)
-        incomplete += bool(lm.tiles_missing)
-        if stamp in received_pose:
-            latencies.append((log_time - received_pose[stamp]) / 1e6)
-    span_s = (maps[-1][0] - maps[0][0]) / 1e9
-    print(f"demo ok: {len(maps)} of {len(r.frames)} frames got a coarse label map, "
-          f"{(len(maps) - 1) / max(span_s, 1e-9):.1f} frames/s over {span_s:.1f} s of replay; "
-          f"{len(maps) - incomplete} rendered with every tile in view loaded, {incomplete} with tiles missing")
-    print(f"  pixel accuracy of the label maps rendered at the noisy GPS/IMU pose: {scores.pixel_accuracy:.1%} of "
-          f"the static pixels a map can hold, sky left out ({scores.accuracy_where_rendered:.1%} where rendered, "
-          f"{scores.coverage:.1%} rendered; the paper's 'Noisy pose' row: 54 %)")
-    if latencies:
-        print(f"  latency pose -> label map: median {np.median(latencies):.1f} ms, "
-              f"p95 {np.percentile(latencies, 95):.1f} ms")
-    print(f"  recording: {recording}")
+    r = ds.rounds[test_round]
+    frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
+    rec = DriveRecording.read(recording, interface_msg_dirs())
+    figures = drive_figures(rec, list(r.stamps_ns), lambda s: ds.labels(test_round, frame_of[s]))
+    _print_figures(figures, time.monotonic() - t0)
+    if figures["frames_with_refined"] == 0:
+        print("error: no refined pose was recorded", file=sys.stderr)
+        return 1
+    smap = SemanticMap.load(args.dataset / "map")
+    title = f"dels3d demo: {args.dataset.name}, {test_round}"
+    report = write_report(args.out, figures, rec, list(r.stamps_ns), smap.points(),
+                          lambda s: ds.image(test_round, frame_of[s]), title)
+    print(f"  recording: {recording}\n  report: {report}")
+    if args.json:
+        print(json.dumps({"demo": str(args.dataset), "round": test_round, **figures}))
     return 0
+
+
+def _print_figures(f: dict, wall_s: float) -> None:
+    print(f"demo: {f['frames']} frames replayed through the graph in {wall_s:.0f} s; {f['frames_with_refined']} got "
+          f"a refined pose, {f['frames_with_segmentation']} a segmentation")
+    if "refined_translation_m" in f:
+        print("  median pose error  translation  rotation   (frames holding all three poses)")
+        for key, name in (("noisy", "GPS/IMU"), ("cnn", "pose CNN"), ("refined", "refined")):
+            print(f"    {name:15s} {f[key + '_translation_m']:8.3f} m {f[key + '_rotation_deg']:8.3f} deg")
+        print(f"  NEES of the refined pose: translation {f['refined_nees_translation']}, rotation "
+              f"{f['refined_nees_rotation']} (3 is ideal)")
+    for key, name in (("coarse", "GPS/IMU"), ("refined", "refined")):
+        acc = f[f"render_{key}_pixel_accuracy"]
+        print(f"  label map at the {name} pose: pixel accuracy " + (f"{acc:.1%}" if acc is not None else "-"))
+    print(f"  segmentation mIoU: {f['segmentation_miou']}")
+    print(f"  {f['fps']} refined poses/s; latency from the GPS/IMU pose's arrival to the refined pose: median "
+          f"{f['latency_pose_median_ms']} ms, p95 {f['latency_pose_p95_ms']} ms; to the segmentation: median "
+          f"{f['latency_segmentation_median_ms']} ms, p95 {f['latency_segmentation_p95_ms']} ms")

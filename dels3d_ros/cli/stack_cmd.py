@@ -10,6 +10,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -72,9 +73,11 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_stack)
 
 
-def _forward(name: str, stream) -> None:
+def _forward(name: str, stream, keep: deque[str], echo: bool) -> None:
     for line in stream:
-        print(f"[{name}] {line}", end="", flush=True)
+        keep.append(line)
+        if echo:
+            print(f"[{name}] {line}", end="", flush=True)
 
 
 RESTART_MAX_DELAY_S = 30.0
@@ -84,8 +87,10 @@ RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again
 class ProcessStack:
     """The nodes as child processes, restarted or stopped together."""
 
-    def __init__(self, config: StackConfig, folder: Path) -> None:
-        self.config = config
+    def __init__(self, config: StackConfig, folder: Path, echo: bool = True) -> None:
+        self.config, self.echo = config, echo
+        # each node's latest log lines, for callers that wait for a line
+        self.output: dict[str, deque[str]] = {s.name: deque(maxlen=1000) for s in config.nodes}
         self.files = {s.name: merged_params_file(s, folder) for s in config.nodes}
         self.env = ros_env()
         self.procs: dict[str, subprocess.Popen] = {}
@@ -97,11 +102,20 @@ class ProcessStack:
         for spec in config.nodes:
             self._start(spec.name)
 
+    def wait_for_line(self, name: str, text: str, timeout_s: float) -> bool:
+        """Until node `name` has logged a line containing `text` (False after timeout_s or if it exits)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.procs[name].poll() is None:
+            if any(text in line for line in list(self.output[name])):
+                return True
+            time.sleep(0.1)
+        return any(text in line for line in list(self.output[name]))
+
     def _start(self, name: str) -> None:
         exe = node_executable(name, self.env)
         proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(self.files[name])], env=self.env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        threading.Thread(target=_forward, args=(name, proc.stdout), daemon=True).start()
+        threading.Thread(target=_forward, args=(name, proc.stdout, self.output[name], self.echo), daemon=True).start()
         self.procs[name] = proc
         self._started[name] = time.monotonic()
 

@@ -1,0 +1,120 @@
+"""What a recording of the whole graph says about one drive: pose errors, label-map accuracy, segmentation
+mIoU, frame rate and latencies, read back from the rosbag2 folder against the dataset's ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bags import BagSource, typestore_with
+from .evaluation import RenderScores, segmentation_row
+from .geometry import Pose
+from .metrics import confusion, nees, pose_errors
+from .stamps import stamp_ns
+
+POSE_TOPICS = {"noisy": "/gnss_imu/pose", "truth": "/ground_truth/pose", "cnn": "/dels3d/pose/cnn",
+               "refined": "/dels3d/pose/refined"}
+MAP_TOPICS = {"coarse": "/dels3d/render/coarse", "refined": "/dels3d/render/refined"}
+SEGMENTATION_TOPIC = "/dels3d/segmentation"
+RECORDED_TOPICS = [*POSE_TOPICS.values(), *MAP_TOPICS.values(), SEGMENTATION_TOPIC]
+
+
+def pose_of(msg) -> Pose:
+    """geometry_msgs Pose (of any message library) -> Pose."""
+    p, o = msg.position, msg.orientation
+    return Pose(np.array([o.x, o.y, o.z, o.w]), np.array([p.x, p.y, p.z]))
+
+
+def mono8_of(msg) -> np.ndarray:
+    """A mono8 sensor_msgs/Image (rosbags' message) as an (H, W) array, honouring its step."""
+    rows = np.asarray(msg.data, np.uint8)[: msg.step * msg.height].reshape(msg.height, msg.step)
+    return rows[:, : msg.width]
+
+
+@dataclass
+class DriveRecording:
+    """The recorded topics by header stamp (ns); `received` holds each message's log time (ns)."""
+
+    poses: dict[str, dict[int, Pose]] = field(default_factory=lambda: {k: {} for k in POSE_TOPICS})
+    covariance: dict[int, np.ndarray] = field(default_factory=dict)   # of the refined pose
+    maps: dict[str, dict[int, np.ndarray]] = field(default_factory=lambda: {k: {} for k in MAP_TOPICS})
+    tiles_missing: dict[int, bool] = field(default_factory=dict)      # of the coarse label map
+    segmentation: dict[int, np.ndarray] = field(default_factory=dict)
+    received: dict[str, dict[int, int]] = field(default_factory=dict)
+
+    @classmethod
+    def read(cls, path: Path, msg_dirs: list[Path] = ()) -> DriveRecording:
+        rec = cls()
+        ts = typestore_with(msg_dirs)
+        pose_keys = {t: k for k, t in POSE_TOPICS.items()}
+        map_keys = {t: k for k, t in MAP_TOPICS.items()}
+        for m in BagSource(path).messages(RECORDED_TOPICS):
+            msg = ts.deserialize_cdr(m.data, m.msgtype)
+            stamp = stamp_ns(msg.header.stamp)
+            rec.received.setdefault(m.topic, {})[stamp] = m.log_time_ns
+            if m.topic in pose_keys:
+                pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+                rec.poses[pose_keys[m.topic]][stamp] = pose_of(pose)
+                if m.topic == POSE_TOPICS["refined"]:
+                    rec.covariance[stamp] = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)
+            elif m.topic in map_keys:
+                rec.maps[map_keys[m.topic]][stamp] = mono8_of(msg.labels)
+                if m.topic == MAP_TOPICS["coarse"]:
+                    rec.tiles_missing[stamp] = bool(msg.tiles_missing)
+            else:
+                rec.segmentation[stamp] = mono8_of(msg)
+        return rec
+
+
+def _resized_truth(truth_of, stamp: int, shape: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(truth_of(stamp), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+
+
+def latency_ms(sent: dict[int, int], arrived: dict[int, int]) -> dict[str, float | None]:
+    """Median and 95th percentile of arrival - publication over the stamps both hold."""
+    d = [(arrived[s] - sent[s]) / 1e6 for s in arrived if s in sent]
+    if not d:
+        return {"median_ms": None, "p95_ms": None}
+    return {"median_ms": round(float(np.median(d)), 1), "p95_ms": round(float(np.percentile(d, 95)), 1)}
+
+
+def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> dict:
+    """The demo's figures over a drive's frames (`stamps`); truth_labels_of(stamp) -> the frame's labels.
+    Pose errors compare only frames that every pose topic holds, so the rows are comparable."""
+    common = [s for s in stamps if all(s in rec.poses[k] for k in POSE_TOPICS)]
+    truth = [rec.poses["truth"][s] for s in common]
+    out: dict = {"frames": len(stamps), **{f"frames_with_{k}": sum(s in rec.poses[k] for s in stamps)
+                                           for k in ("cnn", "refined")},
+                 "frames_with_segmentation": sum(s in rec.segmentation for s in stamps)}
+    if common:
+        for key in ("noisy", "cnn", "refined"):
+            errors = pose_errors([rec.poses[key][s] for s in common], truth)
+            out[f"{key}_translation_m"] = round(errors["median_translation_m"], 3)
+            out[f"{key}_rotation_deg"] = round(errors["median_rotation_deg"], 3)
+        refined_nees = nees([rec.poses["refined"][s] for s in common], [rec.covariance[s] for s in common], truth)
+        out.update({f"refined_{k}": round(v, 2) for k, v in refined_nees.items()})
+    for key in MAP_TOPICS:
+        scores = RenderScores()
+        for s in stamps:
+            if s in rec.maps[key]:
+                scores.add(rec.maps[key][s], _resized_truth(truth_labels_of, s, rec.maps[key][s].shape))
+        out[f"render_{key}_pixel_accuracy"] = round(scores.pixel_accuracy, 4) if scores.frames else None
+    conf = np.zeros((256, 256), np.int64)
+    for s in stamps:
+        if s in rec.segmentation:
+            gt = _resized_truth(truth_labels_of, s, rec.segmentation[s].shape)
+            conf += confusion(rec.segmentation[s], gt, gt > 0)
+    out["segmentation_miou"] = round(segmentation_row(conf)["miou"], 2) if conf.any() else None
+    sent = rec.received.get(POSE_TOPICS["noisy"], {})
+    refined_at = sorted(rec.received.get(POSE_TOPICS["refined"], {}).get(s) for s in stamps
+                        if s in rec.received.get(POSE_TOPICS["refined"], {}))
+    span_s = (refined_at[-1] - refined_at[0]) / 1e9 if len(refined_at) > 1 else 0.0
+    out["fps"] = round((len(refined_at) - 1) / span_s, 2) if span_s > 0 else None
+    for key, topic in (("pose", POSE_TOPICS["refined"]), ("segmentation", SEGMENTATION_TOPIC)):
+        arrived = {s: t for s, t in rec.received.get(topic, {}).items() if s in set(stamps)}
+        out.update({f"latency_{key}_{k}": v for k, v in latency_ms(sent, arrived).items()})
+    return out
