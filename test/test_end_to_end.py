@@ -1,79 +1,96 @@
-"""A tiny SynthTown drive replayed through map_server + renderer over real DDS, and recorded."""
+"""The whole graph end to end: `dels3d demo` replays a tiny SynthTown drive (a town the weights never saw)
+through map_server, renderer, pose_cnn, pose_gru and segmenter as real processes over real DDS, records
+their outputs and reports; the planner example listens beside it; evo reads the recording."""
 
+import json
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
-import rclpy
+from evo import main_ape
+from evo.core import metrics, sync
+from evo.tools import file_interface
 from mcap_ros2.reader import read_ros2_messages
-from node_process import NodeProcess, PosePlayer, spin_until
-from rclpy.executors import SingleThreadedExecutor
+from node_process import wait_until
 from rosbags.rosbag2 import Reader
 
-from dels3d_ros.cli.processes import stop
-from dels3d_ros.core.bags import BagSource, typestore_with
 from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.drive_report import RECORDED_TOPICS, DriveRecording
 from dels3d_ros.nodes.recorder import interface_msg_dirs
 
-
-@pytest.fixture
-def ros():
-    rclpy.init()
-    yield
-    rclpy.shutdown()
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_every_replayed_frame_gets_a_label_map_with_its_stamp_and_the_recording_reads_back(
-        ros, tiny_dataset, drive_bag, tmp_path):
-    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
-    renderer = NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0})
-    rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": '["/dels3d/render/coarse"]'})
-    node = PosePlayer()
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-
-    def recorded():
-        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                if s.name == "recorder: recording"]
-        return int(vals[-1].get("/dels3d/render/coarse", 0)) if vals else 0
-
+@pytest.fixture(scope="module")
+def demo(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    lines: list[str] = []
+    planner = subprocess.Popen([sys.executable, str(ROOT / "examples/planner_client.py")], cwd=ROOT, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    import threading
+    threading.Thread(target=lambda: lines.extend(planner.stdout), daemon=True).start()
     try:
-        assert rec.wait_for("recording /dels3d/render/coarse"), rec.output
-        # the recorder's subscription is matched with the renderer's publisher once it writes a label map
-        ds = Dataset.load(tiny_dataset)
-        first = ds.rounds[ds.split("test")[0]].poses[0]
-        for warmup in range(1, 61):
-            node.send(ds, first, warmup)
-            if spin_until(ex, lambda: recorded() > 0, 1.5):
-                break
-        assert recorded() > 0, rec.output + renderer.output
-        play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "rate": 2.0, "wait_for_subscribers": 1,
-                                          "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
-        assert play.p.wait(120) == 0, play.output
-        expected = {m.log_time_ns for m in BagSource(drive_bag).messages(["/gnss_imu/pose"])}
-        # the last label maps are in flight: this process has them all, and the recorder's count settles
-        assert spin_until(ex, lambda: set(node.out) >= expected, 30), (len(node.out), len(expected))
-        settled = recorded()
-        while spin_until(ex, lambda n=settled: recorded() > n, 3.0):
-            settled = recorded()
+        assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
+        run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset),
+                              "--out", str(out), "--json", "--settle", "5"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=300)
     finally:
-        rec.p.send_signal(signal.SIGTERM)
-        rec.p.wait(30)
-        for proc in (renderer, server):
-            stop(proc.p)
-        ex.shutdown()
-        node.destroy_node()
-    assert rec.p.returncode == 0, rec.output
-    ts = typestore_with(interface_msg_dirs())
-    with Reader(tmp_path / "rec") as reader:
-        maps = [ts.deserialize_cdr(raw, conn.msgtype) for conn, _, raw in reader.messages()]
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in maps]
-    drive = [s for s in stamps if s in expected]
-    assert sorted(drive) == sorted(expected)          # one label map per frame, with the frame's stamp
-    assert all(s <= warmup for s in stamps if s not in expected)
-    maps = [m for m, s in zip(maps, stamps, strict=True) if s in expected]
-    assert all(m.labels.encoding == "mono8" and (m.labels.width, m.labels.height) == (152, 128) for m in maps)
-    assert sum(m.coverage > 0.05 for m in maps) >= 0.8 * len(maps)
-    mcap = [m.ros_msg for m in read_ros2_messages(str(next((tmp_path / "rec").glob("*.mcap"))))]
-    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in mcap] == stamps
-    assert [bytes(m.labels.data) for m in mcap if m.header.stamp.sec * 10**9 + m.header.stamp.nanosec in expected] \
-        == [bytes(m.labels.data) for m in maps]
+        planner.send_signal(signal.SIGINT)
+        planner.wait(30)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
+    figures = json.loads(run.stdout.strip().splitlines()[-1])
+    summary = json.loads(next(line for line in lines if '"planner_client"' in line))
+    print(run.stdout[-6000:])      # shown by pytest when a test of this module fails
+    return Dataset.load(tiny_dataset), out, figures, summary
+
+
+def test_every_frame_gets_a_refined_pose_and_a_segmentation_with_its_stamp_closer_than_the_noise(demo):
+    ds, out, figures, _ = demo
+    stamps = set(ds.rounds[ds.split("test")[0]].stamps_ns)
+    rec = DriveRecording.read(out / "recording", interface_msg_dirs())
+    missing = {key: len(stamps - set(got)) for key, got in (("refined", rec.poses["refined"]),
+                                                            ("segmentation", rec.segmentation),
+                                                            ("coarse", rec.maps["coarse"]),
+                                                            ("refined_map", rec.maps["refined"]))}
+    assert not any(missing.values()), (missing, figures)
+    assert figures["frames_with_refined"] == figures["frames_with_segmentation"] == len(stamps), figures
+    assert figures["refined_translation_m"] < figures["noisy_translation_m"], figures
+    assert figures["refined_rotation_deg"] < figures["noisy_rotation_deg"], figures
+    # the label map at the refined pose is the better prior, and the segmentation is better than chance
+    assert figures["render_refined_pixel_accuracy"] > figures["render_coarse_pixel_accuracy"], figures
+    assert figures["segmentation_miou"] > 20, figures
+    assert all(rec.segmentation[s].shape == (256, 304) for s in stamps)
+    for name in ("report.html", "trajectory.png", "errors.png", "frames.png"):
+        assert (out / name).stat().st_size > 1000, name
+    # the MCAP file reads back with the mcap library too, every topic of the demo in it
+    topics = {m.channel.topic for m in read_ros2_messages(str(next((out / "recording").glob("*.mcap"))))}
+    assert topics == set(RECORDED_TOPICS)
+
+
+def test_the_planner_example_receives_every_refined_pose(demo):
+    ds, _, figures, summary = demo
+    frames = len(ds.rounds[ds.split("test")[0]].frames)
+    # the demo's warm-up frames are none: the drive's own frames, each once
+    assert summary["received"] == summary["unique_stamps"] == frames, summary
+    assert 0 <= summary["flagged"] <= frames
+
+
+def test_evo_reads_the_recording_and_its_ape_is_our_translation_error(demo, tmp_path):
+    _, out, figures, _ = demo
+    with Reader(out / "recording") as reader:
+        truth = file_interface.read_bag_trajectory(reader, "/ground_truth/pose")
+        refined = file_interface.read_bag_trajectory(reader, "/dels3d/pose/refined")
+    truth, refined = sync.associate_trajectories(truth, refined, max_diff=1e-3)
+    ape = main_ape.ape(truth, refined, pose_relation=metrics.PoseRelation.translation_part, align=False)
+    assert refined.num_poses == figures["frames_with_refined"]
+    assert ape.stats["median"] == pytest.approx(figures["refined_translation_m"], abs=1e-3)
+    # and `dels3d export tum` writes the same trajectory in the TUM format
+    tum = tmp_path / "refined.tum"
+    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "export", "tum", str(out / "recording"),
+                    "--topic", "/dels3d/pose/refined", "--out", str(tum)], check=True, timeout=60, cwd=ROOT)
+    rows = np.loadtxt(tum)
+    assert rows.shape == (refined.num_poses, 8)
+    np.testing.assert_allclose(rows[:, 1:4], refined.positions_xyz, atol=1e-9)

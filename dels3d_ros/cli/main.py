@@ -12,6 +12,7 @@ from . import (
     bench,
     demo,
     eval_cmd,
+    export_cmd,
     import_cmd,
     map_cmd,
     record_cmd,
@@ -23,7 +24,7 @@ from . import (
 )
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, train_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd,
-            bench, demo)
+            export_cmd, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:
