@@ -13,6 +13,7 @@ NODES = {
     "pose_cnn": "dels3d_ros.nodes.pose_cnn:main",
     "pose_gru": "dels3d_ros.nodes.pose_gru:main",
     "segmenter": "dels3d_ros.nodes.segmenter:main",
+    "viewer": "dels3d_ros.nodes.viewer:main",
 }
 
 setup(

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Path
 from node_process import NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Image
@@ -43,6 +44,8 @@ class Drive(PosePlayer):
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
                                  lambda m: self.keep(self.refined, m), 50)
         self.create_subscription(Bool, "/dels3d/render/ready", lambda m: setattr(self, "ready", m.data), LATCHED)
+        self.path: Path | None = None
+        self.create_subscription(Path, "/dels3d/path/refined", lambda m: setattr(self, "path", m), LATCHED)
 
     @staticmethod
     def keep(store, msg):
@@ -106,6 +109,11 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     before, cnn, refined = errors(noisy), errors(got["cnn"]), errors(got["refined"])
     assert cnn[0] < before[0] and cnn[1] < before[1], (before, cnn)
     assert refined[0] < before[0] and refined[1] < before[1], (before, refined)
+    # the refined trajectory for viewers: a nav_msgs/Path ending with the drive's refined poses
+    assert spin_until(ex, lambda: node.path is not None and len(node.path.poses) >= len(r.frames), 5)
+    tail = node.path.poses[-len(r.frames):]
+    assert [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in tail] == list(r.stamps_ns)
+    assert tail[-1].pose == node.refined[r.stamps_ns[-1]].pose.pose
     cov = np.array(node.refined[r.stamps_ns[-1]].pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0) and node.refined[r.stamps_ns[-1]].header.frame_id == "map"
     # the segmenter: every frame, with its stamp, from the label map rendered at the refined pose

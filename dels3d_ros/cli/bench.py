@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.stamps import stamp_ns
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks (JSON on the last line of stdout)")
@@ -421,7 +423,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
         f["msgs"].sort(key=lambda tm: topics.index(tm[0]))
 
     def stamp_of(msg) -> int:
-        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        return stamp_ns(msg.header.stamp)
 
     config = StackConfig.load(args.params)
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:

@@ -21,10 +21,11 @@ from . import (
     synth_cmd,
     topic_cmd,
     train_cmd,
+    view_cmd,
 )
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, train_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd,
-            export_cmd, bench, demo)
+            export_cmd, view_cmd, bench, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,6 +17,7 @@ from ..core.inference import PoseCorrector, ResidualCovariance
 from ..core.pairing import ExactStampPairer
 from ..core.render import renderer_for_map
 from ..core.semantic_map import SemanticMap
+from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -66,7 +67,7 @@ class PoseCNNNode(GuardedNode):
                                f"{self.corrector.input_size[1]}")
 
     def on_input(self, name: str, msg) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg)
         self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
         if pair is not None:
@@ -98,8 +99,7 @@ class PoseCNNNode(GuardedNode):
             camera = conv.msg_to_camera(render.camera_info)
             pose = self.corrector.refine(image, labels, coarse, lambda q: self.renderer.render(
                 q, camera, lod_pixels=8.0).labels, self.iterations)
-        stamp_s = image_msg.header.stamp.sec + image_msg.header.stamp.nanosec * 1e-9
-        cov, reset = self.covariance.update(stamp_s, pose)
+        cov, reset = self.covariance.update(stamp_ns(image_msg.header.stamp) * 1e-9, pose)
         if reset:
             self.stats.count("covariance_resets")
         self.pub.publish(conv.pose_with_covariance_to_msg(pose, cov, conv.header(image_msg.header.stamp, "map")))

@@ -6,13 +6,17 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Path
 
 from ..core.inference import PoseSmoother, StreamPolicy
+from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
+from .qos import LATCHED
 from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 
 PARAMS = (
@@ -20,6 +24,8 @@ PARAMS = (
     Param("threads", 1, "torch threads for the network", (1, 64)),
     Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
     Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
+    Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
+          "0: not published", (0, 100000)),
 )
 
 
@@ -37,6 +43,8 @@ class PoseGRUNode(GuardedNode):
         self.stats = self.diag.group("pose_gru")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
+        self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
+        self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.get_logger().info(f"pose GRU from {path}")
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -48,14 +56,19 @@ class PoseGRUNode(GuardedNode):
             self.stats.error(f"pose dropped: {e}")
             self.get_logger().warning(f"pose dropped: {e}", throttle_duration_sec=5.0)
             return
-        stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        refined, cov, reset = self.smoother.update(stamp_s, pose)
+        refined, cov, reset = self.smoother.update(stamp_ns(msg.header.stamp) * 1e-9, pose)
         if reset:
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
                                    throttle_duration_sec=5.0)
-        self.pub.publish(conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, "map")))
+        out = conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, "map"))
+        self.pub.publish(out)
         self.stats.count("published")
+        if self.path is not None:
+            if reset:
+                self.path.clear()       # a restarted GRU starts a new trajectory
+            self.path.append(PoseStamped(header=out.header, pose=out.pose.pose))
+            self.path_pub.publish(Path(header=out.header, poses=list(self.path)))
         self.stats.processed((time.perf_counter() - t0) * 1e3)
 
 

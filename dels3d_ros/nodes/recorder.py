@@ -7,10 +7,9 @@ import sys
 from pathlib import Path
 
 from ..core.bags import BagSink, typestore_with
-from .bag_replay import message_class
 from .diagnostics import Diagnostics
-from .qos import matching_publishers
 from .runner import GuardedNode, StartupError, declare, run_node
+from .topic_tap import TopicTap
 
 
 def interface_msg_dirs() -> list[Path]:
@@ -36,23 +35,12 @@ class Recorder(GuardedNode):
             self.sink = BagSink(Path(out), typestore_with(interface_msg_dirs()))
         except (FileExistsError, OSError) as e:
             raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
-        self.depth = depth
-        self.subs = {}
         self.stats = Diagnostics(self).group("recording")
-        self._discover()
-        self.create_timer(0.2, self._discover)
+        self.tap = TopicTap(self, self.wanted, depth, self._write, self._subscribed)
 
-    def _discover(self) -> None:
-        """Subscribe to each wanted topic once its type is known on the graph."""
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self.wanted and topic not in self.subs and types:
-                msgtype = types[0]
-                qos = matching_publishers(self, topic, self.depth)
-                self.subs[topic] = self.create_subscription(
-                    message_class(msgtype), topic, lambda data, t=topic, m=msgtype: self._write(t, m, data),
-                    qos, raw=True)
-                self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "
-                                       f"{qos.durability.name.lower()})")
+    def _subscribed(self, topic: str, msgtype: str, qos) -> None:
+        self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "
+                               f"{qos.durability.name.lower()})")
 
     def _write(self, topic: str, msgtype: str, data: bytes) -> None:
         self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)

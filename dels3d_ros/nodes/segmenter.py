@@ -18,6 +18,7 @@ from sensor_msgs.msg import Image
 from ..core.inference import Segmenter
 from ..core.labels import DEFAULT_TABLE
 from ..core.pairing import ExactStampPairer
+from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -66,7 +67,7 @@ class SegmenterNode(GuardedNode):
         self.get_logger().info(f"segment CNN from {paths[0]} (image alone: {paths[1]}), {self.size[0]}x{self.size[1]}")
 
     def on_input(self, name: str, msg) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg, time.monotonic())
         self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
         if pair is not None:
