@@ -105,17 +105,24 @@ def write_pcd(path, xyz, labels, binary):
                                          for (x, y, z), lab in zip(xyz, labels, strict=True)))
 
 
-@pytest.fixture
-def apollo_root(tmp_path):
+# the two layouts: ours, and the self-localization release's (pose/<date>/<record>/Camera 5.txt)
+APOLLO_LAYOUTS = {"record/camera/pose.txt": ("Record001/Camera_5", "pose.txt", "Record001/Camera_5"),
+                  "date/record/Camera 5.txt": ("BJ20170901A/Record001", "Camera 5.txt",
+                                               "BJ20170901A/Record001/Camera 5")}
+
+
+@pytest.fixture(params=sorted(APOLLO_LAYOUTS))
+def apollo_root(tmp_path, request):
     road = tmp_path / "apollo" / "Road11"
-    pose_dir = road / "pose/Record001/Camera_5"
-    img_dir = road / "image/Record001/Camera_5"
-    lab_dir = road / "label/Record001/Camera_5"
+    pose_rel, pose_name, image_rel = APOLLO_LAYOUTS[request.param]
+    pose_dir = road / "pose" / pose_rel
+    img_dir = road / "image" / image_rel
+    lab_dir = road / "label" / image_rel
     for d in (pose_dir, img_dir, lab_dir, road / "pcd"):
         d.mkdir(parents=True)
     names = [f"170908_0615{s:02d}408_Camera_5.jpg" for s in (2, 3, 4)]
-    (pose_dir / "pose.txt").write_text("".join(f"{n} 0.01,-0.02,{1.5 + 0.1 * k},{10.0 + k},20.0,1.5\n"
-                                               for k, n in enumerate(names)))
+    (pose_dir / pose_name).write_text("".join(f"{n} 0.01,-0.02,{1.5 + 0.1 * k},{10.0 + k},20.0,1.5\n"
+                                              for k, n in enumerate(names)))
     for n in names:
         cv2.imwrite(str(img_dir / n), np.full((40, 48, 3), 128, np.uint8))
     ids = np.full((40, 48), 17, np.uint8)

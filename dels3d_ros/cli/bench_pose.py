@@ -9,7 +9,7 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
-from .bench import _progress, _stats, machine_info
+from .bench_common import case_stats, machine_info, progress
 
 
 def add_parser(bsub) -> None:
@@ -60,7 +60,7 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
     r = ds.rounds[ds.split("test")[0]]
     n = args.warmup + args.frames
     ks = [k % len(r.frames) for k in range(n)]
-    _progress(f"bench pose: {n} frames of {r.name}, {args.threads} thread(s), CNN input "
+    progress(f"bench pose: {n} frames of {r.name}, {args.threads} thread(s), CNN input "
               f"{cnn.input_size[0]}x{cnn.input_size[1]}, render {size[0]}x{size[1]} ...")
     images = {k: ds.image(r.name, r.frames[k]) for k in set(ks)}
     rng = np.random.default_rng(0)
@@ -84,7 +84,7 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
                 fn(i)
                 if i >= args.warmup:
                     times.append(time.perf_counter() - t)
-            results.append(_stats(case, times))
+            results.append(case_stats(case, times))
     finally:
         renderer.release()
     out = {"bench": "pose", "results": results, "threads": args.threads, "iterations": args.iterations,

@@ -10,7 +10,7 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
-from .bench import _progress, _stats, machine_info
+from .bench_common import case_stats, machine_info, progress
 
 CASES = {"segcnn": "segnet_pose_rnn", "segcnn_wo_pose": "segnet", "lraspp": "lraspp"}
 
@@ -73,7 +73,7 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
     r = ds.rounds[ds.split("test")[0]]
     n = args.warmup + args.frames
     ks = [k % len(r.frames) for k in range(n)]
-    _progress(f"bench seg: {n} frames of {r.name}, {args.threads} thread(s), input {size[0]}x{size[1]} ...")
+    progress(f"bench seg: {n} frames of {r.name}, {args.threads} thread(s), input {size[0]}x{size[1]} ...")
     smap = SemanticMap.load(ds.map_path)
     renderer = renderer_for_map(smap)
     try:
@@ -89,7 +89,7 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
             seg.segment([cv2.resize(images[k], size, interpolation=cv2.INTER_AREA)], [priors[k]])
             if i >= args.warmup:
                 times[case].append(time.perf_counter() - t)
-    results = [_stats(case, t) for case, t in times.items()]
+    results = [case_stats(case, t) for case, t in times.items()]
     out = {"bench": "seg", "results": results, "threads": args.threads, "input_size": list(size),
            "weights": {case: source for case, (_, source) in models.items()},
            **machine_info()}

@@ -82,6 +82,38 @@ def add_parser(sub) -> None:
     se.add_argument("--json", action="store_true")
     se.set_defaults(func=cmd_eval_seg)
 
+    pf = esub.add_parser("pose-files", help="score ApolloScape self-localization result files (eval_pose.py)",
+                         description="Score pose result files in the ApolloScape self-localization layout "
+                                     "(<dir>/<scene>/.../Record*/Camera 5.txt, lines '<image> roll,pitch,yaw,x,y,z') "
+                                     "against ground-truth files in the same layout, as the official toolkit's "
+                                     "eval_pose.py does: per scene the median translation error (m) and the median "
+                                     "rotation angle (deg). Prints its table and writes its res.txt format.")
+    pf.add_argument("--gt", type=Path, required=True, help="ground-truth folder of scenes (e.g. Test_gt)")
+    pf.add_argument("--est", type=Path, required=True, help="results folder of the same scenes (e.g. Test)")
+    pf.add_argument("--res-file", type=Path, help="also write '<scene> xyz,rot' lines here, as res.txt")
+    pf.add_argument("--json", action="store_true")
+    pf.set_defaults(func=cmd_eval_pose_files)
+
+
+def cmd_eval_pose_files(args: argparse.Namespace) -> int:
+    from ..core.datasets.apollo_eval import score_scenes
+    from ..core.datasets.format import DatasetError
+
+    try:
+        scores = score_scenes(args.gt, args.est)
+    except (DatasetError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{'scene_name':>10s}: {'xyz':>5s} {'rot':>5s}")
+    for scene, (xyz, rot) in scores.items():
+        print(f"{scene:>10s}: {xyz:5.4f} {rot:5.4f}")
+    if args.res_file:
+        args.res_file.write_text("".join(f"{s} {xyz:.4f},{rot:.4f}\n" for s, (xyz, rot) in scores.items()))
+    if args.json:
+        print(json.dumps({"eval": "pose_files", "scenes": {s: {"median_translation_m": v[0], "median_rotation_deg":
+                                                                v[1]} for s, v in scores.items()}}))
+    return 0
+
 
 def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError

@@ -10,8 +10,10 @@ KITTI-360 (sequence N = 2013_05_28_drive_{N:04d}_sync):
     data_2d_raw/<seq>/image_00/data_rect/<frame:010d>.png   images; timestamps.txt beside data_rect (optional)
     data_2d_semantics/train/<seq>/image_00/semantic/<frame:010d>.png   class ids (optional per frame)
 
-ApolloScape self-localization (road R = Road{R:02d}):
+ApolloScape self-localization (road R = Road{R:02d}), in either of two layouts:
     <road>/pose/<record>/<camera>/pose.txt    "<image name> roll,pitch,yaw,x,y,z" (camera-to-world, R = Rz Ry Rx)
+    <road>/pose/<date>/<record>/Camera 5.txt  the same lines: the release DeLS-3D used (ApolloScapeAuto/dataset-api,
+                                              self_localization/); its images in <road>/image/<date>/<record>/<camera>/
     <road>/image/<record>/<camera>/<image name>
     <road>/label/<record>/<camera>/<image stem>.png   class ids (optional)
     <road>/pcd/Part*.pcd                      x y z + label fields
@@ -194,19 +196,39 @@ def _apollo_stamp(image_name: str, fallback: int) -> int:
         return fallback
 
 
+@dataclass(frozen=True)
+class ApolloSequence:
+    poses: Path          # the pose file
+    relative: Path       # the record's folder below pose/ (and image/, label/)
+
+
+def find_apollo_sequence(road_dir: Path, record: str | None, camera_name: str) -> ApolloSequence:
+    """The record's pose file in either layout (<record>/<camera>/pose.txt, or .../<record>/Camera 5.txt)."""
+    pose_dir = _need(road_dir / "pose", "pose folder")
+    spaced = camera_name.replace("_", " ")
+    found = {p.parent.parent.relative_to(pose_dir): p for p in pose_dir.rglob("pose.txt")
+             if p.parent.name == camera_name}
+    found.update({p.parent.relative_to(pose_dir): p for p in pose_dir.rglob(f"{spaced}.txt")})
+    if not found:
+        raise DatasetError(f"{pose_dir}: no {camera_name}/pose.txt nor '{spaced}.txt' below it")
+    chosen = sorted(rel for rel in found if record is None or rel.name == record)
+    if not chosen:
+        raise DatasetError(f"{pose_dir}: no record {record!r} (has {sorted(str(r) for r in found)})")
+    return ApolloSequence(found[chosen[0]], chosen[0])
+
+
 def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float, float, float, float],
                        record: str | None = None, camera_name: str = "Camera_5",
                        opts: ImportOptions = ImportOptions()) -> dict:
     root, out = Path(root), Path(out)
     road_dir = _need(root / f"Road{road:02d}", "ApolloScape road folder")
-    records = sorted(p.name for p in _need(road_dir / "pose", "pose folder").iterdir() if p.is_dir())
-    if not records:
-        raise DatasetError(f"{road_dir / 'pose'}: no record folders")
-    record = record or records[0]
-    entries = read_apollo_poses(road_dir / "pose" / record / camera_name / "pose.txt")
+    seq = find_apollo_sequence(road_dir, record, camera_name)
+    record = seq.relative.name
+    entries = read_apollo_poses(seq.poses)
     if not entries:
-        raise DatasetError(f"{road_dir / 'pose' / record / camera_name / 'pose.txt'}: no poses")
-    img_dir = road_dir / "image" / record / camera_name
+        raise DatasetError(f"{seq.poses}: no poses")
+    candidates = [road_dir / "image" / seq.relative / c for c in (camera_name, camera_name.replace("_", " "))]
+    img_dir = next((d for d in candidates if d.is_dir()), candidates[0])
     first = cv2.imread(str(_need(img_dir / entries[0][0], "image named in pose.txt")), cv2.IMREAD_UNCHANGED)
     if first is None:
         raise DatasetError(f"{img_dir / entries[0][0]}: not a readable image")
@@ -217,7 +239,7 @@ def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float
         raise DatasetError(f"{road_dir / 'pcd'}: no Part*.pcd clouds")
     xyz, labels = zip(*(read_pcd_with_labels(p) for p in clouds), strict=True)
     rows = [(k, _apollo_stamp(name, k * 10**8), pose, _need(img_dir / name, "image named in pose.txt"),
-             road_dir / "label" / record / camera_name / (Path(name).stem + ".png"))
+             road_dir / "label" / seq.relative / img_dir.name / (Path(name).stem + ".png"))
             for k, (name, pose) in enumerate(entries)]
     return _write_dataset(out, f"{record}_{camera_name}", camera, rows, np.concatenate(xyz), np.concatenate(labels),
                           id_mapping(APOLLOSCAPE_TO_NAME), opts,

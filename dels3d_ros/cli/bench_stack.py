@@ -1,0 +1,227 @@
+"""`dels3d bench stack`: the whole graph over DDS, fed SynthTown small's test drive from this process at rising
+frame rates; the highest rate at which every frame gets its refined pose and its segmentation without a queue
+building up, the latencies from the image's publication, each node's CPU time per frame and memory."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .bench_common import machine_info, progress
+
+OUTPUTS = {"pose": "/dels3d/pose/refined", "seg": "/dels3d/segmentation"}
+INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose"]   # the image first: latency starts there
+
+
+def add_parser(bsub) -> None:
+    st = bsub.add_parser("stack", help="the whole graph over DDS: frame rate without drops, latencies, CPU, memory",
+                         description="Bring up the stack file's graph (separate processes, then --single-process), "
+                                     "play SynthTown small's test drive (608x512 images, camera_info, GPS/IMU poses) "
+                                     "from this process at rising frame rates, and report the highest rate at which "
+                                     "every frame's refined pose and segmentation arrived and no queue built up "
+                                     "(median latency within 2x that of the first rate), the latencies from "
+                                     "publishing the image to receiving each, and the CPU time per frame of each "
+                                     "node (which node takes the cores).")
+    st.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
+    st.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    st.add_argument("--frames", type=int, default=100, help="frames per rate step")
+    st.add_argument("--rates", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0, 15.0, 20.0],
+                    help="frames/s to try, rising")
+    st.add_argument("--no-single-process", action="store_true", help="skip the --single-process run")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_bench_stack)
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """Header stamp of a serialized message that starts with a std_msgs/Header (after the 4-byte CDR header)."""
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return sec * 10**9 + nanosec
+
+
+def restamped(data: bytes, stamp: int) -> bytes:
+    """A serialized message that starts with a std_msgs/Header, its stamp replaced."""
+    out = bytearray(data)
+    struct.pack_into("<iI", out, 4, *divmod(stamp, 10**9))
+    return bytes(out)
+
+
+def latencies(sent: dict[int, float], received: dict[int, float]) -> dict:
+    lat = [(received[s] - t) * 1e3 for s, t in sent.items() if s in received]
+    return {"drops": len(sent) - len(lat), "median_ms": round(float(np.median(lat)), 1) if lat else None,
+            "p95_ms": round(float(np.percentile(lat, 95)), 1) if lat else None}
+
+
+class NodeMeter:
+    """CPU seconds and peak RSS of the graph's processes (by node name), sampled between steps."""
+
+    def __init__(self, pids: dict[str, int]) -> None:
+        import psutil
+
+        self.procs = {name: psutil.Process(pid) for name, pid in pids.items()}
+        self.peak_rss_mb = dict.fromkeys(pids, 0.0)
+
+    def cpu_s(self) -> dict[str, float]:
+        out = {}
+        for name, p in self.procs.items():
+            with contextlib.suppress(Exception):
+                t = p.cpu_times()
+                out[name] = t.user + t.system      # every thread of the process
+        return out
+
+    def sample_rss(self) -> None:
+        for name, p in self.procs.items():
+            with contextlib.suppress(Exception):
+                self.peak_rss_mb[name] = max(self.peak_rss_mb[name], p.memory_info().rss / 2**20)
+
+
+def load_frames(bag: Path, count: int) -> list[dict]:
+    from ..core.bags import BagSource
+
+    by_stamp: dict[int, dict] = {}
+    for m in BagSource(bag).messages(INPUTS):
+        f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
+        f["msgs"].append((m.topic, m.data))
+        f["types"][m.topic] = m.msgtype
+    frames = [by_stamp[s] for s in sorted(by_stamp)][:count]
+    for f in frames:
+        f["msgs"].sort(key=lambda tm: INPUTS.index(tm[0]))
+    return frames
+
+
+def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -> dict:
+    """Publish whole frames at each rate; the highest rate with every output back, with its latencies."""
+    import rclpy
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from ..nodes.bag_replay import message_class
+
+    rclpy.init()
+    node = rclpy.create_node("bench_stack_player")
+    qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {t: node.create_publisher(message_class(m), t, qos) for t, m in frames[0]["types"].items()}
+    received: dict[str, dict[int, float]] = {k: {} for k in OUTPUTS}
+    for key, msgtype in (("pose", PoseWithCovarianceStamped), ("seg", Image)):
+        node.create_subscription(msgtype, OUTPUTS[key], lambda d, k=key: received[k].setdefault(
+            cdr_stamp_ns(d), time.perf_counter()), qos, raw=True)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    threading.Thread(target=ex.spin, daemon=True).start()
+
+    def publish(f, stamp: int) -> None:
+        for topic, data in f["msgs"]:
+            pubs[topic].publish(restamped(data, stamp))
+
+    # every step plays the drive under stamps of its own (a stamp seen before is a duplicate to the nodes);
+    # the gap between steps restarts the GRU, as a new drive would
+    step_offset = 1000 * 10**9
+    warmup = frames[0]["stamp"] - step_offset
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not all(received[k].get(warmup) for k in OUTPUTS):
+            publish(frames[0], warmup)    # warm-up: until every link has matched and the first tiles are in
+            time.sleep(1.0)
+        if not all(received[k].get(warmup) for k in OUTPUTS):
+            raise RuntimeError("the graph gave no refined pose and segmentation for the first frame in 120 s")
+        best, steps = None, []
+        for j, rate in enumerate(rates):
+            time.sleep(2.0)               # let the last step drain
+            for r in received.values():
+                r.clear()
+            sent = {}
+            cpu0, t0 = meter.cpu_s(), time.perf_counter()
+            for k, f in enumerate(frames):
+                wait = t0 + k / rate - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                stamp = f["stamp"] + j * step_offset
+                sent[stamp] = time.perf_counter()
+                publish(f, stamp)
+                if k % 10 == 0:
+                    meter.sample_rss()
+            time.sleep(3.0)
+            cpu1 = meter.cpu_s()
+            lat = {k: latencies(sent, received[k]) for k in OUTPUTS}
+            step = {"rate": rate, "drops": max(v["drops"] for v in lat.values()),
+                    **{f"latency_{k}_{m}": v[m] for k, v in lat.items() for m in ("median_ms", "p95_ms")},
+                    "cpu_ms_per_frame": {n: round((cpu1[n] - cpu0[n]) * 1e3 / len(frames), 1)
+                                         for n in cpu1 if n in cpu0}}
+            progress(f"  {rate:g} frames/s: {step}")
+            steps.append(step)
+            first = steps[0]
+            queue = any(step[f"latency_{k}_median_ms"] is None or step[f"latency_{k}_median_ms"]
+                        > 2 * first[f"latency_{k}_median_ms"] for k in OUTPUTS)
+            if step["drops"] or queue:
+                break
+            best = step
+        return {"best": best, "steps": steps, "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()}}
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _stack_file(config, folder: Path) -> Path:
+    """The graph as a stack file, for `dels3d stack --single-process` in a child process."""
+    doc = {"nodes": [{"name": s.name, **({"params": str(s.params_file)} if s.params_file else {}),
+                      "parameters": s.parameters} for s in config.nodes]}
+    path = folder / "stack.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def cmd_bench_stack(args: argparse.Namespace) -> int:
+    from .demo import own_domain, prepare_drive, stack_for
+    from .stack_cmd import ProcessStack
+
+    _, _, bag = prepare_drive(args.dataset)
+    own_domain()
+    frames = load_frames(bag, args.frames)
+    config = stack_for(args.params, args.dataset)
+    with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
+        progress("separate processes ...")
+        stack = ProcessStack(config, Path(tmp), echo=False)
+        try:
+            multi = play_and_measure(frames, args.rates, NodeMeter({n: p.pid for n, p in stack.procs.items()}))
+        finally:
+            stack.stop()
+        single = {"best": None, "steps": []}
+        if not args.no_single_process:
+            progress("single process ...")
+            proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "stack", "--single-process",
+                                     "--params", str(_stack_file(config, Path(tmp)))],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                single = play_and_measure(frames, args.rates, NodeMeter({"stack": proc.pid}))
+            finally:
+                proc.send_signal(2)
+                proc.wait(30)
+    best = multi["best"] or {"rate": 0.0, "drops": None}
+    out = {"bench": "stack", "fps": best["rate"], "drops": best["drops"],
+           **{k: best.get(k) for k in ("latency_pose_median_ms", "latency_pose_p95_ms", "latency_seg_median_ms",
+                                       "latency_seg_p95_ms")},
+           "peak_rss_mb": round(sum(multi["peak_rss_mb"].values()), 1), "peak_rss_mb_per_node": multi["peak_rss_mb"],
+           "cpu_ms_per_frame": best.get("cpu_ms_per_frame"),
+           "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
+           "single_process_latency_pose_median_ms": (single["best"] or {}).get("latency_pose_median_ms"),
+           "frames_per_step": len(frames), "steps": multi["steps"], "single_process_steps": single["steps"],
+           **machine_info()}
+    if not args.json:
+        for s in multi["steps"]:
+            print(f"{s['rate']:5g} frames/s: drops {s['drops']}, pose {s['latency_pose_median_ms']} ms, "
+                  f"segmentation {s['latency_seg_median_ms']} ms, CPU ms/frame {s['cpu_ms_per_frame']}")
+    print(json.dumps(out))
+    return 0
