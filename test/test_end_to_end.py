@@ -6,6 +6,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,13 +31,12 @@ def demo(tiny_dataset, tmp_path_factory):
     lines: list[str] = []
     planner = subprocess.Popen([sys.executable, str(ROOT / "examples/planner_client.py")], cwd=ROOT, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    import threading
     threading.Thread(target=lambda: lines.extend(planner.stdout), daemon=True).start()
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
         run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset),
-                              "--out", str(out), "--json", "--settle", "5"], cwd=ROOT, capture_output=True,
-                             text=True, timeout=300)
+                              "--out", str(out), "--bags", str(out / "bags"), "--json", "--settle", "5"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=300)
     finally:
         planner.send_signal(signal.SIGINT)
         planner.wait(30)

@@ -84,8 +84,13 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
     assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 1        # pose_gru and this node
                       and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
-    node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)          # camera_info, and tiles around the start
-    assert spin_until(ex, lambda: node.ready, 60), procs[1].output
+    # camera_info, and tiles around the start (again until the renderer says ready: a pose sent before its
+    # subscription matched is lost)
+
+    def ready():
+        node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)
+        return spin_until(ex, lambda: node.ready, 2.0)
+    assert spin_until(ex, ready, 60), procs[1].output
     # warm-up: a frame before the drive, again until its refined pose and segmentation come (every DDS link
     # has matched)
     warmup = r.stamps_ns[0] - 5 * 10**9

@@ -33,20 +33,22 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
+    p.add_argument("--bags", type=Path, default=Path("data/bags"),
+                   help="where the drive bag is exported once and reused (default %(default)s)")
     p.add_argument("--settle", type=float, default=3.0, help="seconds to wait after the replay for the last outputs")
     p.add_argument("--json", action="store_true", help="also print the figures as JSON on the last line")
     p.set_defaults(func=cmd_demo)
 
 
-def prepare_drive(dataset: Path):
+def prepare_drive(dataset: Path, bags: Path = Path("data/bags")):
     """The dataset (SynthTown small generated when missing), its first test round and that round's drive bag
-    (exported once, into the dataset's folder)."""
+    (exported once into `bags`)."""
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
 
     ds = Dataset.load(ensure_dataset("small", out=dataset))
     test_round = ds.split("test")[0]
-    bag = Path(dataset) / "drives" / test_round
+    bag = Path(bags) / f"{Path(dataset).name}-{test_round}"
     if not (bag / "metadata.yaml").is_file():
         print(f"exporting {test_round} to {bag} ...", flush=True)
         shutil.rmtree(bag, ignore_errors=True)
@@ -110,7 +112,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..core.semantic_map import SemanticMap
     from ..nodes.recorder import interface_msg_dirs
 
-    ds, test_round, bag = prepare_drive(args.dataset)
+    ds, test_round, bag = prepare_drive(args.dataset, args.bags)
     own_domain()
     recording = args.out / "recording"
     shutil.rmtree(recording, ignore_errors=True)
