@@ -1,6 +1,7 @@
-"""Reading and writing drive bags without ROS: rosbag2 directories (metadata.yaml + MCAP) through
-`rosbags`, and bare .mcap files through `mcap`. Messages travel as serialized CDR bytes, so
-nothing is decoded that is only passed on."""
+"""Reading and writing drive bags without ROS: rosbag2 directories (metadata.yaml + MCAP) and bare
+.mcap files. Written with the mcap library's writer, which stores a CRC per chunk, plus rosbag2's
+metadata.yaml (so ros2 bag, rosbags, evo and Foxglove open them); read with CRCs checked, so a flipped
+bit is a bad record, not a silently wrong message. Messages travel as serialized CDR bytes."""
 
 from __future__ import annotations
 
@@ -8,8 +9,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
 from mcap.reader import NonSeekingReader, make_reader
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 
@@ -102,17 +106,27 @@ class BagSource:
 
     def _iter(self, topics, start_ns, stop_ns) -> Iterator[BagMessage]:
         if self.is_rosbag2:
-            with Reader(self.path) as r:
-                conns = [c for c in r.connections if c.topic in topics]
-                for conn, t, raw in r.messages(connections=conns, start=start_ns, stop=stop_ns):
-                    yield BagMessage(conn.topic, conn.msgtype, t, bytes(raw))
+            info = yaml.safe_load((self.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            if info.get("storage_identifier") != "mcap" or info.get("compression_mode"):
+                # sqlite3 storage or whole-file compression: rosbags reads it (no CRCs to check)
+                with Reader(self.path) as r:
+                    conns = [c for c in r.connections if c.topic in topics]
+                    for conn, t, raw in r.messages(connections=conns, start=start_ns, stop=stop_ns):
+                        yield BagMessage(conn.topic, conn.msgtype, t, bytes(raw))
+                return
+            for name in info["relative_file_paths"]:       # rosbag2 splits files in time order
+                yield from self._iter_mcap(self.path / name, True, topics, start_ns, stop_ns)
             return
-        with open(self.path, "rb") as f:
+        yield from self._iter_mcap(self.path, self.indexed, topics, start_ns, stop_ns)
+
+    @staticmethod
+    def _iter_mcap(path: Path, indexed: bool, topics, start_ns, stop_ns) -> Iterator[BagMessage]:
+        with open(path, "rb") as f:
             # without an index, log-time order would load everything (and fail at the damage) before the first message
             # CRCs on: a flipped byte inside a chunk is a bad record, not a silently wrong message
-            reader = make_reader(f, validate_crcs=True) if self.indexed else NonSeekingReader(f, validate_crcs=True)
+            reader = make_reader(f, validate_crcs=True) if indexed else NonSeekingReader(f, validate_crcs=True)
             for schema, channel, message in reader.iter_messages(topics=topics, start_time=start_ns, end_time=stop_ns,
-                                                                 log_time_order=self.indexed):
+                                                                 log_time_order=indexed):
                 yield BagMessage(channel.topic, schema.name, message.log_time, bytes(message.data))
 
 
@@ -131,32 +145,73 @@ def typestore_with(msg_dirs: list[Path] = ()):
 
 @dataclass
 class BagSink:
-    """A rosbag2/MCAP writer taking serialized messages; close() (or the context) finalises the file."""
+    """A rosbag2 directory of one MCAP file, written with chunk CRCs from serialized messages; close() (or the
+    context) writes the summary and metadata.yaml. Schemas come from the typestore (ros2msg)."""
 
     path: Path
     typestore: object = None
-    _writer: Writer | None = field(default=None, init=False)
-    _conns: dict = field(default_factory=dict, init=False)
+    chunk_size: int = 1 << 20
     counts: dict[str, int] = field(default_factory=dict, init=False)
+    _file: object = field(default=None, init=False)
+    _writer: McapWriter | None = field(default=None, init=False)
+    _channels: dict[str, tuple[int, str]] = field(default_factory=dict, init=False)
+    _schemas: dict[str, int] = field(default_factory=dict, init=False)
+    _span: list[int] = field(default_factory=list, init=False)     # first and last log time
 
     def __post_init__(self) -> None:
-        if Path(self.path).exists():
+        self.path = Path(self.path)
+        if self.path.exists():
             raise FileExistsError(f"{self.path}: already exists")
         self.typestore = self.typestore or get_typestore(Stores.ROS2_KILTED)
-        self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
+        self.path.mkdir(parents=True)
+        self._file = open(self.mcap_path, "wb")     # noqa: SIM115 (closed in close())
+        # uncompressed: the recorder writes in its callbacks; the CRC of each chunk is what catches damage
+        self._writer = McapWriter(self._file, chunk_size=self.chunk_size, compression=CompressionType.NONE,
+                                  enable_crcs=True, enable_data_crcs=True)
+        self._writer.start(profile="ros2", library="dels3d")
+
+    @property
+    def mcap_path(self) -> Path:
+        return self.path / f"{self.path.name}.mcap"
 
     def write(self, topic: str, msgtype: str, log_time_ns: int, data: bytes) -> None:
-        if topic not in self._conns:
-            self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+        if topic not in self._channels:
+            if msgtype not in self._schemas:
+                text, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
+                self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", text.encode())
+            self._channels[topic] = (self._writer.register_channel(topic, "cdr", self._schemas[msgtype],
+                                                                   {"offered_qos_profiles": ""}), msgtype)
             self.counts[topic] = 0
-        self._writer.write(self._conns[topic], log_time_ns, data)
+        self._writer.add_message(self._channels[topic][0], log_time_ns, bytes(data), log_time_ns,
+                                 self.counts[topic])
         self.counts[topic] += 1
+        self._span = [min(self._span[0], log_time_ns), max(self._span[1], log_time_ns)] if self._span \
+            else [log_time_ns, log_time_ns]
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        if self._writer is None:
+            return
+        self._writer.finish()
+        self._file.close()
+        self._writer = None
+        self.path.joinpath("metadata.yaml").write_text(yaml.safe_dump(self._metadata(), sort_keys=False))
+
+    def _metadata(self) -> dict:
+        """rosbag2's metadata.yaml (version 8), as ros2 bag and rosbags write it."""
+        start, end = self._span or [0, 0]
+        total = sum(self.counts.values())
+        return {"rosbag2_bagfile_information": {
+            "version": 8, "storage_identifier": "mcap", "duration": {"nanoseconds": end - start},
+            "starting_time": {"nanoseconds_since_epoch": start}, "message_count": total,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": topic, "type": msgtype, "serialization_format": "cdr",
+                                    "offered_qos_profiles": "",
+                                    "type_description_hash": self.typestore.hash_rihs01(msgtype)},
+                 "message_count": self.counts[topic]} for topic, (_, msgtype) in self._channels.items()],
+            "compression_format": "", "compression_mode": "", "relative_file_paths": [self.mcap_path.name],
+            "files": [{"path": self.mcap_path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": end - start}, "message_count": total}],
+            "custom_data": None, "ros_distro": "kilted"}}
 
     def __enter__(self) -> BagSink:
         return self

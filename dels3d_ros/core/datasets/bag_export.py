@@ -1,6 +1,6 @@
 """A dataset round as a drive bag: a rosbag2 directory (metadata.yaml + MCAP) with the topics that
-bag_replay publishes. Written with `rosbags` (no ROS needed); `ros2 bag play`, Foxglove, rosbags
-and the mcap readers open it."""
+bag_replay publishes. Written through core.bags.BagSink (the mcap library's writer, with chunk CRCs; no ROS needed);
+`ros2 bag play`, Foxglove, rosbags and the mcap readers open it."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
+from ..bags import BagSink
 from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..noise import GpsImuNoise
@@ -85,11 +85,10 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
     rng = np.random.default_rng(seed)
     covariance = noise.covariance().ravel()
     counts = dict.fromkeys(TOPICS, 0)
-    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {topic: writer.add_connection(topic, msgtype, typestore=m.ts) for topic, msgtype in TOPICS.items()}
+    with BagSink(out, m.ts) as sink:
 
         def write(topic: str, stamp: int, msg) -> None:
-            writer.write(conns[topic], stamp, m.serialize(msg, topic))
+            sink.write(topic, TOPICS[topic], stamp, m.serialize(msg, topic))
             counts[topic] += 1
 
         for frame, stamp, gt in tqdm(list(zip(r.frames, r.stamps_ns, r.poses, strict=True)), desc=f"bag {round_name}",
