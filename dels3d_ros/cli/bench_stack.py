@@ -7,11 +7,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import struct
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -21,7 +19,6 @@ import yaml
 from .bench_common import machine_info, progress
 
 OUTPUTS = {"pose": "/dels3d/pose/refined", "seg": "/dels3d/segmentation"}
-INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose"]   # the image first: latency starts there
 
 
 def add_parser(bsub) -> None:
@@ -41,19 +38,6 @@ def add_parser(bsub) -> None:
     st.add_argument("--no-single-process", action="store_true", help="skip the --single-process run")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_bench_stack)
-
-
-def cdr_stamp_ns(data: bytes) -> int:
-    """Header stamp of a serialized message that starts with a std_msgs/Header (after the 4-byte CDR header)."""
-    sec, nanosec = struct.unpack_from("<iI", data, 4)
-    return sec * 10**9 + nanosec
-
-
-def restamped(data: bytes, stamp: int) -> bytes:
-    """A serialized message that starts with a std_msgs/Header, its stamp replaced."""
-    out = bytearray(data)
-    struct.pack_into("<iI", out, 4, *divmod(stamp, 10**9))
-    return bytes(out)
 
 
 def latencies(sent: dict[int, float], received: dict[int, float]) -> dict:
@@ -85,45 +69,16 @@ class NodeMeter:
                 self.peak_rss_mb[name] = max(self.peak_rss_mb[name], p.memory_info().rss / 2**20)
 
 
-def load_frames(bag: Path, count: int) -> list[dict]:
-    from ..core.bags import BagSource
-
-    by_stamp: dict[int, dict] = {}
-    for m in BagSource(bag).messages(INPUTS):
-        f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
-        f["msgs"].append((m.topic, m.data))
-        f["types"][m.topic] = m.msgtype
-    frames = [by_stamp[s] for s in sorted(by_stamp)][:count]
-    for f in frames:
-        f["msgs"].sort(key=lambda tm: INPUTS.index(tm[0]))
-    return frames
-
-
 def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -> dict:
     """Publish whole frames at each rate; the highest rate with every output back, with its latencies."""
-    import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
-    from ..nodes.bag_replay import message_class
+    from ..nodes.drive_player import DrivePlayer
 
-    rclpy.init()
-    node = rclpy.create_node("bench_stack_player")
-    qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-    pubs = {t: node.create_publisher(message_class(m), t, qos) for t, m in frames[0]["types"].items()}
-    received: dict[str, dict[int, float]] = {k: {} for k in OUTPUTS}
-    for key, msgtype in (("pose", PoseWithCovarianceStamped), ("seg", Image)):
-        node.create_subscription(msgtype, OUTPUTS[key], lambda d, k=key: received[k].setdefault(
-            cdr_stamp_ns(d), time.perf_counter()), qos, raw=True)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    threading.Thread(target=ex.spin, daemon=True).start()
-
-    def publish(f, stamp: int) -> None:
-        for topic, data in f["msgs"]:
-            pubs[topic].publish(restamped(data, stamp))
+    player = DrivePlayer(frames, {OUTPUTS["pose"]: PoseWithCovarianceStamped, OUTPUTS["seg"]: Image},
+                         "bench_stack_player")
+    received = {k: player.arrived[t] for k, t in OUTPUTS.items()}
 
     # every step plays the drive under stamps of its own (a stamp seen before is a duplicate to the nodes);
     # the gap between steps restarts the GRU, as a new drive would
@@ -132,15 +87,14 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not all(received[k].get(warmup) for k in OUTPUTS):
-            publish(frames[0], warmup)    # warm-up: until every link has matched and the first tiles are in
+            player.publish(frames[0], warmup)    # warm-up: until every link has matched and the first tiles are in
             time.sleep(1.0)
         if not all(received[k].get(warmup) for k in OUTPUTS):
             raise RuntimeError("the graph gave no refined pose and segmentation for the first frame in 120 s")
         best, steps = None, []
         for j, rate in enumerate(rates):
             time.sleep(2.0)               # let the last step drain
-            for r in received.values():
-                r.clear()
+            player.clear()
             sent = {}
             cpu0, t0 = meter.cpu_s(), time.perf_counter()
             for k, f in enumerate(frames):
@@ -149,7 +103,7 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
                     time.sleep(wait)
                 stamp = f["stamp"] + j * step_offset
                 sent[stamp] = time.perf_counter()
-                publish(f, stamp)
+                player.publish(f, stamp)
                 if k % 10 == 0:
                     meter.sample_rss()
             time.sleep(3.0)
@@ -169,9 +123,7 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
             best = step
         return {"best": best, "steps": steps, "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()}}
     finally:
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        player.close()
 
 
 def _stack_file(config, folder: Path) -> Path:
@@ -184,6 +136,7 @@ def _stack_file(config, folder: Path) -> Path:
 
 
 def cmd_bench_stack(args: argparse.Namespace) -> int:
+    from ..nodes.drive_player import load_frames
     from .demo import own_domain, prepare_drive, stack_for
     from .stack_cmd import ProcessStack
 

@@ -22,6 +22,14 @@ class DiagnosticGroup:
     latencies_ms: deque = field(default_factory=lambda: deque(maxlen=200))
     done_at: deque = field(default_factory=lambda: deque(maxlen=200))     # monotonic times of the same events
     _errors_reported: int = 0
+    condition: tuple[bytes, str] | None = None     # a standing state (level, message), e.g. a stale input
+
+    def set_condition(self, level: bytes, message: str) -> None:
+        """WARN or ERROR until clear_condition(): a state, unlike error(), which is one event."""
+        self.condition = (level, message)
+
+    def clear_condition(self) -> None:
+        self.condition = None
 
     def count(self, key: str, n: int = 1) -> None:
         self.values[key] = int(self.values.get(key, 0)) + n
@@ -45,10 +53,11 @@ class DiagnosticGroup:
             kv["rate_hz"] = round((len(self.done_at) - 1) / max(self.done_at[-1] - self.done_at[0], 1e-9), 2)
         elif self.done_at:
             kv["rate_hz"] = 0.0
+        level, message = (DiagnosticStatus.WARN, self.last_error) if fresh else (DiagnosticStatus.OK, "ok")
+        if self.condition is not None and ord(self.condition[0]) >= ord(level):
+            level, message = self.condition
         return DiagnosticStatus(
-            level=DiagnosticStatus.WARN if fresh else DiagnosticStatus.OK,
-            name=f"{node_name}: {self.name}", hardware_id=node_name,
-            message=self.last_error if fresh else "ok",
+            level=level, name=f"{node_name}: {self.name}", hardware_id=node_name, message=message,
             values=[KeyValue(key=k, value=str(v)) for k, v in kv.items()])
 
 

@@ -6,6 +6,7 @@ made while tiles in view are still missing says so (LabelMap.tiles_missing). `/d
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import sys
 import time
@@ -15,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
@@ -22,6 +24,7 @@ from std_msgs.msg import Bool
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
+from ..core.outage import CoarsePoseSource, OutagePolicy
 from ..core.render import (
     ReferenceRenderer,
     RenderResult,
@@ -33,6 +36,7 @@ from ..core.render import (
 )
 from ..core.road_prior import rectify_pose
 from ..core.semantic_map import splat_range_for_spacing
+from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .qos import LATCHED
@@ -66,12 +70,19 @@ class Renderer(GuardedNode):
         self.splat_range = tuple(float(v) for v in declare(
             self, "splat_range", [0.0, 0.0], "world size range (m) the map's Eq. 2 class splat sizes are mapped "
                                              "into; [0, 0]: derived from the map's point spacing"))
+        # a GNSS outage: the refined trajectory, extrapolated to each camera frame, stands in for the coarse pose
+        self.coarse_source = CoarsePoseSource(OutagePolicy(
+            float(declare(self, "gnss_timeout_s", 0.5, "camera time (s) without a GPS/IMU pose after which the "
+                                                       "coarse label map is rendered at the refined pose "
+                                                       "predicted to the frame; 0: never")),
+            float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
+                                                           "(a WARN before)"))))
         self.gl = open_renderer(splat_table({}))
         if isinstance(self.gl, ReferenceRenderer):
             self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
 
         self.diag = Diagnostics(self)
-        self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs")}
+        self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss")}
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
@@ -96,10 +107,8 @@ class Renderer(GuardedNode):
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, camera_qos)
         # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
-        self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
-                                 lambda m: self.on_pose(m, "render_coarse", True), 100)
-        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
-                                 lambda m: self.on_pose(m, "render_refined", False), 100)
+        self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose", self.on_gnss_pose, 100)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined", self.on_refined_pose, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
@@ -123,6 +132,41 @@ class Renderer(GuardedNode):
         self.frame_id = msg.header.frame_id or self.frame_id
         while self._before_camera_info:
             self.on_pose(*self._before_camera_info.popleft())
+        self._cover_outage(msg.header.stamp)
+
+    def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        self.coarse_source.on_gnss(stamp_ns(msg.header.stamp) * 1e-9)
+        self.on_pose(msg, "render_coarse", True)
+
+    def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
+            self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
+        self.on_pose(msg, "render_refined", False)
+
+    def _cover_outage(self, stamp) -> None:
+        """A camera frame during a GNSS outage gets its coarse label map at the predicted pose."""
+        now_s, group = stamp_ns(stamp) * 1e-9, self.stats["gnss"]
+        if not self.coarse_source.in_outage(now_s):
+            if group.condition is not None:
+                group.clear_condition()
+                self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
+            return
+        age = self.coarse_source.gnss_age(now_s)
+        group.values["age_s"] = round(age, 2)
+        error = age > self.coarse_source.policy.error_after_s
+        if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
+            self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose predicted "
+                                      "to each frame")
+        group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
+                            f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
+        predicted = self.coarse_source.predict(now_s)
+        if predicted is None:
+            group.count("outage_frames_without_prediction")
+            return
+        group.count("predicted")
+        msg = PoseWithCovarianceStamped(header=conv.header(stamp, "map"))
+        msg.pose.pose = conv.pose_to_msg(predicted)
+        self.on_pose(msg, "render_coarse", True)
 
     def on_map_info(self, msg: MapInfo) -> None:
         sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}

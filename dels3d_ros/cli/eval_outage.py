@@ -1,0 +1,122 @@
+"""`dels3d eval outage`: the whole graph over DDS on SynthTown small's test drive with the GPS/IMU pose
+withheld for a while in its middle; how well the refined pose holds during the outage (the renderer draws
+at the refined pose predicted to each frame, the pose CNN corrects it)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(esub) -> None:
+    o = esub.add_parser("outage", help="the refined pose through a GPS/IMU outage (the graph over DDS)",
+                        description="Bring up the stack file's graph, play SynthTown small's test drive into it in "
+                                    "real time from this process, withholding /gnss_imu/pose for --outage-s seconds "
+                                    "in the middle, and report the refined pose during the outage against the "
+                                    "ground truth: frames with a pose, median translation error, NEES, and the "
+                                    "noisy GPS/IMU poses' error over the same frames. JSON on the last line.")
+    o.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    o.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
+    o.add_argument("--bags", type=Path, default=Path("data/bags"))
+    o.add_argument("--outage-s", type=float, default=10.0, help="seconds without GPS/IMU (default %(default)s)")
+    o.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s)")
+    o.add_argument("--json", action="store_true")
+    o.set_defaults(func=cmd_eval_outage)
+
+
+def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float, outputs: dict) -> dict:
+    """Play the frames at the drive's pace, /gnss_imu/pose withheld inside window_ns; the outputs raw by stamp."""
+    from ..nodes.drive_player import DrivePlayer
+
+    player = DrivePlayer(frames, outputs, "outage_player")
+    warmup = frames[0]["stamp"] - 1000 * 10**9
+    refined = "/dels3d/pose/refined"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and warmup not in player.data[refined]:
+            player.publish(frames[0], warmup)    # until every link has matched and the first tiles are in
+            time.sleep(1.0)
+        if warmup not in player.data[refined]:
+            raise RuntimeError("the graph gave no refined pose for a warm-up frame in 120 s")
+        time.sleep(2.0)
+        player.clear()
+        t0 = time.perf_counter()
+        for f in frames:
+            wait = t0 + (f["stamp"] - frames[0]["stamp"]) / 1e9 / rate - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            inside = window_ns[0] <= f["stamp"] < window_ns[1]
+            player.publish(f, skip=("/gnss_imu/pose",) if inside else ())
+        time.sleep(3.0)
+        return {t: dict(d) for t, d in player.data.items()}
+    finally:
+        player.close()
+
+
+def cmd_eval_outage(args: argparse.Namespace) -> int:
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+
+    from ..core.metrics import nees, pose_errors
+    from ..nodes import conversions as conv
+    from ..nodes.drive_player import load_frames
+    from .demo import own_domain, prepare_drive, stack_for
+    from .stack_cmd import ProcessStack
+
+    ds, round_name, bag = prepare_drive(args.dataset, args.bags)
+    own_domain()
+    frames = load_frames(bag)
+    mid = (frames[0]["stamp"] + frames[-1]["stamp"]) // 2
+    window = (mid - int(args.outage_s * 5e8), mid + int(args.outage_s * 5e8))
+    outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
+    with tempfile.TemporaryDirectory(prefix="dels3d-outage-") as tmp:
+        stack = ProcessStack(stack_for(args.params, args.dataset), Path(tmp), echo=False)
+        try:
+            print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle ...",
+                  file=sys.stderr, flush=True)
+            got = play_with_outage(frames, window, args.rate, outputs)
+        finally:
+            stack.stop()
+    r = ds.rounds[round_name]
+    truth = dict(zip(r.stamps_ns, r.poses, strict=True))
+    noisy = {f["stamp"]: conv.msg_to_pose(deserialize_message(dict(f["msgs"])["/gnss_imu/pose"],
+                                                              PoseWithCovarianceStamped).pose.pose) for f in frames}
+    refined = {s: deserialize_message(d, PoseWithCovarianceStamped) for s, d in got["/dels3d/pose/refined"].items()}
+    during = [f["stamp"] for f in frames if window[0] <= f["stamp"] < window[1]]
+    after = [f["stamp"] for f in frames if f["stamp"] >= window[1]]
+    have = [s for s in during if s in refined]
+
+    def figures(stamps: list[int]) -> dict:
+        have = [s for s in stamps if s in refined]
+        if not have:
+            return {}
+        est = [conv.msg_to_pose(refined[s].pose.pose) for s in have]
+        cov = [np.asarray(refined[s].pose.covariance).reshape(6, 6) for s in have]
+        gt = [truth[s] for s in have]
+        return {**pose_errors(est, gt), **nees(est, cov, gt)}
+
+    inside, later = figures(during), figures(after)
+    out = {"eval": "outage", "outage_s": args.outage_s, "frames": len(frames),
+           "frames_with_pose": sum(f["stamp"] in refined for f in frames), "frames_during": len(during),
+           "frames_with_pose_during": len(have),
+           "median_translation_m_during": round(inside.get("median_translation_m", float("nan")), 3),
+           "median_rotation_deg_during": round(inside.get("median_rotation_deg", float("nan")), 3),
+           "noisy_median_translation_m": round(pose_errors([noisy[s] for s in during],
+                                                           [truth[s] for s in during])["median_translation_m"], 3),
+           "nees_translation_during": round(inside.get("nees_translation", float("nan")), 2),
+           "nees_rotation_during": round(inside.get("nees_rotation", float("nan")), 2),
+           "median_translation_m_after": round(later.get("median_translation_m", float("nan")), 3),
+           "dataset": str(args.dataset), "round": round_name}
+    if not args.json:
+        print(f"outage of {args.outage_s:g} s: {out['frames_with_pose_during']} of {out['frames_during']} frames "
+              f"got a refined pose; median translation {out['median_translation_m_during']} m (the GPS/IMU poses "
+              f"withheld: {out['noisy_median_translation_m']} m), NEES {out['nees_translation_during']}; after it: "
+              f"{out['median_translation_m_after']} m")
+    print(json.dumps(out))
+    return 0

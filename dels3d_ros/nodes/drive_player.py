@@ -1,0 +1,86 @@
+"""This process as the car: a drive bag's frames (image, camera_info, GPS/IMU pose, as serialized in the bag)
+published into the graph, and the graph's outputs collected by header stamp with their arrival times. What
+`dels3d bench stack` and `dels3d eval outage` drive the graph with."""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from pathlib import Path
+
+from ..core.bags import BagSource
+
+INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose"]   # the image first: latency starts there
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """Header stamp of a serialized message that starts with a std_msgs/Header (after the 4-byte CDR header)."""
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return sec * 10**9 + nanosec
+
+
+def restamped(data: bytes, stamp: int) -> bytes:
+    """A serialized message that starts with a std_msgs/Header, its stamp replaced."""
+    out = bytearray(data)
+    struct.pack_into("<iI", out, 4, *divmod(stamp, 10**9))
+    return bytes(out)
+
+
+def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[dict]:
+    """The bag's messages grouped by log time: [{"stamp", "msgs": [(topic, data)], "types": {topic: type}}]."""
+    by_stamp: dict[int, dict] = {}
+    for m in BagSource(bag).messages(topics):
+        f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
+        f["msgs"].append((m.topic, m.data))
+        f["types"][m.topic] = m.msgtype
+    frames = [by_stamp[s] for s in sorted(by_stamp)]
+    frames = frames[:count] if count else frames
+    for f in frames:
+        f["msgs"].sort(key=lambda tm: topics.index(tm[0]))
+    return frames
+
+
+class DrivePlayer:
+    """Publishers for the frames' topics; outputs (topic -> message class) kept raw by stamp with arrival times."""
+
+    def __init__(self, frames: list[dict], outputs: dict[str, type], name: str = "drive_player") -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from .bag_replay import message_class
+
+        rclpy.init()
+        self.node = rclpy.create_node(name)
+        qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        types = {t: m for f in frames[:1] for t, m in f["types"].items()}
+        self.pubs = {t: self.node.create_publisher(message_class(m), t, qos) for t, m in types.items()}
+        self.arrived: dict[str, dict[int, float]] = {t: {} for t in outputs}
+        self.data: dict[str, dict[int, bytes]] = {t: {} for t in outputs}
+        for topic, cls in outputs.items():
+            self.node.create_subscription(cls, topic, lambda d, t=topic: self._keep(t, d), qos, raw=True)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def _keep(self, topic: str, data: bytes) -> None:
+        stamp = cdr_stamp_ns(data)
+        self.arrived[topic].setdefault(stamp, time.perf_counter())
+        self.data[topic].setdefault(stamp, bytes(data))
+
+    def publish(self, frame: dict, stamp: int | None = None, skip: tuple[str, ...] = ()) -> None:
+        for topic, data in frame["msgs"]:
+            if topic not in skip:
+                self.pubs[topic].publish(data if stamp is None else restamped(data, stamp))
+
+    def clear(self) -> None:
+        for store in (*self.arrived.values(), *self.data.values()):
+            store.clear()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
