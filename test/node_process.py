@@ -68,9 +68,12 @@ class PosePlayer(Node):
         self.out[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
 
     def send(self, ds, pose, stamp_ns):
+        """camera_info, and the GPS/IMU pose unless pose is None (an outage)."""
         sec, ns = divmod(stamp_ns, 10**9)
         hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
         self.info_pub.publish(conv.camera_to_msg(ds.camera, hdr))
+        if pose is None:
+            return
         m = PoseWithCovarianceStamped()
         m.header = conv.header(hdr.stamp, "map")
         m.pose.pose = pose if not hasattr(pose, "q") else conv.pose_to_msg(pose)

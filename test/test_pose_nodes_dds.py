@@ -22,10 +22,10 @@ from dels3d_ros.nodes.qos import LATCHED
 SEG_TIMEOUT_S = 10.0    # long: on a loaded machine the refined label map can take seconds
 
 
-def diagnostics(node, group: str) -> dict:
-    """The latest /diagnostics values of a node's group (node_name: group)."""
+def diagnostics(node, group: str, node_name: str | None = None) -> dict:
+    """The latest /diagnostics values of a node's group (node_name: group; the node named as the group)."""
     values = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-              if s.name == f"{group}: {group}"]
+              if s.name == f"{node_name or group}: {group}"]
     return values[-1] if values else {}
 
 
@@ -173,3 +173,36 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
     assert spin_until(ex, lambda: alone in node.seg, SEG_TIMEOUT_S + 5)
     assert spin_until(ex, lambda: int(diagnostics(node, "segmenter").get("without_prior", 0)) > alone_before
                       and "image only" in diagnostics(node, "segmenter")["prior"], 5)
+
+
+def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_stale_and_it_locks_on_again(
+        graph):
+    ds, node, ex, procs = graph
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    rng = np.random.default_rng(1)
+    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    offset = 1000 * 10**9                       # a drive of its own: the GRU starts again
+    stamps = [s + offset for s in r.stamps_ns]
+    outage = range(10, 20)                      # frames 0.7 s apart: each one past the 0.5 s timeout
+
+    def gnss_levels():
+        return [(ord(s.level), s.message) for arr in node.diag for s in arr.status if s.name == "renderer: gnss"]
+    for k in range(len(r.frames)):
+        node.frame(ds, name, k, None if k in outage else noisy[k], stamps[k])
+        spin_until(ex, lambda s=stamps[k]: s in node.refined, 5.0)
+        if k == outage[-1]:
+            assert spin_until(ex, lambda: any(lv[0] != 0 and "stale" in lv[1] for lv in gnss_levels()), 3), \
+                gnss_levels()[-3:]
+    missing = [k for k, s in enumerate(stamps) if s not in node.refined]
+    assert not missing, (missing, diagnostics(node, "gnss", "renderer"), procs[1].output[-2000:])
+    # (how well the pose holds during the outage is `dels3d eval outage`'s; on this drive, frames 0.7 s apart,
+    # it drifts: see the README). After it the graph locks on again.
+    def refined_error(k):
+        return translation_error(conv.msg_to_pose(node.refined[stamps[k]].pose.pose), r.poses[k])
+    after = range(outage[-1] + 5, len(r.frames))
+    assert np.median([refined_error(k) for k in after]) < np.median([translation_error(noisy[k], r.poses[k])
+                                                                      for k in after])
+    # GPS/IMU back: the stale condition clears
+    assert spin_until(ex, lambda: gnss_levels() and gnss_levels()[-1][0] == 0, 3), gnss_levels()[-3:]
+    assert int(diagnostics(node, "gnss", "renderer").get("predicted", 0)) >= len(outage)

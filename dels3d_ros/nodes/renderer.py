@@ -77,6 +77,11 @@ class Renderer(GuardedNode):
                                                        "predicted to the frame; 0: never")),
             float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
                                                            "(a WARN before)"))))
+        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.15, "wall time (s) a camera frame waits for its "
+                                                                    "GPS/IMU pose before the predicted one stands in"))
+        self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
+        self._gnss_seen: deque = deque(maxlen=200)               # recent GPS/IMU stamps
+        self._predicted: deque = deque(maxlen=200)               # frames rendered at the predicted pose
         self.gl = open_renderer(splat_table({}))
         if isinstance(self.gl, ReferenceRenderer):
             self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
@@ -102,6 +107,7 @@ class Renderer(GuardedNode):
         self._for_gl: queue.SimpleQueue = queue.SimpleQueue()     # callables for the GL thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="renderer_worker")
         self.create_timer(0.05, self._run_for_gl)
+        self.create_timer(0.02, self._cover_frames_without_gnss)
 
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -132,10 +138,26 @@ class Renderer(GuardedNode):
         self.frame_id = msg.header.frame_id or self.frame_id
         while self._before_camera_info:
             self.on_pose(*self._before_camera_info.popleft())
-        self._cover_outage(msg.header.stamp)
+        self._await_gnss(stamp_ns(msg.header.stamp))
+
+    # --- GNSS outages: a camera frame whose GPS/IMU pose does not come gets the predicted pose ----------
+
+    def _await_gnss(self, stamp: int) -> None:
+        if stamp not in self._gnss_seen and self.coarse_source.policy.timeout_s > 0:
+            self._awaiting_gnss[stamp] = time.monotonic() + self.gnss_wait_s
 
     def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        self.coarse_source.on_gnss(stamp_ns(msg.header.stamp) * 1e-9)
+        stamp = stamp_ns(msg.header.stamp)
+        self.coarse_source.on_gnss(stamp * 1e-9)
+        self._awaiting_gnss.pop(stamp, None)
+        self._gnss_seen.append(stamp)
+        group = self.stats["gnss"]
+        if group.condition is not None:
+            group.clear_condition()
+            self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
+        if stamp in self._predicted:          # too late: this frame went on with the predicted pose
+            group.count("late")
+            return
         self.on_pose(msg, "render_coarse", True)
 
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -143,30 +165,32 @@ class Renderer(GuardedNode):
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
         self.on_pose(msg, "render_refined", False)
 
-    def _cover_outage(self, stamp) -> None:
-        """A camera frame during a GNSS outage gets its coarse label map at the predicted pose."""
-        now_s, group = stamp_ns(stamp) * 1e-9, self.stats["gnss"]
-        if not self.coarse_source.in_outage(now_s):
-            if group.condition is not None:
-                group.clear_condition()
-                self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
-            return
-        age = self.coarse_source.gnss_age(now_s)
-        group.values["age_s"] = round(age, 2)
-        error = age > self.coarse_source.policy.error_after_s
-        if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
-            self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose predicted "
-                                      "to each frame")
-        group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
-                            f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
-        predicted = self.coarse_source.predict(now_s)
-        if predicted is None:
-            group.count("outage_frames_without_prediction")
-            return
-        group.count("predicted")
-        msg = PoseWithCovarianceStamped(header=conv.header(stamp, "map"))
-        msg.pose.pose = conv.pose_to_msg(predicted)
-        self.on_pose(msg, "render_coarse", True)
+    def _cover_frames_without_gnss(self) -> None:
+        """Frames whose GPS/IMU pose did not come within gnss_wait_s get their coarse label map at the refined
+        pose predicted to them; past gnss_timeout_s of camera time it is an outage (WARN, then ERROR)."""
+        now = time.monotonic()
+        for stamp in [s for s, deadline in self._awaiting_gnss.items() if deadline <= now]:
+            del self._awaiting_gnss[stamp]
+            group, source = self.stats["gnss"], self.coarse_source
+            age = source.gnss_age(stamp * 1e-9)
+            if source.in_outage(stamp * 1e-9):
+                group.values["age_s"] = round(age, 2)
+                error = age > source.policy.error_after_s
+                if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
+                    self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose "
+                                              "predicted to each frame")
+                group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
+                                    f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
+            predicted = source.predict(stamp * 1e-9)
+            if predicted is None:
+                group.count("frames_without_prediction")
+                continue
+            group.count("predicted")
+            self._predicted.append(stamp)
+            msg = PoseWithCovarianceStamped(header=conv.header(conv.Time(sec=stamp // 10**9,
+                                                                         nanosec=stamp % 10**9), "map"))
+            msg.pose.pose = conv.pose_to_msg(predicted)
+            self.on_pose(msg, "render_coarse", True)
 
     def on_map_info(self, msg: MapInfo) -> None:
         sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}
