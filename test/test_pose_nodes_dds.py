@@ -206,3 +206,87 @@ def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_s
     # GPS/IMU back: the stale condition clears
     assert spin_until(ex, lambda: gnss_levels() and gnss_levels()[-1][0] == 0, 3), gnss_levels()[-3:]
     assert int(diagnostics(node, "gnss", "renderer").get("predicted", 0)) >= len(outage)
+
+
+def _image_mutations(image_msg):
+    """Images a camera driver gone wrong might send: every one must be refused."""
+    def m(**fields):
+        out = Image(header=image_msg.header, height=image_msg.height, width=image_msg.width,
+                    encoding=image_msg.encoding, is_bigendian=0, step=image_msg.step, data=image_msg.data)
+        for k, v in fields.items():
+            setattr(out, k, v)
+        return out
+    return [m(encoding="yuv422"), m(encoding="mono8"), m(step=image_msg.width), m(data=bytes(image_msg.data[:100])),
+            m(width=100000, height=100000), m(width=0, height=0, step=0, data=b""), m(encoding="")]
+
+
+def _pose_mutations(pose, hdr):
+    """Poses no map holds: every one must be refused."""
+    def m(x=None, q=None):
+        out = PoseWithCovarianceStamped(header=hdr)
+        out.pose.pose = conv.pose_to_msg(pose)
+        if x is not None:
+            out.pose.pose.position.x = x
+        if q is not None:
+            o = out.pose.pose.orientation
+            o.x, o.y, o.z, o.w = q
+        return out
+    return [m(x=float("nan")), m(x=float("inf")), m(x=1e12), m(q=(0.0, 0.0, 0.0, 0.0)),
+            m(q=(float("nan"), 0.0, 0.0, 1.0))]
+
+
+def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_between_them_is_processed(graph):
+    from dels3d_msgs.msg import LabelMap
+    from sensor_msgs.msg import CameraInfo
+
+    ds, node, ex, procs = graph
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    rng = np.random.default_rng(2)
+    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    stamps = [s + 2000 * 10**9 for s in r.stamps_ns]
+    pubs = {"info": node.info_pub, "gnss": node.pose_pub, "image": node.image_pub,
+            "cnn": node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100),
+            "coarse": node.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
+            "refined": node.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
+    assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 10)
+    counters = {"pose_cnn": ("pose_cnn", "pose_cnn"), "segmenter": ("segmenter", "segmenter"),
+                "pose_gru": ("pose_gru", "pose_gru"), "renderer_pose": ("render_coarse", "renderer"),
+                "renderer_info": ("inputs", "renderer")}
+
+    def dropped():
+        return {k: int(diagnostics(node, g, n).get("dropped", 0)) for k, (g, n) in counters.items()}
+    before = dropped()
+    sent = dict.fromkeys(counters, 0)
+    for k in range(len(r.frames)):
+        node.frame(ds, name, k, noisy[k], stamps[k])                     # a valid frame
+        sec, ns = divmod(stamps[k] + 1, 10**9)                          # then its mutants, 1 ns later
+        hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
+        image = conv.image_to_msg(ds.image(name, r.frames[k]), "rgb8", hdr)
+        pose_hdr = conv.header(hdr.stamp, "map")
+        info = conv.camera_to_msg(ds.camera, hdr)
+        bad_info = [CameraInfo(header=hdr, width=info.width, height=info.height, k=[float("nan")] * 9),
+                    CameraInfo(header=hdr, width=0, height=0, k=info.k)]
+        labels = conv.image_to_msg(np.zeros((128, 152), np.uint8), "mono8", hdr)
+        bad_maps = [LabelMap(header=hdr, labels=conv.image_to_msg(np.zeros((128, 152, 3), np.uint8), "rgb8", hdr)),
+                    LabelMap(header=hdr, labels=Image(header=hdr, height=128, width=152, encoding="mono8", step=10,
+                                                       data=bytes(labels.data[:1280])))]
+        batch = ([("image", m, ("pose_cnn", "segmenter")) for m in _image_mutations(image)]
+                 + [("gnss", m, ("renderer_pose",)) for m in _pose_mutations(noisy[k], pose_hdr)]
+                 + [("cnn", m, ("pose_gru",)) for m in _pose_mutations(noisy[k], pose_hdr)]
+                 + [("info", m, ("renderer_info",)) for m in bad_info]
+                 + [(topic, m, (who,)) for topic, who in (("coarse", "pose_cnn"), ("refined", "segmenter"))
+                    for m in bad_maps])
+        for _ in range(3):                                               # 31 frames x 3 x 27: 2511 mutants
+            for topic, msg, who in batch:
+                pubs[topic].publish(msg)
+                for w in who:
+                    sent[w] += 1
+                ex.spin_once(timeout_sec=0.002)
+        spin_until(ex, lambda s=stamps[k]: s in node.refined and s in node.seg, 5.0)
+    assert all(p.p.poll() is None for p in procs), [p.output[-1500:] for p in procs]
+    missing = [k for k, s in enumerate(stamps) if s not in node.refined or s not in node.seg]
+    assert not missing, (missing, dropped())
+    assert spin_until(ex, lambda: all(dropped()[k] - before[k] >= sent[k] for k in sent), 10), (
+        {k: dropped()[k] - before[k] for k in sent}, sent)
+    assert {k: dropped()[k] - before[k] for k in sent} == sent          # each refused once, nothing else refused

@@ -76,6 +76,22 @@ def image_to_msg(array: np.ndarray, encoding: str, hdr: Header) -> Image:
                  is_bigendian=sys.byteorder == "big", step=w * channels * a.itemsize, data=a.tobytes())
 
 
+MAX_IMAGE_SIDE = 16384     # pixels; beyond any camera, and a corrupt header's dimensions would allocate gigabytes
+
+
+def check_image(msg: Image, encodings: tuple[str, ...]) -> None:
+    """ValueError unless the Image is one of `encodings` with consistent dimensions, step and data size
+    (cheap: nothing is copied), so that a bad frame is refused before it waits for its partner."""
+    if msg.encoding not in encodings:
+        raise ValueError(f"image encoding {msg.encoding!r} (expected one of {list(encodings)})")
+    if not (0 < msg.width <= MAX_IMAGE_SIDE and 0 < msg.height <= MAX_IMAGE_SIDE):
+        raise ValueError(f"image size {msg.width}x{msg.height} (each side 1..{MAX_IMAGE_SIDE})")
+    base, channels = _IMAGE_ENCODINGS[msg.encoding]
+    if msg.step < msg.width * channels * np.dtype(base).itemsize or len(msg.data) < msg.step * msg.height:
+        raise ValueError(f"image: {len(msg.data)} bytes with step {msg.step} do not hold "
+                         f"{msg.width}x{msg.height} {msg.encoding}")
+
+
 def msg_to_image(msg: Image) -> np.ndarray:
     """Image -> (H, W) or (H, W, C) array, honouring step and endianness."""
     if msg.encoding not in _IMAGE_ENCODINGS:

@@ -67,6 +67,14 @@ class PoseCNNNode(GuardedNode):
                                f"{self.corrector.input_size[1]}")
 
     def on_input(self, name: str, msg) -> None:
+        try:     # a bad frame is refused now, so that it does not take a valid one's place in the pairer
+            conv.check_image(msg if name == "image" else msg.labels,
+                             IMAGE_ENCODINGS if name == "image" else ("mono8",))
+        except ValueError as e:
+            self.stats.count("dropped")
+            self.stats.error(f"{name} dropped: {e}")
+            self.get_logger().warning(f"{name} dropped: {e}", throttle_duration_sec=5.0)
+            return
         stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg)
         self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
