@@ -12,4 +12,4 @@ renderer:
     lod_pixels: 8.0            # cells where a 5 cm splat is under 8 px draw a thinned subsample (0 = all)
     gnss_timeout_s: 0.5        # camera time without a GPS/IMU pose before the refined pose, predicted, stands in
     gnss_error_after_s: 5.0    # an outage this long is an ERROR in /diagnostics (WARN before)
-    gnss_wait_s: 0.15          # a camera frame waits this long (wall) for its GPS/IMU pose before the prediction
+    gnss_wait_s: 0.4           # a camera frame waits this long (wall) for its GPS/IMU pose before the prediction

@@ -222,8 +222,8 @@ def _image_mutations(image_msg):
 
 def _pose_mutations(pose, hdr):
     """Poses no map holds: every one must be refused."""
-    def m(x=None, q=None):
-        out = PoseWithCovarianceStamped(header=hdr)
+    def m(x=None, q=None, frame=None):
+        out = PoseWithCovarianceStamped(header=hdr if frame is None else conv.header(hdr.stamp, frame))
         out.pose.pose = conv.pose_to_msg(pose)
         if x is not None:
             out.pose.pose.position.x = x
@@ -232,7 +232,7 @@ def _pose_mutations(pose, hdr):
             o.x, o.y, o.z, o.w = q
         return out
     return [m(x=float("nan")), m(x=float("inf")), m(x=1e12), m(q=(0.0, 0.0, 0.0, 0.0)),
-            m(q=(float("nan"), 0.0, 0.0, 1.0))]
+            m(q=(float("nan"), 0.0, 0.0, 1.0)), m(frame="base_link"), m(frame="utm")]
 
 
 def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_between_them_is_processed(graph):
@@ -277,7 +277,7 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
                  + [("info", m, ("renderer_info",)) for m in bad_info]
                  + [(topic, m, (who,)) for topic, who in (("coarse", "pose_cnn"), ("refined", "segmenter"))
                     for m in bad_maps])
-        for _ in range(3):                                               # 31 frames x 3 x 27: 2511 mutants
+        for _ in range(3):                                               # 31 frames x 3 x 31: 2883 mutants
             for topic, msg, who in batch:
                 pubs[topic].publish(msg)
                 for w in who:

@@ -24,6 +24,7 @@ PARAMS = (
     Param("threads", 1, "torch threads for the network", (1, 64)),
     Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
     Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
+    Param("map_frame", "map", "the frame of the poses taken and published (the map's); others are dropped"),
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
 )
@@ -43,6 +44,7 @@ class PoseGRUNode(GuardedNode):
         self.stats = self.diag.group("pose_gru")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
+        self.map_frame = str(p["map_frame"])
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.get_logger().info(f"pose GRU from {path}")
@@ -50,6 +52,8 @@ class PoseGRUNode(GuardedNode):
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         t0 = time.perf_counter()
         try:
+            if msg.header.frame_id not in (self.map_frame, ""):
+                raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
             self.stats.count("dropped")
@@ -61,7 +65,7 @@ class PoseGRUNode(GuardedNode):
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
                                    throttle_duration_sec=5.0)
-        out = conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, "map"))
+        out = conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, self.map_frame))
         self.pub.publish(out)
         self.stats.count("published")
         if self.path is not None:

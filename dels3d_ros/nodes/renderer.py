@@ -77,7 +77,7 @@ class Renderer(GuardedNode):
                                                        "predicted to the frame; 0: never")),
             float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
                                                            "(a WARN before)"))))
-        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.15, "wall time (s) a camera frame waits for its "
+        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for its "
                                                                     "GPS/IMU pose before the predicted one stands in"))
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self._gnss_seen: deque = deque(maxlen=200)               # recent GPS/IMU stamps
@@ -91,6 +91,7 @@ class Renderer(GuardedNode):
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
+        self.map_frame = "map"          # the frame poses must be in: the map's, once its info comes
         self.road_grid = None
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
         self._pending = None        # (future, sent_at)
@@ -204,6 +205,7 @@ class Renderer(GuardedNode):
         self._map_tiles = ([t.id for t in tiles], boxes, corners)
         self._expects_road_grid = msg.has_road_grid
         self._last_center = None       # a (re)started map server: ask again for the tiles around us
+        self.map_frame = msg.header.frame_id or self.map_frame
         self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")
 
     def on_road_grid(self, msg: RoadGrid) -> None:
@@ -233,6 +235,9 @@ class Renderer(GuardedNode):
                 self._reject(group, "pose dropped: no valid camera_info received yet")
             self._before_camera_info.append((msg, group, use_road_prior))
             return
+        if msg.header.frame_id not in (self.map_frame, ""):
+            return self._reject(group, f"pose dropped: frame {msg.header.frame_id!r}, not the map's "
+                                       f"{self.map_frame!r}")
         try:
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
