@@ -43,6 +43,12 @@ class DiagnosticGroup:
         self.errors += 1
         self.last_error = message
 
+    def drop(self, logger, message: str) -> None:
+        """A bad input refused: counted as dropped, kept as the last error, logged at most every 5 s."""
+        self.count("dropped")
+        self.error(message)
+        logger.warning(message, throttle_duration_sec=5.0)
+
     def status(self, node_name: str) -> DiagnosticStatus:
         fresh = self.errors > self._errors_reported
         self._errors_reported = self.errors

@@ -31,9 +31,7 @@ class ImageRelay(GuardedNode):
         try:
             pixels = conv.msg_to_image(msg)
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"image dropped: {e}")
-            self.get_logger().warning(f"image dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"image dropped: {e}")
             return
         self.pub.publish(conv.image_to_msg(pixels, msg.encoding, msg.header))
         self.stats.count("relayed")

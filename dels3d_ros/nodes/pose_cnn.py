@@ -71,9 +71,7 @@ class PoseCNNNode(GuardedNode):
             conv.check_image(msg if name == "image" else msg.labels,
                              IMAGE_ENCODINGS if name == "image" else ("mono8",))
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"{name} dropped: {e}")
-            self.get_logger().warning(f"{name} dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
             return
         stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg)
@@ -97,9 +95,7 @@ class PoseCNNNode(GuardedNode):
                                  f"{labels.shape[1]}x{labels.shape[0]} differ in aspect")
             coarse = conv.msg_to_pose(render.pose)
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"frame dropped: {e}")
-            self.get_logger().warning(f"frame dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"frame dropped: {e}")
             return
         if self.renderer is None:
             pose = self.corrector.correct([image], [labels], [coarse])[0]

@@ -56,9 +56,7 @@ class PoseGRUNode(GuardedNode):
                 raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"pose dropped: {e}")
-            self.get_logger().warning(f"pose dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"pose dropped: {e}")
             return
         refined, cov, reset = self.smoother.update(stamp_ns(msg.header.stamp) * 1e-9, pose)
         if reset:

@@ -287,9 +287,7 @@ class Renderer(GuardedNode):
         return bool(near) and bool(visible_tiles({t: corners[t] for t in near}, self.camera, pose))
 
     def _reject(self, group: str, why: str) -> None:
-        self.stats[group].count("dropped")
-        self.stats[group].error(why)
-        self.get_logger().warning(why, throttle_duration_sec=5.0)
+        self.stats[group].drop(self.get_logger(), why)
 
     # --- tiles -----------------------------------------------------------------------
 

@@ -71,9 +71,7 @@ class SegmenterNode(GuardedNode):
             conv.check_image(msg if name == "image" else msg.labels,
                              IMAGE_ENCODINGS if name == "image" else ("mono8",))
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"{name} dropped: {e}")
-            self.get_logger().warning(f"{name} dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
             return
         stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg, time.monotonic())
@@ -91,9 +89,7 @@ class SegmenterNode(GuardedNode):
             image = self.image(image_msg)
             labels = None if render is None else self.label_map(render, image.shape)
         except ValueError as e:
-            self.stats.count("dropped")
-            self.stats.error(f"frame dropped: {e}")
-            self.get_logger().warning(f"frame dropped: {e}", throttle_duration_sec=5.0)
+            self.stats.drop(self.get_logger(), f"frame dropped: {e}")
             return
         image = cv2.resize(image, self.size, interpolation=cv2.INTER_AREA)
         if labels is None:
