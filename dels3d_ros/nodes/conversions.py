@@ -92,6 +92,14 @@ def check_image(msg: Image, encodings: tuple[str, ...]) -> None:
                          f"{msg.width}x{msg.height} {msg.encoding}")
 
 
+def check_frame_input(name: str, msg, image_encodings: tuple[str, ...]) -> None:
+    """check_image for a pairing node's input: the camera image ("image") or a LabelMap's labels (mono8)."""
+    if name == "image":
+        check_image(msg, image_encodings)
+    else:
+        check_image(msg.labels, ("mono8",))
+
+
 def msg_to_image(msg: Image) -> np.ndarray:
     """Image -> (H, W) or (H, W, C) array, honouring step and endianness."""
     if msg.encoding not in _IMAGE_ENCODINGS:

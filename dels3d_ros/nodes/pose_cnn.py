@@ -68,11 +68,9 @@ class PoseCNNNode(GuardedNode):
 
     def on_input(self, name: str, msg) -> None:
         try:     # a bad frame is refused now, so that it does not take a valid one's place in the pairer
-            conv.check_image(msg if name == "image" else msg.labels,
-                             IMAGE_ENCODINGS if name == "image" else ("mono8",))
+            conv.check_frame_input(name, msg, IMAGE_ENCODINGS)
         except ValueError as e:
-            self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
-            return
+            return self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
         stamp = stamp_ns(msg.header.stamp)
         pair = self.pairer.add(name, stamp, msg)
         self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
