@@ -13,7 +13,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from .bench_common import machine_info, progress
@@ -40,10 +39,11 @@ def add_parser(bsub) -> None:
     st.set_defaults(func=cmd_bench_stack)
 
 
-def latencies(sent: dict[int, float], received: dict[int, float]) -> dict:
-    lat = [(received[s] - t) * 1e3 for s, t in sent.items() if s in received]
-    return {"drops": len(sent) - len(lat), "median_ms": round(float(np.median(lat)), 1) if lat else None,
-            "p95_ms": round(float(np.percentile(lat, 95)), 1) if lat else None}
+def latencies(sent: dict[int, int], received: dict[int, int]) -> dict:
+    """Frames without an output, and drive_report.latency_ms of the rest (times in ns)."""
+    from ..core.drive_report import latency_ms
+
+    return {"drops": sum(s not in received for s in sent), **latency_ms(sent, received)}
 
 
 class NodeMeter:
@@ -102,7 +102,7 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
                 if wait > 0:
                     time.sleep(wait)
                 stamp = f["stamp"] + j * step_offset
-                sent[stamp] = time.perf_counter()
+                sent[stamp] = time.perf_counter_ns()
                 player.publish(f, stamp)
                 if k % 10 == 0:
                     meter.sample_rss()

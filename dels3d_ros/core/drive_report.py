@@ -109,12 +109,13 @@ def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> di
             gt = _resized_truth(truth_labels_of, s, rec.segmentation[s].shape)
             conf += confusion(rec.segmentation[s], gt, gt > 0)
     out["segmentation_miou"] = round(segmentation_row(conf)["miou"], 2) if conf.any() else None
-    sent = rec.received.get(POSE_TOPICS["noisy"], {})
-    refined_at = sorted(rec.received.get(POSE_TOPICS["refined"], {}).get(s) for s in stamps
-                        if s in rec.received.get(POSE_TOPICS["refined"], {}))
+    drive = set(stamps)       # the recording may hold warm-up frames too
+    arrivals = {key: {s: t for s, t in rec.received.get(topic, {}).items() if s in drive}
+                for key, topic in (("pose", POSE_TOPICS["refined"]), ("segmentation", SEGMENTATION_TOPIC))}
+    refined_at = sorted(arrivals["pose"].values())
     span_s = (refined_at[-1] - refined_at[0]) / 1e9 if len(refined_at) > 1 else 0.0
     out["fps"] = round((len(refined_at) - 1) / span_s, 2) if span_s > 0 else None
-    for key, topic in (("pose", POSE_TOPICS["refined"]), ("segmentation", SEGMENTATION_TOPIC)):
-        arrived = {s: t for s, t in rec.received.get(topic, {}).items() if s in set(stamps)}
+    sent = rec.received.get(POSE_TOPICS["noisy"], {})
+    for key, arrived in arrivals.items():
         out.update({f"latency_{key}_{k}": v for k, v in latency_ms(sent, arrived).items()})
     return out

@@ -42,7 +42,8 @@ def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[d
 
 
 class DrivePlayer:
-    """Publishers for the frames' topics; outputs (topic -> message class) kept raw by stamp with arrival times."""
+    """Publishers for the frames' topics; outputs (topic -> message class) kept raw by stamp with arrival times
+    (time.perf_counter_ns)."""
 
     def __init__(self, frames: list[dict], outputs: dict[str, type], name: str = "drive_player") -> None:
         import rclpy
@@ -66,7 +67,7 @@ class DrivePlayer:
 
     def _keep(self, topic: str, data: bytes) -> None:
         stamp = cdr_stamp_ns(data)
-        self.arrived[topic].setdefault(stamp, time.perf_counter())
+        self.arrived[topic].setdefault(stamp, time.perf_counter_ns())
         self.data[topic].setdefault(stamp, bytes(data))
 
     def publish(self, frame: dict, stamp: int | None = None, skip: tuple[str, ...] = ()) -> None:
