@@ -102,7 +102,8 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
         spin_until(ex, lambda s=r.stamps_ns[k]: s in node.refined, 5.0)
-    assert all(s in node.cnn and s in node.refined for s in r.stamps_ns), (
+    # the loop moved on at each refined pose; a CNN pose delivered after it may still be queued here
+    assert spin_until(ex, lambda: all(s in node.cnn and s in node.refined for s in r.stamps_ns), 10), (
         len(node.cnn), len(node.refined), procs[2].output[-2000:], procs[3].output[-2000:])
 
     def errors(poses):
