@@ -63,10 +63,18 @@ class NodeMeter:
                 out[name] = t.user + t.system      # every thread of the process
         return out
 
-    def sample_rss(self) -> None:
+    def rss_mb(self) -> dict[str, float]:
+        out = {}
         for name, p in self.procs.items():
             with contextlib.suppress(Exception):
-                self.peak_rss_mb[name] = max(self.peak_rss_mb[name], p.memory_info().rss / 2**20)
+                out[name] = p.memory_info().rss / 2**20
+        return out
+
+    def sample_rss(self) -> dict[str, float]:
+        now = self.rss_mb()
+        for name, mb in now.items():
+            self.peak_rss_mb[name] = max(self.peak_rss_mb[name], mb)
+        return now
 
 
 def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -> dict:
@@ -83,18 +91,13 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
     # every step plays the drive under stamps of its own (a stamp seen before is a duplicate to the nodes);
     # the gap between steps restarts the GRU, as a new drive would
     step_offset = 1000 * 10**9
-    warmup = frames[0]["stamp"] - step_offset
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not all(received[k].get(warmup) for k in OUTPUTS):
-            player.publish(frames[0], warmup)    # warm-up: until every link has matched and the first tiles are in
-            time.sleep(1.0)
-        if not all(received[k].get(warmup) for k in OUTPUTS):
-            raise RuntimeError("the graph gave no refined pose and segmentation for the first frame in 120 s")
+        player.warm_up(frames[0])
         best, steps = None, []
         for j, rate in enumerate(rates):
-            time.sleep(2.0)               # let the last step drain
-            player.clear()
+            if j:
+                time.sleep(2.0)           # let the last step drain
+                player.clear()
             sent = {}
             cpu0, t0 = meter.cpu_s(), time.perf_counter()
             for k, f in enumerate(frames):

@@ -94,8 +94,9 @@ def add_parser(sub) -> None:
     pf.add_argument("--json", action="store_true")
     pf.set_defaults(func=cmd_eval_pose_files)
 
-    from . import eval_outage
+    from . import eval_outage, eval_restarts
     eval_outage.add_parser(esub)
+    eval_restarts.add_parser(esub)
 
 
 def cmd_eval_pose_files(args: argparse.Namespace) -> int:

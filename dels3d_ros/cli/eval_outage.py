@@ -35,17 +35,8 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
     from ..nodes.drive_player import DrivePlayer
 
     player = DrivePlayer(frames, outputs, "outage_player")
-    warmup = frames[0]["stamp"] - 1000 * 10**9
-    refined = "/dels3d/pose/refined"
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and warmup not in player.data[refined]:
-            player.publish(frames[0], warmup)    # until every link has matched and the first tiles are in
-            time.sleep(1.0)
-        if warmup not in player.data[refined]:
-            raise RuntimeError("the graph gave no refined pose for a warm-up frame in 120 s")
-        time.sleep(2.0)
-        player.clear()
+        player.warm_up(frames[0])
         t0 = time.perf_counter()
         for f in frames:
             wait = t0 + (f["stamp"] - frames[0]["stamp"]) / 1e9 / rate - time.perf_counter()

@@ -17,6 +17,7 @@ from . import (
     map_cmd,
     record_cmd,
     render_cmd,
+    soak_cmd,
     stack_cmd,
     synth_cmd,
     topic_cmd,
@@ -25,7 +26,7 @@ from . import (
 )
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, train_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd,
-            export_cmd, view_cmd, bench, demo)
+            export_cmd, view_cmd, bench, demo, soak_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

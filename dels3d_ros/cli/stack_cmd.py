@@ -97,6 +97,8 @@ class ProcessStack:
         self._started: dict[str, float] = {}
         self._restarts: dict[str, int] = {}
         self._restart_at: dict[str, float] = {}
+        self.stopping = threading.Event()   # ends watch() run from another thread
+        self._readers: list[threading.Thread] = []
         for spec in config.nodes:
             node_executable(spec.name, self.env)     # fail before starting anything
         for spec in config.nodes:
@@ -115,13 +117,16 @@ class ProcessStack:
         exe = node_executable(name, self.env)
         proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(self.files[name])], env=self.env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        threading.Thread(target=_forward, args=(name, proc.stdout, self.output[name], self.echo), daemon=True).start()
+        reader = threading.Thread(target=_forward, args=(name, proc.stdout, self.output[name], self.echo), daemon=True)
+        reader.start()
+        self._readers.append(reader)
         self.procs[name] = proc
         self._started[name] = time.monotonic()
 
     def watch(self, duration: float) -> int:
+        """Until duration (0: until stop()): 1 as soon as a node dies without restart, else 0."""
         deadline = time.monotonic() + duration if duration > 0 else None
-        while deadline is None or time.monotonic() < deadline:
+        while (deadline is None or time.monotonic() < deadline) and not self.stopping.is_set():
             now = time.monotonic()
             for name, proc in list(self.procs.items()):
                 if proc.poll() is None or name in self._restart_at:
@@ -136,15 +141,18 @@ class ProcessStack:
                 print(f"[stack] restarting {name} in {delay:g} s (restart {n} in a row)", flush=True)
                 self._restart_at[name] = now + delay
             for name, at in list(self._restart_at.items()):
-                if now >= at:
+                if now >= at and not self.stopping.is_set():
                     del self._restart_at[name]
                     self._start(name)
             time.sleep(0.2)
         return 0
 
     def stop(self) -> None:
+        self.stopping.set()
         for proc in reversed(list(self.procs.values())):
             stop(proc)
+        for reader in self._readers:
+            reader.join(5.0)              # the nodes' last words are in self.output
 
 
 def node_class(name: str):

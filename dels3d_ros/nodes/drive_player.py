@@ -42,10 +42,11 @@ def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[d
 
 
 class DrivePlayer:
-    """Publishers for the frames' topics; outputs (topic -> message class) kept raw by stamp with arrival times
-    (time.perf_counter_ns)."""
+    """Publishers for the frames' topics; outputs (topic -> message class) kept by stamp with arrival times
+    (time.perf_counter_ns), and raw unless keep_data is False (a long run keeps only the times)."""
 
-    def __init__(self, frames: list[dict], outputs: dict[str, type], name: str = "drive_player") -> None:
+    def __init__(self, frames: list[dict], outputs: dict[str, type], name: str = "drive_player",
+                 keep_data: bool = True) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -59,6 +60,7 @@ class DrivePlayer:
         self.pubs = {t: self.node.create_publisher(message_class(m), t, qos) for t, m in types.items()}
         self.arrived: dict[str, dict[int, float]] = {t: {} for t in outputs}
         self.data: dict[str, dict[int, bytes]] = {t: {} for t in outputs}
+        self.keep_data = keep_data
         for topic, cls in outputs.items():
             self.node.create_subscription(cls, topic, lambda d, t=topic: self._keep(t, d), qos, raw=True)
         self.executor = SingleThreadedExecutor()
@@ -68,12 +70,27 @@ class DrivePlayer:
     def _keep(self, topic: str, data: bytes) -> None:
         stamp = cdr_stamp_ns(data)
         self.arrived[topic].setdefault(stamp, time.perf_counter_ns())
-        self.data[topic].setdefault(stamp, bytes(data))
+        if self.keep_data:
+            self.data[topic].setdefault(stamp, bytes(data))
 
     def publish(self, frame: dict, stamp: int | None = None, skip: tuple[str, ...] = ()) -> None:
         for topic, data in frame["msgs"]:
             if topic not in skip:
                 self.pubs[topic].publish(data if stamp is None else restamped(data, stamp))
+
+    def warm_up(self, frame: dict, timeout_s: float = 120.0) -> None:
+        """Publish `frame` under a stamp of its own once a second until every output has answered it (every link
+        matched, the first tiles loaded), then forget the answers; RuntimeError after timeout_s."""
+        stamp = frame["stamp"] - 1000 * 10**9
+        deadline = time.monotonic() + timeout_s
+        while not all(stamp in times for times in self.arrived.values()):
+            if time.monotonic() > deadline:
+                missing = [t for t, times in self.arrived.items() if stamp not in times]
+                raise RuntimeError(f"the graph gave no {', '.join(missing)} for a warm-up frame in {timeout_s:g} s")
+            self.publish(frame, stamp)
+            time.sleep(1.0)
+        time.sleep(2.0)             # the warm-up's repeats drain
+        self.clear()
 
     def clear(self) -> None:
         for store in (*self.arrived.values(), *self.data.values()):
