@@ -31,11 +31,19 @@ def test_stack_starts_the_nodes_with_prefixed_logs_and_stops_cleanly(tiny_datase
     assert "[map_server] " in res.stdout and "serving" in res.stdout
 
 
-def test_a_node_that_dies_stops_the_stack_with_an_error(tmp_path):
-    res = subprocess.run([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tmp_path / "no-map")),
-                          "--duration", "30"], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 1
-    assert "[stack] map_server exited with code 2" in res.stdout and "does not exist" in res.stdout
+def test_a_node_that_fails_to_configure_is_named_with_its_reason_and_nothing_is_left_running(tmp_path):
+    import psutil
+
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tmp_path / "no-map")),
+                             "--duration", "30"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    children = []
+    while proc.poll() is None and not children:     # the node processes, to check they are gone after
+        children = psutil.Process(proc.pid).children(recursive=True)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 1, out
+    line = next((x for x in out.splitlines() if x.startswith("[stack] map_server failed to configure: ")), "")
+    assert "no-map" in line and "does not exist" in line, out
+    assert not any(c.is_running() and c.status() != psutil.STATUS_ZOMBIE for c in children)
 
 
 def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off(tiny_dataset, tmp_path):

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 PACKAGE = "dels3d_ros"
+# its executables whose node is a lifecycle node (nodes/managed.ManagedNode; a test checks the list)
+LIFECYCLE_NODES = ("map_server", "renderer", "pose_cnn", "pose_gru", "segmenter")
 
 
 def ros_env() -> dict[str, str]:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from .processes import node_executable, ros_env, stop
+from .processes import LIFECYCLE_NODES, node_executable, ros_env, stop
 
 
 @dataclass
@@ -52,11 +52,14 @@ class StackConfig:
         return cls(nodes, bool(doc.get("restart", False)))
 
 
-def merged_params_file(spec: NodeSpec, folder: Path) -> Path:
-    """One ROS params file per node: its params file with the stack's overrides on top."""
+def merged_params_file(spec: NodeSpec, folder: Path, managed: bool = False) -> Path:
+    """One ROS params file per node: its params file with the stack's overrides on top (and, for a lifecycle
+    node the stack brings up, autostart false)."""
     doc = yaml.safe_load(spec.params_file.read_text()) if spec.params_file else {}
     section = (doc or {}).get(spec.name, {}).get("ros__parameters", {})
     section.update(spec.parameters)
+    if managed and spec.name in LIFECYCLE_NODES:
+        section["autostart"] = False
     out = folder / f"{spec.name}.yaml"
     out.write_text(yaml.safe_dump({spec.name: {"ros__parameters": section}}))
     return out
@@ -80,18 +83,24 @@ def _forward(name: str, stream, keep: deque[str], echo: bool) -> None:
             print(f"[{name}] {line}", end="", flush=True)
 
 
+class BringUpError(RuntimeError):
+    """A node of the stack did not come up; the message names it and says why."""
+
+
 RESTART_MAX_DELAY_S = 30.0
 RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again at once (1 s)
 
 
 class ProcessStack:
-    """The nodes as child processes, restarted or stopped together."""
+    """The nodes as child processes: started together, their lifecycle nodes configured (all at once) and
+    activated in the stack file's order, restarted or stopped together. BringUpError names a node that did not
+    come up."""
 
-    def __init__(self, config: StackConfig, folder: Path, echo: bool = True) -> None:
+    def __init__(self, config: StackConfig, folder: Path, echo: bool = True, timeout_s: float = 300.0) -> None:
         self.config, self.echo = config, echo
         # each node's latest log lines, for callers that wait for a line
         self.output: dict[str, deque[str]] = {s.name: deque(maxlen=1000) for s in config.nodes}
-        self.files = {s.name: merged_params_file(s, folder) for s in config.nodes}
+        self.files = {s.name: merged_params_file(s, folder, managed=True) for s in config.nodes}
         self.env = ros_env()
         self.procs: dict[str, subprocess.Popen] = {}
         self._started: dict[str, float] = {}
@@ -103,6 +112,39 @@ class ProcessStack:
             node_executable(spec.name, self.env)     # fail before starting anything
         for spec in config.nodes:
             self._start(spec.name)
+        try:
+            self._bring_up(timeout_s)
+        except BringUpError:
+            self.stop()
+            raise
+
+    def _bring_up(self, timeout_s: float) -> None:
+        from ..nodes.lifecycle_client import ACTIVATE, CONFIGURE, LifecycleClient, TransitionFailed
+
+        managed = [s.name for s in self.config.nodes if s.name in LIFECYCLE_NODES]
+        if not managed:
+            return
+        client = LifecycleClient()
+        step = "configure"
+        try:
+            client.change(managed, CONFIGURE, timeout_s, alive=lambda n: self.procs[n].poll() is None)
+            step = "activate"
+            for name in managed:               # in dependency order: the stack file's
+                client.change([name], ACTIVATE, 30.0, alive=lambda n: self.procs[n].poll() is None)
+        except TransitionFailed as e:
+            raise BringUpError(f"{e.node} failed to {step}: {self._reason(e.node) or e}") from None
+        finally:
+            client.close()
+
+    def _reason(self, name: str) -> str:
+        """What the node said went wrong: its 'configure failed' or 'error:' line (it may take a moment)."""
+        for _ in range(20):
+            for line in reversed(list(self.output[name])):
+                for mark in ("configure failed: ", "error: "):
+                    if mark in line:
+                        return line.split(mark, 1)[1].strip()
+            time.sleep(0.1)
+        return ""
 
     def wait_for_line(self, name: str, text: str, timeout_s: float) -> bool:
         """Until node `name` has logged a line containing `text` (False after timeout_s or if it exits)."""
@@ -113,9 +155,11 @@ class ProcessStack:
             time.sleep(0.1)
         return any(text in line for line in list(self.output[name]))
 
-    def _start(self, name: str) -> None:
+    def _start(self, name: str, autostart: bool = False) -> None:
         exe = node_executable(name, self.env)
-        proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(self.files[name])], env=self.env,
+        # a restarted lifecycle node brings itself up: the graph around it is running
+        extra = ["-p", "autostart:=true"] if autostart and name in LIFECYCLE_NODES else []
+        proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(self.files[name]), *extra], env=self.env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         reader = threading.Thread(target=_forward, args=(name, proc.stdout, self.output[name], self.echo), daemon=True)
         reader.start()
@@ -143,7 +187,7 @@ class ProcessStack:
             for name, at in list(self._restart_at.items()):
                 if now >= at and not self.stopping.is_set():
                     del self._restart_at[name]
-                    self._start(name)
+                    self._start(name, autostart=True)
             time.sleep(0.2)
         return 0
 
@@ -180,6 +224,8 @@ def run_single_process(config: StackConfig, folder: Path, duration: float) -> in
         for spec in config.nodes:
             try:
                 nodes.append(node_class(spec.name)())
+                if hasattr(nodes[-1], "bring_up"):     # in the stack file's order
+                    nodes[-1].bring_up()
             except StartupError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
@@ -213,6 +259,9 @@ def cmd_stack(args: argparse.Namespace) -> int:
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        except BringUpError as e:
+            print(f"[stack] {e}", flush=True)
+            return 1
         try:
             return stack.watch(args.duration)
         except KeyboardInterrupt:

@@ -13,19 +13,22 @@ from sensor_msgs.msg import PointCloud2
 from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, nearest_tiles_first, voxel_downsample
 from . import conversions as conv
 from .diagnostics import Diagnostics
+from .managed import ManagedNode
 from .qos import LATCHED
-from .runner import GuardedNode, StartupError, declare, run_node
+from .runner import StartupError, declare, run_node
 
 
-class MapServer(GuardedNode):
+class MapServer(ManagedNode):
     def __init__(self) -> None:
         super().__init__("map_server")
-        map_path = declare(self, "map_path", "", "Map folder (map.yaml + tiles/) to serve")
-        voxel = declare(self, "viewer_voxel_size", 0.5,
-                        "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")
-        max_points = declare(self, "viewer_max_points", 1_000_000,
-                             "Upper bound on points published on /dels3d/map/points")
+        self.map_path = declare(self, "map_path", "", "Map folder (map.yaml + tiles/) to serve")
+        self.voxel = declare(self, "viewer_voxel_size", 0.5,
+                             "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")
+        self.max_points = declare(self, "viewer_max_points", 1_000_000,
+                                  "Upper bound on points published on /dels3d/map/points")
 
+    def configure(self) -> None:
+        map_path, voxel, max_points = self.map_path, self.voxel, self.max_points
         t0 = time.perf_counter()
         try:
             self.map = SemanticMap.load(map_path)
@@ -46,14 +49,16 @@ class MapServer(GuardedNode):
             (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
              conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
         ]
-        for pub, msg in self._latched:
-            pub.publish(msg)
         self._tile_msgs: dict[str, object] = {}
         self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
         stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles), published_points=len(labels),
                             load_s=round(time.perf_counter() - t0, 3))
         self.get_logger().info(f"serving {map_path}: {self.map.num_points} points in {len(self.map.tiles)} tiles, "
                                f"{len(labels)} on /dels3d/map/points")
+
+    def activate(self) -> None:
+        for pub, msg in self._latched:
+            pub.publish(msg)
 
     def on_get_tiles(self, request: GetTiles.Request, response: GetTiles.Response) -> GetTiles.Response:
         t0 = time.perf_counter()

@@ -21,7 +21,8 @@ from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
-from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+from .managed import ManagedNode
+from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
     Param("weights", "", "pose CNN weights (.safetensors); empty: the ones the package ships"),
@@ -35,12 +36,15 @@ PARAMS = (
 IMAGE_ENCODINGS = ("rgb8", "bgr8")
 
 
-class PoseCNNNode(GuardedNode):
+class PoseCNNNode(ManagedNode):
     owns_gl_context = True   # with iterations > 1 it renders (EGL: on the thread that made the context)
 
     def __init__(self) -> None:
         super().__init__("pose_cnn")
-        p = declare_params(self, PARAMS)
+        self.params = declare_params(self, PARAMS)
+
+    def configure(self) -> None:
+        p = self.params
         path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_cnn.safetensors")
         try:
             self.corrector = PoseCorrector(path, int(p["threads"]))
@@ -109,10 +113,9 @@ class PoseCNNNode(GuardedNode):
         self.stats.processed((time.perf_counter() - t0) * 1e3)
 
 
-    def destroy_node(self) -> None:
-        if self.renderer is not None:
+    def release(self) -> None:
+        if getattr(self, "renderer", None) is not None:
             self.renderer.release()
-        super().destroy_node()
 
 
 NODE = PoseCNNNode   # for `dels3d stack --single-process`

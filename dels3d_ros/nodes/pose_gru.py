@@ -16,8 +16,9 @@ from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
+from .managed import ManagedNode
 from .qos import LATCHED
-from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
     Param("weights", "", "pose GRU weights (.safetensors); empty: the ones the package ships"),
@@ -30,10 +31,13 @@ PARAMS = (
 )
 
 
-class PoseGRUNode(GuardedNode):
+class PoseGRUNode(ManagedNode):
     def __init__(self) -> None:
         super().__init__("pose_gru")
-        p = declare_params(self, PARAMS)
+        self.params = declare_params(self, PARAMS)
+
+    def configure(self) -> None:
+        p = self.params
         path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_gru.safetensors")
         try:
             self.smoother = PoseSmoother(path, int(p["threads"]),

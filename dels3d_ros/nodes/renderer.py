@@ -39,13 +39,14 @@ from ..core.semantic_map import splat_range_for_spacing
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
+from .managed import ManagedNode
 from .qos import LATCHED
-from .runner import GuardedNode, declare, run_node
+from .runner import declare, run_node
 
 REQUEST_TIMEOUT_S = 5.0
 
 
-class Renderer(GuardedNode):
+class Renderer(ManagedNode):
     owns_gl_context = True   # its callbacks must run on the thread that created it (EGL)
 
     def __init__(self) -> None:
@@ -71,14 +72,17 @@ class Renderer(GuardedNode):
             self, "splat_range", [0.0, 0.0], "world size range (m) the map's Eq. 2 class splat sizes are mapped "
                                              "into; [0, 0]: derived from the map's point spacing"))
         # a GNSS outage: the refined trajectory, extrapolated to each camera frame, stands in for the coarse pose
-        self.coarse_source = CoarsePoseSource(OutagePolicy(
+        self.outage_policy = OutagePolicy(
             float(declare(self, "gnss_timeout_s", 0.5, "camera time (s) without a GPS/IMU pose after which the "
                                                        "coarse label map is rendered at the refined pose "
                                                        "predicted to the frame; 0: never")),
             float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
-                                                           "(a WARN before)"))))
+                                                           "(a WARN before)")))
         self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for its "
                                                                     "GPS/IMU pose before the predicted one stands in"))
+
+    def configure(self) -> None:
+        self.coarse_source = CoarsePoseSource(self.outage_policy)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self._gnss_seen: deque = deque(maxlen=200)               # recent GPS/IMU stamps
         self._predicted: deque = deque(maxlen=200)               # frames rendered at the predicted pose
@@ -122,10 +126,12 @@ class Renderer(GuardedNode):
                      "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
         self.tile_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
         self.ready_pub = self.create_publisher(Bool, "/dels3d/render/ready", LATCHED)
-        self.ready_pub.publish(Bool(data=False))
         self.stats["tiles"].values["ready"] = False
         # the standard initial-pose topic (RViz, nav2, Autoware): load the tiles there before the drive starts
         self.create_subscription(PoseWithCovarianceStamped, "/initialpose", self.on_initial_pose, 10)
+
+    def activate(self) -> None:
+        self.ready_pub.publish(Bool(data=self.ready))
 
     # --- inputs ----------------------------------------------------------------------
 
@@ -373,9 +379,9 @@ class Renderer(GuardedNode):
             self.ready_pub.publish(Bool(data=True))
             self.get_logger().info(f"ready: {len(self.gl.tiles)} tiles loaded around the first pose")
 
-    def destroy_node(self) -> None:
-        self._worker.shutdown(wait=False, cancel_futures=True)
-        super().destroy_node()
+    def release(self) -> None:
+        if hasattr(self, "_worker"):
+            self._worker.shutdown(wait=False, cancel_futures=True)
 
 
 NODE = Renderer   # for `dels3d stack --single-process`

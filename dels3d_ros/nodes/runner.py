@@ -117,6 +117,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = factory()
+        if getattr(node, "autostart", False):      # a lifecycle node without a manager
+            node.bring_up()
         if hasattr(node, "run"):
             code = node.run()
         else:

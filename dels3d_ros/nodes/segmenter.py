@@ -22,7 +22,8 @@ from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
-from .runner import GuardedNode, Param, StartupError, declare_params, run_node
+from .managed import ManagedNode
+from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
     Param("weights", "", "segment CNN with the label prior (.safetensors); empty: the package's segnet_pose_rnn"),
@@ -40,10 +41,13 @@ IMAGE_ENCODINGS = ("rgb8", "bgr8")
 MAX_ASPECT_DIFFERENCE = 0.02      # a label map of another size but this aspect is rescaled; of another aspect, refused
 
 
-class SegmenterNode(GuardedNode):
+class SegmenterNode(ManagedNode):
     def __init__(self) -> None:
         super().__init__("segmenter")
-        p = declare_params(self, PARAMS)
+        self.params = declare_params(self, PARAMS)
+
+    def configure(self) -> None:
+        p = self.params
         paths = (p["weights"] or str(SHIPPED_WEIGHTS / "segnet_pose_rnn.safetensors"),
                  p["fallback_weights"] or str(SHIPPED_WEIGHTS / "segnet.safetensors"))
         try:

@@ -1,0 +1,85 @@
+"""Lifecycle nodes: a graph node started with autostart false waits for a manager and takes inputs only while
+active; the transitions over its services, driven by the stack's LifecycleClient."""
+
+from importlib.metadata import entry_points
+
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from lifecycle_msgs.msg import Transition
+from node_process import NodeProcess, spin_until
+from rclpy.executors import SingleThreadedExecutor
+
+from dels3d_ros.cli.processes import LIFECYCLE_NODES, stop
+from dels3d_ros.cli.stack_cmd import node_class
+from dels3d_ros.nodes import conversions as conv
+from dels3d_ros.nodes.lifecycle_client import LifecycleClient, TransitionFailed
+from dels3d_ros.nodes.managed import ManagedNode
+
+
+def test_the_graph_nodes_and_only_they_are_lifecycle_nodes():
+    names = [e.name for e in entry_points(group="console_scripts") if e.value.startswith("dels3d_ros.nodes.")]
+    assert {n for n in names if issubclass(node_class(n), ManagedNode)} == set(LIFECYCLE_NODES)
+
+
+def test_a_node_without_autostart_waits_and_takes_inputs_only_while_active():
+    rclpy.init()
+    node = rclpy.create_node("lifecycle_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    got: list[int] = []
+    node.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
+                             lambda m: got.append(m.header.stamp.sec), 10)
+    pub = node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 10)
+    gru = NodeProcess("pose_gru", {"autostart": False})
+    manager = LifecycleClient("lifecycle_test_manager")
+
+    def send(sec: int) -> None:
+        msg = PoseWithCovarianceStamped(header=conv.header(conv.Time(sec=sec), "map"))
+        msg.pose.pose.orientation.w = 1.0
+        pub.publish(msg)
+
+    def answered(first: int) -> bool:
+        """Poses sent until one is answered (the links match within seconds)."""
+        for sec in range(first, first + 40):
+            send(sec)
+            if spin_until(ex, lambda: bool(got), 0.5):
+                return True
+        return False
+
+    def change(transition: int) -> None:
+        manager.change(["pose_gru"], transition, 60.0, alive=lambda n: gru.p.poll() is None)
+
+    try:
+        # unconfigured: its services answer, but it has no subscription yet and loaded nothing
+        with pytest.raises(TransitionFailed, match="refused"):
+            change(Transition.TRANSITION_ACTIVATE)          # activate before configure: not a valid transition
+        assert pub.get_subscription_count() == 0 and "pose GRU from" not in gru.output
+        change(Transition.TRANSITION_CONFIGURE)
+        assert gru.wait_for("pose GRU from", 10) and spin_until(ex, lambda: pub.get_subscription_count() == 1, 10)
+        for sec in range(5):                                 # inactive: matched, but no output
+            send(sec)
+        spin_until(ex, lambda: False, 1.5)
+        assert got == []
+        change(Transition.TRANSITION_ACTIVATE)
+        assert answered(100), gru.output
+        change(Transition.TRANSITION_DEACTIVATE)
+        spin_until(ex, lambda: False, 0.5)
+        got.clear()
+        for sec in range(200, 205):
+            send(sec)
+        spin_until(ex, lambda: False, 1.5)
+        assert got == []
+        # cleanup forgets the weights and the subscription; configured again, it works again
+        change(Transition.TRANSITION_CLEANUP)
+        assert spin_until(ex, lambda: pub.get_subscription_count() == 0, 10)
+        change(Transition.TRANSITION_CONFIGURE)
+        change(Transition.TRANSITION_ACTIVATE)
+        assert answered(300), gru.output
+        assert gru.p.poll() is None and "Traceback" not in gru.output
+    finally:
+        manager.close()
+        stop(gru.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
