@@ -65,7 +65,8 @@ class DrivePlayer:
             self.node.create_subscription(cls, topic, lambda d, t=topic: self._keep(t, d), qos, raw=True)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
 
     def _keep(self, topic: str, data: bytes) -> None:
         stamp = cdr_stamp_ns(data)
@@ -100,5 +101,6 @@ class DrivePlayer:
         import rclpy
 
         self.executor.shutdown()
+        self._spin.join(5.0)        # a thread still in the executor at exit aborts the process (std::terminate)
         self.node.destroy_node()
         rclpy.try_shutdown()
