@@ -30,3 +30,16 @@ def test_the_prediction_continues_the_refined_motion_at_constant_velocity():
     assert rotation_error(p, Pose.from_rotation(Rotation.from_euler("z", 0.25), [5, 0, 1.5])) < 1e-9
     src.on_refined(0.5, Pose.identity())                              # time went back: a new drive
     assert np.allclose(src.predict(0.7).t, 0.0)
+
+
+def test_the_outage_drift_adds_rate_times_age_squared_and_its_fit_brings_the_mean_nees_to_three():
+    from dels3d_ros.core.outage import OutageDrift, fit_drift_rate
+
+    inflated = OutageDrift(0.3, 0.01).inflate(np.eye(6) * 0.01, 2.0)
+    assert np.allclose(inflated, np.diag([0.01 + 0.36] * 3 + [0.01 + 0.0004] * 3))
+    rng = np.random.default_rng(0)
+    ages = rng.uniform(0.6, 10.0, 2000)
+    cov = np.tile(np.eye(3) * 0.01, (len(ages), 1, 1))
+    errors = rng.standard_normal((len(ages), 3)) * np.sqrt(0.01 + (0.3 * ages) ** 2)[:, None]
+    assert abs(fit_drift_rate(errors, cov, ages) - 0.3) < 0.02
+    assert fit_drift_rate(errors * 0.01, cov, ages) == 0.0          # the covariance already covers them

@@ -40,14 +40,16 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_demo)
 
 
-def prepare_drive(dataset: Path, bags: Path = Path("data/bags")):
-    """The dataset (SynthTown small generated when missing), its first test round and that round's drive bag
-    (exported once into `bags`)."""
+def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None):
+    """The dataset (SynthTown small generated when missing), a round (default: its first test round) and that
+    round's drive bag (exported once into `bags`)."""
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
 
     ds = Dataset.load(ensure_dataset("small", out=dataset))
-    test_round = ds.split("test")[0]
+    test_round = round_name or ds.split("test")[0]
+    if test_round not in ds.rounds:
+        raise SystemExit(f"error: {dataset} has no round {test_round!r} (it has {', '.join(ds.rounds)})")
     bag = Path(bags) / f"{Path(dataset).name}-{test_round}"
     if not (bag / "metadata.yaml").is_file():
         print(f"exporting {test_round} to {bag} ...", flush=True)

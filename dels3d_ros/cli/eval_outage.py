@@ -26,6 +26,10 @@ def add_parser(esub) -> None:
     o.add_argument("--bags", type=Path, default=Path("data/bags"))
     o.add_argument("--outage-s", type=float, default=10.0, help="seconds without GPS/IMU (default %(default)s)")
     o.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s)")
+    o.add_argument("--round", help="the drive (default: the dataset's first test round)")
+    o.add_argument("--calibrate", action="store_true",
+                   help="run with pose_gru's outage drift off and print the drift rates that bring the outage's "
+                        "mean NEES to 3 (measure them on a train round, not the one you evaluate on)")
     o.add_argument("--json", action="store_true")
     o.set_defaults(func=cmd_eval_outage)
 
@@ -50,6 +54,29 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
         player.close()
 
 
+def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: int, args) -> int:
+    """The drift rates (core/outage.fit_drift_rate) of the outage's refined poses, as pose_gru parameters."""
+    from ..core.outage import fit_drift_rate
+    from ..nodes import conversions as conv
+
+    have = [s for s in during if s in refined]
+    last_gnss = during[0] - lead_ns
+    ages = np.array([(s - last_gnss) / 1e9 for s in have])
+    ages = np.where(ages > 0.5, ages, 0.0)            # pose_gru's gnss_timeout_s: no drift before it
+    est = [conv.msg_to_pose(refined[s].pose.pose) for s in have]
+    cov = np.array([np.asarray(refined[s].pose.covariance).reshape(6, 6) for s in have])
+    e_t = np.array([p.t - truth[s].t for p, s in zip(est, have, strict=True)])
+    e_r = np.array([(truth[s].rotation * p.rotation.inv()).as_rotvec() for p, s in zip(est, have, strict=True)])
+    out = {"eval": "outage_calibration", "round": args.round, "frames": len(have),
+           "outage_drift_m_per_s": round(fit_drift_rate(e_t, cov[:, :3, :3], ages), 4),
+           "outage_drift_deg_per_s": round(float(np.degrees(fit_drift_rate(e_r, cov[:, 3:, 3:], ages))), 4)}
+    if not args.json:
+        print(f"pose_gru parameters for a mean NEES of 3 through this outage: outage_drift_m_per_s: "
+              f"{out['outage_drift_m_per_s']}, outage_drift_deg_per_s: {out['outage_drift_deg_per_s']}")
+    print(json.dumps(out))
+    return 0
+
+
 def cmd_eval_outage(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.serialization import deserialize_message
@@ -60,14 +87,19 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     from .demo import own_domain, prepare_drive, stack_for
     from .stack_cmd import ProcessStack
 
-    ds, round_name, bag = prepare_drive(args.dataset, args.bags)
+    ds, round_name, bag = prepare_drive(args.dataset, args.bags, args.round)
     own_domain()
     frames = load_frames(bag)
     mid = (frames[0]["stamp"] + frames[-1]["stamp"]) // 2
     window = (mid - int(args.outage_s * 5e8), mid + int(args.outage_s * 5e8))
     outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
     with tempfile.TemporaryDirectory(prefix="dels3d-outage-") as tmp:
-        stack = ProcessStack(stack_for(args.params, args.dataset), Path(tmp), echo=False)
+        config = stack_for(args.params, args.dataset)
+        if args.calibrate:
+            for spec in config.nodes:
+                if spec.name == "pose_gru":
+                    spec.parameters.update(outage_drift_m_per_s=0.0, outage_drift_deg_per_s=0.0)
+        stack = ProcessStack(config, Path(tmp), echo=False)
         try:
             print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle ...",
                   file=sys.stderr, flush=True)
@@ -92,6 +124,9 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         gt = [truth[s] for s in have]
         return {**pose_errors(est, gt), **nees(est, cov, gt)}
 
+    if args.calibrate:
+        return print_calibration(during, refined, truth, window[0] - max(f["stamp"] for f in frames
+                                                                           if f["stamp"] < window[0]), args)
     inside, later = figures(during), figures(after)
     out = {"eval": "outage", "outage_s": args.outage_s, "frames": len(frames),
            "frames_with_pose": sum(f["stamp"] in refined for f in frames), "frames_during": len(during),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .geometry import Pose
@@ -57,3 +58,37 @@ class CoarsePoseSource:
         step = p1.rotation * p0.rotation.inv()                      # rotation over [t0, t1], map frame
         rotation = Rotation.from_rotvec(step.as_rotvec() * k) * p1.rotation
         return Pose.from_rotation(rotation, p1.t + k * (p1.t - p0.t))
+
+
+@dataclass(frozen=True)
+class OutageDrift:
+    """How fast a pose tracked from the map alone drifts: while GPS/IMU is out, the covariance gets
+    (rate * time since the last GPS/IMU pose)^2 per axis on top of the GRU's (a constant-velocity drift,
+    the growth that robot_localization's process noise gives a gap). Rates come from `dels3d eval outage
+    --calibrate` on a train drive."""
+
+    translation_m_per_s: float = 0.0
+    rotation_rad_per_s: float = 0.0
+
+    def inflate(self, covariance: np.ndarray, gnss_age_s: float) -> np.ndarray:
+        """covariance (6 x 6, ROS order) with the drift of gnss_age_s seconds added."""
+        add = np.repeat([(self.translation_m_per_s * gnss_age_s) ** 2, (self.rotation_rad_per_s * gnss_age_s) ** 2], 3)
+        return covariance + np.diag(add)
+
+
+def fit_drift_rate(errors: np.ndarray, covariances: np.ndarray, ages_s: np.ndarray, dof: int = 3) -> float:
+    """The rate r whose inflation (r * age)^2 I brings the mean NEES of these errors (N x 3, one block's) with
+    these covariances (N x 3 x 3) to dof; 0 when they are already at or under it."""
+    def mean_nees(r: float) -> float:
+        cov = covariances + (r * ages_s)[:, None, None] ** 2 * np.eye(3)
+        return float(np.mean([e @ np.linalg.solve(c, e) for e, c in zip(errors, cov, strict=True)]))
+
+    if mean_nees(0.0) <= dof:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while mean_nees(hi) > dof:
+        lo, hi = hi, hi * 4.0
+    for _ in range(60):                  # mean NEES falls as r grows: bisect
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mean_nees(mid) > dof else (lo, mid)
+    return hi

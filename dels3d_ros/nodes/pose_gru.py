@@ -8,10 +8,12 @@ import sys
 import time
 from collections import deque
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 
 from ..core.inference import PoseSmoother, StreamPolicy
+from ..core.outage import CoarsePoseSource, OutageDrift, OutagePolicy
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
@@ -26,6 +28,12 @@ PARAMS = (
     Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
     Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
     Param("map_frame", "map", "the frame of the poses taken and published (the map's); others are dropped"),
+    Param("gnss_timeout_s", 0.5, "camera time (s) since the last GPS/IMU pose after which the pose is tracked "
+          "from the map alone (the renderer's gnss_timeout_s) and its covariance grows with the outage", (0.0, 3600.0)),
+    Param("outage_drift_m_per_s", 0.0, "translation drift rate of map-only tracking (m/s): the covariance gets "
+          "(rate x outage time)^2 per axis; `dels3d eval outage --calibrate` measures it", (0.0, 100.0)),
+    Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
+          (0.0, 100.0)),
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
 )
@@ -49,6 +57,11 @@ class PoseGRUNode(ManagedNode):
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
         self.map_frame = str(p["map_frame"])
+        # the GPS/IMU pose's age, for the covariance through an outage
+        self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
+        self.drift = OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"])))
+        self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
+                                 lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.get_logger().info(f"pose GRU from {path}")
@@ -62,7 +75,11 @@ class PoseGRUNode(ManagedNode):
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"pose dropped: {e}")
             return
-        refined, cov, reset = self.smoother.update(stamp_ns(msg.header.stamp) * 1e-9, pose)
+        stamp_s = stamp_ns(msg.header.stamp) * 1e-9
+        refined, cov, reset = self.smoother.update(stamp_s, pose)
+        if self.gnss.in_outage(stamp_s):
+            cov = self.drift.inflate(cov, self.gnss.gnss_age(stamp_s))
+            self.stats.count("outage_poses")
         if reset:
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
