@@ -142,3 +142,42 @@ def test_unusable_map_stops_the_server_with_a_clear_error(ros, small_map, tmp_pa
     missing = NodeProcess("map_server", {"map_path": str(tmp_path / "nowhere")})
     assert missing.p.wait(30) == 2
     assert "does not exist" in missing.output
+
+
+def test_hundreds_of_mutated_tile_requests_are_each_refused_or_answered_and_counted(server, client):
+    from dels3d_msgs.srv import GetTiles
+
+    node, ex = client
+    diag = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    service = node.create_client(GetTiles, "/dels3d/map/get_tiles")
+    assert service.wait_for_service(timeout_sec=10)
+    rng = np.random.default_rng(0)
+    refused = 0
+    for k in range(300):
+        req = GetTiles.Request(radius=float(rng.choice([10.0, 0.0, 1e9, -1.0, math.nan, math.inf])),
+                               max_points=int(rng.choice([0, 1000, 2**31 - 1])),
+                               cached_ids=[f"junk/{j}" for j in range(int(rng.integers(0, 3000)))] if k % 7 == 0
+                               else [])
+        req.center.x, req.center.y = (float(v) for v in rng.choice([0.0, 60.0, -1e300, math.nan, math.inf], 2))
+        if req.max_points == 0 and req.radius == 1e9:
+            req.max_points = 1000             # the whole map in one answer is valid, but slow to send 300 times
+        future = service.call_async(req)
+        ex.spin_until_future_complete(future, timeout_sec=10)
+        res = future.result()
+        valid = math.isfinite(req.center.x) and math.isfinite(req.center.y) and math.isfinite(req.radius) \
+            and req.radius >= 0
+        assert res.success == valid, (req.center, req.radius, res.message)
+        if valid:      # every id it does not hold is to be dropped
+            assert set(req.cached_ids) <= set(res.ids_to_remove)
+        refused += not valid
+    assert server.p.poll() is None and refused > 50
+
+    def errors_counted():
+        vals = [{kv.key: kv.value for kv in s.values} for arr in diag for s in arr.status
+                if s.name == "map_server: tile_service"]
+        return int(vals[-1]["errors"]) if vals else 0
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and errors_counted() < refused:
+        ex.spin_once(timeout_sec=0.1)
+    assert errors_counted() >= refused          # (the earlier test's refusals count too)

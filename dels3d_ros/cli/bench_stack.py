@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 
 from .bench_common import machine_info, progress
+from .demo import add_drive_arguments
 
 OUTPUTS = {"pose": "/dels3d/pose/refined", "seg": "/dels3d/segmentation"}
 
@@ -29,8 +30,7 @@ def add_parser(bsub) -> None:
                                      "(median latency within 2x that of the first rate), the latencies from "
                                      "publishing the image to receiving each, and the CPU time per frame of each "
                                      "node (which node takes the cores).")
-    st.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
-    st.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
+    add_drive_arguments(st, bags=False)
     st.add_argument("--frames", type=int, default=100, help="frames per rate step")
     st.add_argument("--rates", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0, 15.0, 20.0],
                     help="frames/s to try, rising")

@@ -27,17 +27,23 @@ def add_parser(sub) -> None:
                                    "drive, record the poses, label maps and segmentations, and print from the "
                                    "recording the pose errors, the label maps' pixel accuracy, the segmentation "
                                    "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
-    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"),
-                   help="SynthTown dataset folder (generated as preset small when missing; default %(default)s)")
-    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    add_drive_arguments(p)
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
-    p.add_argument("--bags", type=Path, default=Path("data/bags"),
-                   help="where the drive bag is exported once and reused (default %(default)s)")
     p.add_argument("--settle", type=float, default=3.0, help="seconds to wait after the replay for the last outputs")
     p.add_argument("--json", action="store_true", help="also print the figures as JSON on the last line")
     p.set_defaults(func=cmd_demo)
+
+
+def add_drive_arguments(p, bags: bool = True) -> None:
+    """--dataset, --params and --bags: the graph and the drive of every command that plays one into it."""
+    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"),
+                   help="SynthTown dataset folder (generated as preset small when missing; default %(default)s)")
+    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    if bags:
+        p.add_argument("--bags", type=Path, default=Path("data/bags"),
+                       help="where the drive bag is exported once and reused (default %(default)s)")
 
 
 def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None):

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .demo import add_drive_arguments
+
 
 def add_parser(esub) -> None:
     o = esub.add_parser("outage", help="the refined pose through a GPS/IMU outage (the graph over DDS)",
@@ -21,9 +23,7 @@ def add_parser(esub) -> None:
                                     "in the middle, and report the refined pose during the outage against the "
                                     "ground truth: frames with a pose, median translation error, NEES, and the "
                                     "noisy GPS/IMU poses' error over the same frames. JSON on the last line.")
-    o.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    o.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
-    o.add_argument("--bags", type=Path, default=Path("data/bags"))
+    add_drive_arguments(o)
     o.add_argument("--outage-s", type=float, default=10.0, help="seconds without GPS/IMU (default %(default)s)")
     o.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s)")
     o.add_argument("--round", help="the drive (default: the dataset's first test round)")

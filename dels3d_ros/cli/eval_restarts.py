@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS
+from .demo import add_drive_arguments
 
 LOOP_OFFSET_NS = 1000 * 10**9
 RECORDED = [OUTPUTS["pose"], "/dels3d/pose/cnn"]
@@ -28,9 +29,7 @@ def add_parser(esub) -> None:
                                     "that got no refined pose or no segmentation, the seconds to recover, and "
                                     "whether the recording holds every message the recorder counted. JSON on the "
                                     "last line.")
-    r.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    r.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
-    r.add_argument("--bags", type=Path, default=Path("data/bags"))
+    add_drive_arguments(r)
     r.add_argument("--rate", type=float, default=5.0, help="frames/s (default %(default)s)")
     r.add_argument("--nodes", nargs="+", help="the nodes to kill, in order (default: every node of the stack)")
     r.add_argument("--recovered-after", type=int, default=5,

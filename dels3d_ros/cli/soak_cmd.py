@@ -14,6 +14,7 @@ import numpy as np
 
 from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS, NodeMeter, latencies
+from .demo import add_drive_arguments
 
 LOOP_OFFSET_NS = 1000 * 10**9     # each loop under stamps of its own; the jump back restarts the GRU, as a new drive
 
@@ -27,9 +28,7 @@ def add_parser(sub) -> None:
                                    "first and the second half. JSON on the last line.")
     p.add_argument("--minutes", type=float, default=10.0, help="how long to play (default %(default)s)")
     p.add_argument("--rate", type=float, default=10.0, help="frames/s (default %(default)s)")
-    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"))
-    p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    p.add_argument("--bags", type=Path, default=Path("data/bags"))
+    add_drive_arguments(p)
     p.add_argument("--json", action="store_true", help="only the JSON line on stdout")
     p.set_defaults(func=cmd_soak)
 
