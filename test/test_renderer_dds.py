@@ -1,7 +1,6 @@
 """renderer and map_server as real processes over real DDS; this process plays the drive."""
 
 import math
-import signal
 import time
 
 import pytest
@@ -142,82 +141,5 @@ def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
     finally:
         stop(again.p)
 
-
-def test_a_renderer_killed_mid_drive_and_started_again_resumes(graph, tiny_dataset):
-    ds, node, ex, _, renderer = graph
-    r = ds.rounds["round_02"]
-    renderer.p.kill()
-    renderer.p.wait(10)
-    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})   # the earlier test stopped its own
-    again = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
-    try:
-        node.out.clear()
-        # it re-fetches its tiles from the running map_server and renders again
-        assert spin_until(ex, lambda: bool(drive(ds, node, ex, [25], 1.0)) and r.stamps_ns[25] in node.out
-                          and node.out[r.stamps_ns[25]].coverage > 0.05, 30), again.output
-    finally:
-        stop(again.p)
-        stop(server.p)
-
-
-def test_a_recorder_keeps_everything_it_received_across_renderer_and_map_server_restarts(graph, tiny_dataset,
-                                                                                          tmp_path):
-    from dels3d_ros.core.bags import BagSource, typestore_with
-    from dels3d_ros.nodes.recorder import interface_msg_dirs
-
-    ds, node, ex, _, _ = graph
-    r = ds.rounds["round_02"]
-    topics = ["/gnss_imu/pose", "/dels3d/render/coarse"]
-    procs = {"server": NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
-             "renderer": NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})}
-    rec = NodeProcess("recorder", {"output": str(tmp_path / "rec"), "topics": str(topics).replace("'", '"')})
-    received, driven = set(), []
-
-    def recorded(topic):
-        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                if s.name == "recorder: recording"]
-        return int(vals[-1].get(topic, 0)) if vals else 0
-
-    def until_the_recorder_gets_label_maps(phase):
-        """A subscription on the graph is not yet matched with every publisher (discovery between two other
-        processes can take seconds on a loaded machine): send warm-up poses until the recorder writes a
-        label map of the current renderer, then drive."""
-        before = [recorded(t) for t in topics]
-        for attempt in range(60):
-            node.send(ds, r.poses[0], (phase + 1) * 10**9 + attempt)
-            if spin_until(ex, lambda: all(recorded(t) > n for t, n in zip(topics, before, strict=True)), 1.5):
-                return
-        raise AssertionError("the recorder never received a label map:\n" + rec.output)
-
-    try:
-        assert all(rec.wait_for(f"recording {t}") for t in topics), rec.output
-        for phase, restart in enumerate([None, "renderer", "server"]):
-            if restart == "renderer":
-                procs["renderer"].p.kill()
-                procs["renderer"].p.wait(10)
-                procs["renderer"] = NodeProcess("renderer", {"tile_radius": 40.0, "refetch_distance": 10.0})
-            elif restart == "server":
-                stop(procs["server"].p)
-                procs["server"] = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
-            until_the_recorder_gets_label_maps(phase)
-            frames = range(10 * phase, 10 * phase + 10)
-            drive(ds, node, ex, frames, wait=5.0)
-            driven += [r.stamps_ns[k] for k in frames]
-            spin_until(ex, lambda: False, 0.5)
-            got = {r.stamps_ns[k] for k in frames if r.stamps_ns[k] in node.out}
-            assert got, f"no label map after the {restart} restart"
-            received |= got
-    finally:
-        rec.p.send_signal(signal.SIGTERM)
-        rec.p.wait(30)
-        for proc in procs.values():
-            stop(proc.p)
-    assert rec.p.returncode == 0, rec.output
-    ts = typestore_with(interface_msg_dirs())
-    stamps = {t: [] for t in topics}
-    for m in BagSource(tmp_path / "rec").messages():
-        stamp = ts.deserialize_cdr(m.data, m.msgtype).header.stamp
-        stamps[m.topic].append(stamp.sec * 10**9 + stamp.nanosec)
-    # (the warm-up messages before each phase may have reached only one of the two subscribers)
-    assert [s for s in stamps["/gnss_imu/pose"] if s in set(driven)] == driven      # every pose, in order
-    assert {s for s in stamps["/dels3d/render/coarse"] if s in set(driven)} == received   # every label map we got
+# A renderer SIGKILLed mid-drive and started again, map_server killed under load, and a recorder that keeps
+# everything it received across both: test_end_to_end.py's `dels3d eval restarts` test.

@@ -26,7 +26,7 @@ def stack_file(tmp_path, map_path, **renderer):
 
 def test_stack_starts_the_nodes_with_prefixed_logs_and_stops_cleanly(tiny_dataset, tmp_path):
     res = subprocess.run([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tiny_dataset / "map")),
-                          "--duration", "6"], capture_output=True, text=True, timeout=60)
+                          "--duration", "3"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "[map_server] " in res.stdout and "serving" in res.stdout
 
@@ -56,7 +56,7 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
         {"name": "recorder", "params": "params/recorder.yaml",
          "parameters": {"output": str(tmp_path / "exists"), "topics": ["/x"]}}]}))
     (tmp_path / "exists").mkdir()                       # the recorder cannot start: its output exists
-    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "25"],
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "14"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)

@@ -67,7 +67,8 @@ def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: in
     cov = np.array([np.asarray(refined[s].pose.covariance).reshape(6, 6) for s in have])
     e_t = np.array([p.t - truth[s].t for p, s in zip(est, have, strict=True)])
     e_r = np.array([(truth[s].rotation * p.rotation.inv()).as_rotvec() for p, s in zip(est, have, strict=True)])
-    out = {"eval": "outage_calibration", "round": args.round, "frames": len(have),
+    out = {"eval": "outage_calibration", "round": args.round, "frames_during": len(during),
+           "frames_with_pose_during": len(have),
            "outage_drift_m_per_s": round(fit_drift_rate(e_t, cov[:, :3, :3], ages), 4),
            "outage_drift_deg_per_s": round(float(np.degrees(fit_drift_rate(e_r, cov[:, 3:, 3:], ages))), 4)}
     if not args.json:
