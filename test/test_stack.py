@@ -67,8 +67,12 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
         while not any("[map_server]" in line and "serving" in line for line in lines):
             assert time.monotonic() < deadline and proc.poll() is None, "".join(lines)
             time.sleep(0.1)
-        server = [c for c in psutil.Process(proc.pid).children(recursive=True)
-                  if any("map_server" in a for a in c.cmdline())]
+        def is_server(c):
+            try:
+                return any("map_server" in a for a in c.cmdline())
+            except psutil.Error:       # a recorder that has just died (a zombie) or gone
+                return False
+        server = [c for c in psutil.Process(proc.pid).children(recursive=True) if is_server(c)]
         server[0].kill()
         proc.wait(timeout=60)
         reader.join(timeout=10)        # it ends at the end of the output

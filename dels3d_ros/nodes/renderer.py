@@ -165,6 +165,9 @@ class Renderer(ManagedNode):
         if stamp in self._predicted:          # too late: this frame went on with the predicted pose
             group.count("late")
             return
+        # GPS/IMU poses come in stamp order: older frames still waiting will not get theirs, and must go out
+        # before this one (the pose CNN pairs in stamp order: a later frame first would make them stale)
+        self._cover_frames_without_gnss(older_than=stamp)
         self.on_pose(msg, "render_coarse", True)
 
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -172,11 +175,13 @@ class Renderer(ManagedNode):
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
         self.on_pose(msg, "render_refined", False)
 
-    def _cover_frames_without_gnss(self) -> None:
-        """Frames whose GPS/IMU pose did not come within gnss_wait_s get their coarse label map at the refined
-        pose predicted to them; past gnss_timeout_s of camera time it is an outage (WARN, then ERROR)."""
+    def _cover_frames_without_gnss(self, older_than: int | None = None) -> None:
+        """Frames whose GPS/IMU pose did not come within gnss_wait_s (or that are older than a GPS/IMU pose
+        that came) get their coarse label map at the refined pose predicted to them; past gnss_timeout_s of
+        camera time it is an outage (WARN, then ERROR)."""
         now = time.monotonic()
-        for stamp in [s for s, deadline in self._awaiting_gnss.items() if deadline <= now]:
+        for stamp in sorted(s for s, deadline in self._awaiting_gnss.items()
+                            if deadline <= now or (older_than is not None and s < older_than)):
             del self._awaiting_gnss[stamp]
             group, source = self.stats["gnss"], self.coarse_source
             age = source.gnss_age(stamp * 1e-9)
