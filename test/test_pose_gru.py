@@ -90,8 +90,9 @@ def test_the_gru_learns_to_smooth_noisy_poses_and_its_variances_fit_its_errors()
         return mr, mt, torch.full(mt.shape[:2], 0.1), tr, tt
 
     test = batch(16)
-    for _ in range(250):
-        mr, mt, dt, tr, tt = batch(8)
+    pool = [batch(8) for _ in range(16)]         # drawn once: making drives took as long as training on them
+    for step in range(250):
+        mr, mt, dt, tr, tt = pool[step % len(pool)]
         r, t, lv, _ = net(mr, mt, dt)
         loss, _ = pose_sequence_loss(r, t, lv, tr, tt)
         opt.zero_grad()

@@ -2,7 +2,7 @@
 another, joined by a veth pair, Fast DDS on UDP only (its shared memory would bypass the network: namespaces
 share /dev/shm) with 4 MB socket buffers (an image is 100s of KB in 64 KB datagrams; with the kernel's default
 200 KB receive buffer 6 of 31 frames got through). Every frame must get its refined pose; the latency against
-the same graph in one namespace is printed (`pytest test/test_two_hosts.py -s`). Needs root, as CI has;
+the same graph in one namespace is measured by `pytest -m bench test/test_two_hosts.py -s`. Needs root, as CI has;
 skipped otherwise."""
 
 import json
@@ -11,6 +11,7 @@ import random
 import shutil
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -70,9 +71,13 @@ def two_hosts():
             rmem.write_text(str(rmem_was))
 
 
-def in_ns(ns: str, cmd: list[str], env: dict) -> subprocess.Popen:
-    return subprocess.Popen(["ip", "netns", "exec", ns, *cmd], env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+def in_ns(ns: str, cmd: list[str], env: dict) -> tuple[subprocess.Popen, list[str]]:
+    """The command in the namespace, its output drained on a thread (a full pipe would block the node)."""
+    p = subprocess.Popen(["ip", "netns", "exec", ns, *cmd], env=env, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True).start()
+    return p, lines
 
 
 def node(name: str, **params) -> list[str]:
@@ -87,15 +92,15 @@ def play(placement: dict[str, str], client_ns: str, tiny_dataset, drive_bag, env
     nodes = {"map_server": node("map_server", map_path=tiny_dataset / "map"),
              "renderer": node("renderer", tile_radius=60.0, refetch_distance=10.0),
              "pose_cnn": node("pose_cnn"), "pose_gru": node("pose_gru")}
-    env = {**env, "ROS_DOMAIN_ID": str(random.randint(101, 200))}
+    env = {**env, "ROS_DOMAIN_ID": str(random.randint(1, 100))}   # above 101 its ports fall in the ephemeral range
     procs = {n: in_ns(placement[n], cmd, env) for n, cmd in nodes.items()}
     try:
         run = subprocess.run(["ip", "netns", "exec", client_ns, sys.executable, str(HERE / "drive_client.py"),
                               str(drive_bag), str(RATE)], env=env, capture_output=True, text=True, timeout=180)
     finally:
-        for p in procs.values():
+        for p, _ in procs.values():
             stop(p)
-    logs = {n: p.stdout.read()[-1500:] for n, p in procs.items()}
+    logs = {n: "".join(lines)[-1500:] for n, (_, lines) in procs.items()}
     assert run.returncode == 0 and run.stdout.strip(), (run.stdout, run.stderr[-3000:], logs)
     return json.loads(run.stdout.strip().splitlines()[-1])
 
@@ -106,21 +111,37 @@ def veth_bytes(ns: str, dev: str) -> int:
     return sum(int(v) for v in out.stdout.split())
 
 
-def test_map_side_and_pose_side_on_two_hosts_over_udp_give_every_frame_a_refined_pose(two_hosts, tiny_dataset,
-                                                                                      drive_bag, tmp_path):
-    (a, b), veth = two_hosts
+@pytest.fixture
+def udp_env(tmp_path):
     profile = tmp_path / "udp_only.xml"
     profile.write_text(UDP_ONLY)
     env = {**ros_env(), "FASTDDS_DEFAULT_PROFILES_FILE": str(profile), "PYTHONPATH": str(HERE.parent)}
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+    return env
 
-    before = veth_bytes(b, veth)
-    split = play({"map_server": a, "renderer": a, "pose_cnn": b, "pose_gru": b}, b, tiny_dataset, drive_bag, env)
-    crossed = veth_bytes(b, veth) - before
-    one = play(dict.fromkeys(("map_server", "renderer", "pose_cnn", "pose_gru"), a), a, tiny_dataset, drive_bag, env)
-    print(json.dumps({"two_hosts": split, "one_host": one, "veth_bytes": crossed,
-                      "added_latency_median_ms": round(split["median_ms"] - one["median_ms"], 1)}))
-    assert split["refined"] == split["frames"] == one["refined"] > 20, (split, one)
+
+SPLIT = {"map_server": 0, "renderer": 0, "pose_cnn": 1, "pose_gru": 1}    # host of each node; the car on 1
+
+
+def test_map_side_and_pose_side_on_two_hosts_over_udp_give_every_frame_a_refined_pose(two_hosts, tiny_dataset,
+                                                                                      drive_bag, udp_env):
+    hosts, veth = two_hosts
+    before = veth_bytes(hosts[1], veth)
+    split = play({n: hosts[h] for n, h in SPLIT.items()}, hosts[1], tiny_dataset, drive_bag, udp_env)
+    crossed = veth_bytes(hosts[1], veth) - before
+    print(json.dumps({"two_hosts": split, "veth_bytes": crossed}))
+    assert split["refined"] == split["frames"] > 20, split
     # the label maps (152 x 128 ids each) and the poses went over the veth, not through shared memory
     assert crossed > split["frames"] * 152 * 128, crossed
+
+
+@pytest.mark.bench
+def test_latency_added_by_the_second_host(two_hosts, tiny_dataset, drive_bag, udp_env):
+    """The README's figure: the same drive through the split graph and through the graph on one host."""
+    hosts, _ = two_hosts
+    split = play({n: hosts[h] for n, h in SPLIT.items()}, hosts[1], tiny_dataset, drive_bag, udp_env)
+    one = play(dict.fromkeys(SPLIT, hosts[0]), hosts[0], tiny_dataset, drive_bag, udp_env)
+    print(json.dumps({"two_hosts": split, "one_host": one,
+                      "added_latency_median_ms": round(split["median_ms"] - one["median_ms"], 1)}))
+    assert split["refined"] == one["refined"] == split["frames"], (split, one)

@@ -186,4 +186,6 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
             print(f"{name:12s} killed: {r['frames_lost']} frames lost, recovered in {r['recovery_s']} s")
         print(f"recording: {check}")
     print(json.dumps(out))
-    return 0 if out["all_recovered"] and check["matches"] and not check["refined_missing"] else 1
+    # refined poses the player got and the recorder did not are reported, not failed: the recorder cannot have
+    # received what a restarted publisher sent before their subscription matched
+    return 0 if out["all_recovered"] and check["matches"] else 1

@@ -236,6 +236,11 @@ def run_single_process(config: StackConfig, folder: Path, duration: float) -> in
             gl_thread.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT while spinning: rclpy's handler shut the context down under spin_once (RCLError "context is
+        # not valid"); that is a stop
     finally:
         pool.shutdown()
         gl_thread.shutdown()
