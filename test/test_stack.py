@@ -56,7 +56,7 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
         {"name": "recorder", "params": "params/recorder.yaml",
          "parameters": {"output": str(tmp_path / "exists"), "topics": ["/x"]}}]}))
     (tmp_path / "exists").mkdir()                       # the recorder cannot start: its output exists
-    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "14"],
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "10"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
