@@ -62,9 +62,10 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()
     try:
-        # kill map_server once it serves (a fixed delay raced its start on a slow machine)
+        # kill map_server once the stack has brought it up (a fixed delay raced its start on a slow machine; its
+        # 'serving' line comes at configure, before the stack activates it)
         deadline = time.monotonic() + 30
-        while not any("[map_server]" in line and "serving" in line for line in lines):
+        while not any(line.startswith("[stack] active: ") for line in lines):    # brought up, not only loaded
             assert time.monotonic() < deadline and proc.poll() is None, "".join(lines)
             time.sleep(0.1)
         def is_server(c):

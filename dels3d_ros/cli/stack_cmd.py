@@ -131,6 +131,8 @@ class ProcessStack:
             step = "activate"
             for name in managed:               # in dependency order: the stack file's
                 client.change([name], ACTIVATE, 30.0, alive=lambda n: self.procs[n].poll() is None)
+            if self.echo:
+                print(f"[stack] active: {', '.join(managed)}", flush=True)
         except TransitionFailed as e:
             raise BringUpError(f"{e.node} failed to {step}: {self._reason(e.node) or e}") from None
         finally:
