@@ -3,7 +3,6 @@ through map_server, renderer, pose_cnn, pose_gru and segmenter as real processes
 their outputs and reports; the planner example listens beside it; evo reads the recording."""
 
 import json
-import signal
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ from mcap_ros2.reader import read_ros2_messages
 from node_process import wait_until
 from rosbags.rosbag2 import Reader
 
+from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.drive_report import RECORDED_TOPICS, DriveRecording
 from dels3d_ros.nodes.recorder import interface_msg_dirs
@@ -38,8 +38,7 @@ def demo(tiny_dataset, tmp_path_factory):
                               "--out", str(out), "--bags", str(out / "bags"), "--json", "--settle", "5"],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
     finally:
-        planner.send_signal(signal.SIGINT)
-        planner.wait(30)
+        stop(planner, 30.0)     # SIGINT, SIGKILL after 30 s: a stuck planner must not hide the failure above
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
     figures = json.loads(run.stdout.strip().splitlines()[-1])
     summary = json.loads(next(line for line in lines if '"planner_client"' in line))
