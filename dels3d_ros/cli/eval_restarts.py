@@ -16,7 +16,6 @@ from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS
 from .demo import add_drive_arguments
 
-LOOP_OFFSET_NS = 1000 * 10**9
 RECORDED = [OUTPUTS["pose"], "/dels3d/pose/cnn"]
 
 
@@ -50,15 +49,16 @@ class Loop:
         self._thread.start()
 
     def _run(self) -> None:
+        from ..nodes.drive_player import looped
+
         t0, k = time.monotonic(), 0
         while not self._stop.is_set():
             wait = t0 + k / self.rate - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            loop, f = divmod(k, len(self.frames))
-            stamp = self.frames[f]["stamp"] + (loop + 1) * LOOP_OFFSET_NS
+            frame, stamp = looped(self.frames, k)
             self.sent.append((stamp, time.monotonic()))
-            self.player.publish(self.frames[f], stamp)
+            self.player.publish(frame, stamp)
             k += 1
 
     def stop(self) -> None:

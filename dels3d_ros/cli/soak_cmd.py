@@ -16,8 +16,6 @@ from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS, NodeMeter, latencies
 from .demo import add_drive_arguments
 
-LOOP_OFFSET_NS = 1000 * 10**9     # each loop under stamps of its own; the jump back restarts the GRU, as a new drive
-
 
 def add_parser(sub) -> None:
     p = sub.add_parser("soak", help="the whole graph for minutes: drops, memory growth, latency drift",
@@ -51,7 +49,7 @@ def soak(stack, frames: list[dict], rate: float, seconds: float, sample_every_s:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import Image
 
-    from ..nodes.drive_player import DrivePlayer
+    from ..nodes.drive_player import DrivePlayer, looped
 
     meter = NodeMeter({n: p.pid for n, p in stack.procs.items()})
     player = DrivePlayer(frames, {OUTPUTS["pose"]: PoseWithCovarianceStamped, OUTPUTS["seg"]: Image},
@@ -67,10 +65,9 @@ def soak(stack, frames: list[dict], rate: float, seconds: float, sample_every_s:
             wait = t0 + k / rate - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
-            loop, f = divmod(k, len(frames))
-            stamp = frames[f]["stamp"] + loop * LOOP_OFFSET_NS
+            frame, stamp = looped(frames, k)
             sent[stamp] = time.perf_counter_ns()
-            player.publish(frames[f], stamp)
+            player.publish(frame, stamp)
             k += 1
             now = time.perf_counter()
             if now >= next_sample:

@@ -126,11 +126,14 @@ class ProcessStack:
             return
         client = LifecycleClient()
         step = "configure"
+
+        def alive(name: str) -> bool:
+            return self.procs[name].poll() is None
         try:
-            client.change(managed, CONFIGURE, timeout_s, alive=lambda n: self.procs[n].poll() is None)
+            client.change(managed, CONFIGURE, timeout_s, alive)
             step = "activate"
             for name in managed:               # in dependency order: the stack file's
-                client.change([name], ACTIVATE, 30.0, alive=lambda n: self.procs[n].poll() is None)
+                client.change([name], ACTIVATE, 30.0, alive)
             if self.echo:
                 print(f"[stack] active: {', '.join(managed)}", flush=True)
         except TransitionFailed as e:

@@ -27,6 +27,15 @@ def restamped(data: bytes, stamp: int) -> bytes:
     return bytes(out)
 
 
+LOOP_OFFSET_NS = 1000 * 10**9     # each loop of a drive under stamps of its own; the jump restarts the GRU
+
+
+def looped(frames: list[dict], k: int) -> tuple[dict, int]:
+    """The k-th frame of the drive played in a loop, and its stamp in that loop."""
+    loop, f = divmod(k, len(frames))
+    return frames[f], frames[f]["stamp"] + loop * LOOP_OFFSET_NS
+
+
 def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[dict]:
     """The bag's messages grouped by log time: [{"stamp", "msgs": [(topic, data)], "types": {topic: type}}]."""
     by_stamp: dict[int, dict] = {}
