@@ -36,8 +36,9 @@ def test_stamps_going_backwards_restart_the_gru_each_counted_and_every_pose_is_a
         return int(vals[-1].get("resets", 0)) if vals else 0
 
     try:
-        warm = 10**9
-        assert spin_until(ex, lambda: (send(warm, 0.0), spin_until(ex, lambda: warm in got, 0.5))[1], 30), gru.output
+        # warm-up poses 0.1 s apart until one is answered (a repeated stamp would itself be a step back)
+        warm = [10**9 + k * 10**8 for k in range(60)]
+        assert any((send(s, 0.0), spin_until(ex, lambda: bool(got), 0.5))[1] for s in warm), gru.output
         spin_until(ex, lambda: bool(diag), 3)          # the diagnostics before this drive
         before = resets()
         # four runs of 10 poses 0.1 s apart, each run starting earlier than the last ended
