@@ -49,6 +49,7 @@ def add_drive_arguments(p, bags: bool = True) -> None:
 def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None):
     """The dataset (SynthTown small generated when missing), a round (default: its first test round) and that
     round's drive bag (exported once into `bags`)."""
+    from ..core.bags import BagSource
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
 
@@ -57,7 +58,7 @@ def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str
     if test_round not in ds.rounds:
         raise SystemExit(f"error: {dataset} has no round {test_round!r} (it has {', '.join(ds.rounds)})")
     bag = Path(bags) / f"{Path(dataset).name}-{test_round}"
-    if not (bag / "metadata.yaml").is_file():
+    if not (bag / "metadata.yaml").is_file() or "/vehicle/twist" not in BagSource(bag).topics:   # or older
         print(f"exporting {test_round} to {bag} ...", flush=True)
         shutil.rmtree(bag, ignore_errors=True)
         bag.parent.mkdir(parents=True, exist_ok=True)

@@ -30,12 +30,17 @@ def add_parser(esub) -> None:
     o.add_argument("--calibrate", action="store_true",
                    help="run with pose_gru's outage drift off and print the drift rates that bring the outage's "
                         "mean NEES to 3 (measure them on a train round, not the one you evaluate on)")
+    o.add_argument("--no-odometry", action="store_true",
+                   help="withhold /vehicle/twist too: map-only tracking at constant velocity, the pose GRU's poses "
+                        "with the outage drift")
     o.add_argument("--json", action="store_true")
     o.set_defaults(func=cmd_eval_outage)
 
 
-def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float, outputs: dict) -> dict:
-    """Play the frames at the drive's pace, /gnss_imu/pose withheld inside window_ns; the outputs raw by stamp."""
+def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float, outputs: dict,
+                     withheld: tuple[str, ...] = (), inside: tuple[str, ...] = ("/gnss_imu/pose",)) -> dict:
+    """Play the frames at the drive's pace, `inside` withheld inside window_ns and `withheld` throughout; the
+    outputs raw by stamp."""
     from ..nodes.drive_player import DrivePlayer
 
     player = DrivePlayer(frames, outputs, "outage_player")
@@ -46,12 +51,33 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
             wait = t0 + (f["stamp"] - frames[0]["stamp"]) / 1e9 / rate - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
-            inside = window_ns[0] <= f["stamp"] < window_ns[1]
-            player.publish(f, skip=("/gnss_imu/pose",) if inside else ())
+            skip = withheld + (inside if window_ns[0] <= f["stamp"] < window_ns[1] else ())
+            player.publish(f, skip=skip)
         time.sleep(3.0)
         return {t: dict(d) for t, d in player.data.items()}
     finally:
         player.close()
+
+
+def dead_reckoning(frames: list[dict], during: list[int], start) -> list | None:
+    """The outage's frames dead-reckoned over the drive's odometry alone from `start` (stamp, the last refined
+    pose message before the outage): what the map and the camera add is measured against this."""
+    from geometry_msgs.msg import TwistWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+
+    from ..core.odometry import Odometry
+    from ..nodes import conversions as conv
+
+    odometry = Odometry()
+    for f in frames:
+        msgs = dict(f["msgs"])
+        if "/vehicle/twist" in msgs:
+            twist = deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped)
+            odometry.add(f["stamp"] * 1e-9, *conv.msg_to_twist(twist, twist.header.frame_id))
+    if start is None or not during or not odometry.covers(start[0] * 1e-9, during[-1] * 1e-9):
+        return None
+    t0, pose = start[0] * 1e-9, conv.msg_to_pose(start[1].pose.pose)
+    return [odometry.integrate(pose, t0, s * 1e-9)[0] for s in during]
 
 
 def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: int, args) -> int:
@@ -94,6 +120,8 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     mid = (frames[0]["stamp"] + frames[-1]["stamp"]) // 2
     window = (mid - int(args.outage_s * 5e8), mid + int(args.outage_s * 5e8))
     outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
+    # the drift calibration is of map-only tracking (what pose_gru falls back to without odometry)
+    no_odometry = ("/vehicle/twist",) if args.no_odometry or args.calibrate else ()
     with tempfile.TemporaryDirectory(prefix="dels3d-outage-") as tmp:
         config = stack_for(args.params, args.dataset)
         if args.calibrate:
@@ -104,7 +132,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         try:
             print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle ...",
                   file=sys.stderr, flush=True)
-            got = play_with_outage(frames, window, args.rate, outputs)
+            got = play_with_outage(frames, window, args.rate, outputs, withheld=no_odometry)
         finally:
             stack.stop()
     r = ds.rounds[round_name]
@@ -129,6 +157,8 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         return print_calibration(during, refined, truth, window[0] - max(f["stamp"] for f in frames
                                                                            if f["stamp"] < window[0]), args)
     inside, later = figures(during), figures(after)
+    before = [s for s in refined if s < window[0]]
+    reckoned = dead_reckoning(frames, during, (max(before), refined[max(before)]) if before else None)
     out = {"eval": "outage", "outage_s": args.outage_s, "frames": len(frames),
            "frames_with_pose": sum(f["stamp"] in refined for f in frames), "frames_during": len(during),
            "frames_with_pose_during": len(have),
@@ -138,12 +168,17 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
                                                            [truth[s] for s in during])["median_translation_m"], 3),
            "nees_translation_during": round(inside.get("nees_translation", float("nan")), 2),
            "nees_rotation_during": round(inside.get("nees_rotation", float("nan")), 2),
+           "odometry": not no_odometry,
+           "dead_reckoning_median_translation_m_during": round(pose_errors(
+               reckoned, [truth[s] for s in during])["median_translation_m"], 3) if reckoned else None,
            "median_translation_m_after": round(later.get("median_translation_m", float("nan")), 3),
            "dataset": str(args.dataset), "round": round_name}
     if not args.json:
         print(f"outage of {args.outage_s:g} s: {out['frames_with_pose_during']} of {out['frames_during']} frames "
               f"got a refined pose; median translation {out['median_translation_m_during']} m (the GPS/IMU poses "
-              f"withheld: {out['noisy_median_translation_m']} m), NEES {out['nees_translation_during']}; after it: "
+              f"withheld: {out['noisy_median_translation_m']} m; odometry alone: "
+              f"{out['dead_reckoning_median_translation_m_during']} m), NEES {out['nees_translation_during']} / "
+              f"{out['nees_rotation_during']}; after it: "
               f"{out['median_translation_m_after']} m")
     print(json.dumps(out))
     return 0

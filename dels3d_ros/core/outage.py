@@ -1,7 +1,9 @@
-"""Localizing through a GNSS outage with the map and the camera: while no GPS/IMU pose comes, the last two
-refined poses, extrapolated at constant velocity to the camera frame's time, stand in for the coarse pose;
-the label map is rendered there and the pose CNN corrects it as it would a GPS/IMU pose (map-based visual
-tracking; the paper always has GPS/IMU)."""
+"""Localizing through a GNSS outage with the map and the camera: while no GPS/IMU pose comes, the last refined
+pose, dead-reckoned over the vehicle's odometry to the camera frame's time (at constant velocity when there
+is none), stands in for the coarse pose; the label map is rendered there and the pose CNN corrects it as it
+would a GPS/IMU pose (map-based visual tracking; the paper always has GPS/IMU). With odometry, the refined
+pose is a Kalman filter of the dead reckoning and the pose CNN's poses (DeadReckoningFilter); without, the
+pose GRU's with a covariance grown by the outage's age (OutageDrift)."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .geometry import Pose
+from .odometry import Odometry, OdometryNoise
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,7 @@ class CoarsePoseSource:
     policy: OutagePolicy = OutagePolicy()
     last_gnss_s: float | None = None
     refined: list[tuple[float, Pose]] = field(default_factory=list)    # the last two, oldest first
+    odometry: Odometry = field(default_factory=Odometry)                # twist samples, when the car sends them
 
     def on_gnss(self, stamp_s: float) -> None:
         self.last_gnss_s = stamp_s if self.last_gnss_s is None else max(self.last_gnss_s, stamp_s)
@@ -47,10 +51,13 @@ class CoarsePoseSource:
         return self.policy.timeout_s > 0 and age is not None and age > self.policy.timeout_s
 
     def predict(self, stamp_s: float) -> Pose | None:
-        """The refined trajectory at constant velocity (translation and rotation rate) at stamp_s."""
+        """The last refined pose dead-reckoned to stamp_s over the odometry; without odometry for that
+        interval, the refined trajectory at constant velocity (translation and rotation rate)."""
         if not self.refined:
             return None
         t1, p1 = self.refined[-1]
+        if stamp_s > t1 and self.odometry.covers(t1, stamp_s):
+            return self.odometry.integrate(p1, t1, stamp_s)[0]
         if len(self.refined) < 2 or stamp_s <= t1:
             return p1
         t0, p0 = self.refined[0]
@@ -92,3 +99,88 @@ def fit_drift_rate(errors: np.ndarray, covariances: np.ndarray, ages_s: np.ndarr
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if mean_nees(mid) > dof else (lo, mid)
     return hi
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+# chi-square(6 dof) at 0.999: a correction this unlikely under both covariances is refused
+CORRECTION_GATE = 22.46
+
+
+@dataclass
+class DeadReckoningFilter:
+    """Map-only tracking with odometry: an error-state Kalman filter on the pose (map-frame translation and a
+    rotation vector on the left, the ROS covariance's axes) whose prediction is dead reckoning over the twist
+    samples and whose measurement is the pose CNN's pose with its covariance (robot_localization's fusion of
+    odometry and a pose source, with the map and camera as the pose source)."""
+
+    noise: OdometryNoise = field(default_factory=OdometryNoise)
+    gate: float = CORRECTION_GATE
+    stamp_s: float | None = None
+    pose: Pose | None = None
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+
+    @property
+    def active(self) -> bool:
+        return self.pose is not None
+
+    def start(self, stamp_s: float, pose: Pose, covariance: np.ndarray) -> None:
+        self.stamp_s, self.pose, self.covariance = stamp_s, pose, np.array(covariance, np.float64)
+
+    def stop(self) -> None:
+        self.stamp_s, self.pose = None, None
+
+    def predict(self, stamp_s: float, odometry: Odometry) -> None:
+        """Dead-reckon to stamp_s: P <- F P F^T + Q, F = [[I, -[d]x], [0, I]] for the displacement d (the
+        heading's error swings the displacement)."""
+        moved, distance = odometry.integrate(self.pose, self.stamp_s, stamp_s)
+        f = np.eye(6)
+        f[:3, 3:] = -_skew(moved.t - self.pose.t)
+        self.covariance = f @ self.covariance @ f.T + self.noise.process_noise(distance, stamp_s - self.stamp_s)
+        self.stamp_s, self.pose = stamp_s, moved
+
+    def update(self, measured: Pose, covariance: np.ndarray) -> bool:
+        """Fuse a measured pose (the Kalman update, H = I); False when its innovation fails the gate."""
+        y = np.r_[measured.t - self.pose.t, (measured.rotation * self.pose.rotation.inv()).as_rotvec()]
+        s = self.covariance + covariance
+        if y @ np.linalg.solve(s, y) > self.gate:
+            return False
+        k = np.linalg.solve(s, self.covariance).T            # P S^-1 (both symmetric)
+        dx = k @ y
+        self.pose = Pose.from_rotation(Rotation.from_rotvec(dx[3:]) * self.pose.rotation, self.pose.t + dx[:3])
+        i_k = np.eye(6) - k
+        self.covariance = i_k @ self.covariance @ i_k.T + k @ covariance @ k.T       # Joseph form
+        return True
+
+
+@dataclass
+class OutageTracker:
+    """What pose_gru publishes for each pose CNN pose: the GRU's while GPS/IMU comes; in an outage, the dead-
+    reckoning filter started from the last pose published, when odometry covers the step, else the GRU's with
+    the outage drift. The CNN's covariance is multiplied by cnn_inflation first: in tracking its errors follow
+    the scene and the prediction, not independent from frame to frame as the filter assumes."""
+
+    drift: OutageDrift = field(default_factory=OutageDrift)
+    filter: DeadReckoningFilter = field(default_factory=DeadReckoningFilter)
+    odometry: Odometry = field(default_factory=Odometry)
+    cnn_inflation: float = 10.0
+    last: tuple[float, Pose, np.ndarray] | None = None
+    refused: int = 0                # CNN poses the filter's gate refused
+
+    def step(self, stamp_s: float, smoothed: tuple[Pose, np.ndarray], measured: tuple[Pose, np.ndarray],
+             gnss_age_s: float | None) -> tuple[Pose, np.ndarray]:
+        """The pose and covariance to publish; gnss_age_s None while GPS/IMU is not stale."""
+        if gnss_age_s is None or self.last is None or not self.odometry.covers(self.last[0], stamp_s):
+            self.filter.stop()
+            out = smoothed if gnss_age_s is None else (smoothed[0], self.drift.inflate(smoothed[1], gnss_age_s))
+        else:
+            if not self.filter.active:
+                self.filter.start(*self.last)
+            self.filter.predict(stamp_s, self.odometry)
+            if not self.filter.update(measured[0], measured[1] * self.cnn_inflation):
+                self.refused += 1
+            out = (self.filter.pose, self.filter.covariance.copy())
+        self.last = (stamp_s, *out)
+        return out

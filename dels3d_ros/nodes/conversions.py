@@ -131,6 +131,14 @@ def pose_with_covariance_to_msg(pose: Pose, covariance: np.ndarray, hdr: Header)
     return msg
 
 
+def msg_to_covariance(values) -> np.ndarray:
+    """A message's 36 covariance values as 6 x 6; ValueError unless finite, symmetric, with a positive diagonal."""
+    cov = np.asarray(values, dtype=np.float64).reshape(6, 6)
+    if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, atol=1e-9) or np.any(np.diag(cov) <= 0):
+        raise ValueError(f"covariance not finite, symmetric and positive on its diagonal: {np.diag(cov).tolist()}")
+    return cov
+
+
 def msg_to_pose(msg: PoseMsg) -> Pose:
     """ValueError for NaN/inf, a quaternion far from unit length or a position no map can hold."""
     p, o = msg.position, msg.orientation
@@ -138,6 +146,25 @@ def msg_to_pose(msg: PoseMsg) -> Pose:
     if np.abs(pose.t).max() > MAX_MAP_COORDINATE_M:
         raise ValueError(f"position {pose.t.tolist()} is beyond {MAX_MAP_COORDINATE_M:g} m from the map origin")
     return pose
+
+
+MAX_SPEED_M_PER_S, MAX_RATE_RAD_PER_S = 150.0, 20.0      # beyond any road vehicle's: a corrupt message
+
+
+def msg_to_twist(msg, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
+    """(linear m/s, angular rad/s) of a TwistWithCovarianceStamped in frame_id (the camera's: there is no tf2
+    here to move it); ValueError for another frame, NaN/inf or a speed no vehicle has."""
+    if msg.header.frame_id != frame_id:
+        raise ValueError(f"twist in frame {msg.header.frame_id!r}: it must be in the camera's, {frame_id!r}")
+    t = msg.twist.twist
+    linear = np.array([t.linear.x, t.linear.y, t.linear.z])
+    angular = np.array([t.angular.x, t.angular.y, t.angular.z])
+    if not (np.all(np.isfinite(linear)) and np.all(np.isfinite(angular))):
+        raise ValueError(f"twist not finite: linear {linear.tolist()}, angular {angular.tolist()}")
+    if np.linalg.norm(linear) > MAX_SPEED_M_PER_S or np.linalg.norm(angular) > MAX_RATE_RAD_PER_S:
+        raise ValueError(f"twist beyond a vehicle's ({MAX_SPEED_M_PER_S:g} m/s, {MAX_RATE_RAD_PER_S:g} rad/s): "
+                         f"linear {linear.tolist()}, angular {angular.tolist()}")
+    return linear, angular
 
 
 def camera_to_msg(cam: PinholeCamera, hdr: Header) -> CameraInfo:

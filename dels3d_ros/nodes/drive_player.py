@@ -11,7 +11,8 @@ from pathlib import Path
 
 from ..core.bags import BagSource
 
-INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose"]   # the image first: latency starts there
+# the image first: latency starts there
+INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose", "/vehicle/twist"]
 
 
 def cdr_stamp_ns(data: bytes) -> int:
@@ -37,9 +38,12 @@ def looped(frames: list[dict], k: int) -> tuple[dict, int]:
 
 
 def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[dict]:
-    """The bag's messages grouped by log time: [{"stamp", "msgs": [(topic, data)], "types": {topic: type}}]."""
+    """The bag's messages on those of `topics` it has, grouped by log time: [{"stamp", "msgs": [(topic, data)],
+    "types": {topic: type}}]."""
+    source = BagSource(bag)
+    topics = [t for t in topics if t in source.topics]       # a drive without odometry plays without it
     by_stamp: dict[int, dict] = {}
-    for m in BagSource(bag).messages(topics):
+    for m in source.messages(topics):
         f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
         f["msgs"].append((m.topic, m.data))
         f["types"][m.topic] = m.msgtype

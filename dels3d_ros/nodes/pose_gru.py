@@ -9,11 +9,12 @@ import time
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
 
 from ..core.inference import PoseSmoother, StreamPolicy
-from ..core.outage import CoarsePoseSource, OutageDrift, OutagePolicy
+from ..core.odometry import OdometryNoise
+from ..core.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutagePolicy, OutageTracker
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
@@ -33,6 +34,13 @@ PARAMS = (
     Param("outage_drift_m_per_s", 0.0, "translation drift rate of map-only tracking (m/s): the covariance gets "
           "(rate x outage time)^2 per axis; `dels3d eval outage --calibrate` measures it", (0.0, 100.0)),
     Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
+          (0.0, 100.0)),
+    Param("odometry_frame", "camera_optical", "the frame /vehicle/twist must be in (the camera's); others are "
+          "dropped"),
+    Param("outage_cnn_inflation", 10.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
+          "this before it is fused with the dead reckoning (its errors are correlated while tracking)", (1.0, 1e6)),
+    Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
+    Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
@@ -59,12 +67,25 @@ class PoseGRUNode(ManagedNode):
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
-        self.drift = OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"])))
+        noise = OdometryNoise(speed_scale_sigma=float(p["odometry_speed_error"]),
+                              gyro_bias_sigma_deg_per_s=float(p["odometry_gyro_error_deg_per_s"]))
+        self.tracker = OutageTracker(
+            OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"]))),
+            DeadReckoningFilter(noise), cnn_inflation=float(p["outage_cnn_inflation"]))
+        self.odometry_frame = str(p["odometry_frame"])
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
+        self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.get_logger().info(f"pose GRU from {path}")
+
+    def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
+        try:
+            linear, angular = conv.msg_to_twist(msg, self.odometry_frame)
+        except ValueError as e:
+            return self.stats.drop(self.get_logger(), f"odometry dropped: {e}")
+        self.tracker.odometry.add(stamp_ns(msg.header.stamp) * 1e-9, linear, angular)
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         t0 = time.perf_counter()
@@ -72,14 +93,19 @@ class PoseGRUNode(ManagedNode):
             if msg.header.frame_id not in (self.map_frame, ""):
                 raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
             pose = conv.msg_to_pose(msg.pose.pose)
+            measured_cov = conv.msg_to_covariance(msg.pose.covariance)
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"pose dropped: {e}")
             return
         stamp_s = stamp_ns(msg.header.stamp) * 1e-9
         refined, cov, reset = self.smoother.update(stamp_s, pose)
-        if self.gnss.in_outage(stamp_s):
-            cov = self.drift.inflate(cov, self.gnss.gnss_age(stamp_s))
+        in_outage = self.gnss.in_outage(stamp_s)
+        refined, cov = self.tracker.step(stamp_s, (refined, cov), (pose, measured_cov),
+                                         self.gnss.gnss_age(stamp_s) if in_outage else None)
+        if in_outage:
             self.stats.count("outage_poses")
+            self.stats.values.update(tracking="odometry + map" if self.tracker.filter.active else "map only",
+                                     cnn_poses_refused=self.tracker.refused)
         if reset:
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",

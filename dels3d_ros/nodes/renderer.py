@@ -17,7 +17,7 @@ import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Bool
@@ -120,6 +120,7 @@ class Renderer(ManagedNode):
         # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose", self.on_gnss_pose, 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined", self.on_refined_pose, 100)
+        self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
@@ -175,9 +176,17 @@ class Renderer(ManagedNode):
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
         self.on_pose(msg, "render_refined", False)
 
+    def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
+        try:
+            linear, angular = conv.msg_to_twist(msg, self.frame_id)
+        except ValueError as e:
+            return self._reject("inputs", f"odometry dropped: {e}")
+        self.coarse_source.odometry.add(stamp_ns(msg.header.stamp) * 1e-9, linear, angular)
+
     def _cover_frames_without_gnss(self, older_than: int | None = None) -> None:
         """Frames whose GPS/IMU pose did not come within gnss_wait_s (or that are older than a GPS/IMU pose
-        that came) get their coarse label map at the refined pose predicted to them; past gnss_timeout_s of
+        that came) get their coarse label map at the refined pose predicted to them (dead-reckoned over
+        /vehicle/twist when it comes, else at constant velocity); past gnss_timeout_s of
         camera time it is an outage (WARN, then ERROR)."""
         now = time.monotonic()
         for stamp in sorted(s for s, deadline in self._awaiting_gnss.items()

@@ -15,12 +15,14 @@ from ..bags import BagSink
 from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..noise import GpsImuNoise
+from ..odometry import OdometryNoise
 from .format import Dataset, DatasetError
 
 TOPICS = {
     "/camera/image_raw": "sensor_msgs/msg/Image",
     "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "/gnss_imu/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "/vehicle/twist": "geometry_msgs/msg/TwistWithCovarianceStamped",     # wheel speed + gyro, camera frame
     "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
     "/ground_truth/labels": "sensor_msgs/msg/Image",
 }
@@ -67,13 +69,21 @@ class _Messages:
             orientation=self.t["geometry_msgs/msg/Quaternion"](x=float(pose.q[0]), y=float(pose.q[1]),
                                                                z=float(pose.q[2]), w=float(pose.q[3])))
 
+    def twist(self, hdr, linear: np.ndarray, angular: np.ndarray, covariance: np.ndarray):
+        vec = self.t["geometry_msgs/msg/Vector3"]
+        twist = self.t["geometry_msgs/msg/Twist"](linear=vec(*map(float, linear)), angular=vec(*map(float, angular)))
+        return self.t["geometry_msgs/msg/TwistWithCovarianceStamped"](
+            header=hdr, twist=self.t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance))
+
     def serialize(self, msg, topic: str) -> bytes:
         return self.ts.serialize_cdr(msg, TOPICS[topic])
 
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
-                 noise: GpsImuNoise | None = None, show_progress: bool = True) -> ExportReport:
-    """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise."""
+                 noise: GpsImuNoise | None = None, odometry: OdometryNoise | None = None,
+                 show_progress: bool = True) -> ExportReport:
+    """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise,
+    /vehicle/twist the GT motion with odometry noise (its own random stream: the GPS/IMU draws are unchanged)."""
     if round_name not in dataset.rounds:
         raise DatasetError(f"{dataset.root}: no round {round_name!r} (has {sorted(dataset.rounds)})")
     out = Path(out)
@@ -84,6 +94,9 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
     m = _Messages()
     rng = np.random.default_rng(seed)
     covariance = noise.covariance().ravel()
+    odometry = odometry or OdometryNoise()
+    twists = odometry.draw(r.poses, np.asarray(r.stamps_ns) / 1e9, np.random.default_rng([seed, 1]))
+    twist_covariance = odometry.covariance().ravel()
     counts = dict.fromkeys(TOPICS, 0)
     with BagSink(out, m.ts) as sink:
 
@@ -91,8 +104,9 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             sink.write(topic, TOPICS[topic], stamp, m.serialize(msg, topic))
             counts[topic] += 1
 
-        for frame, stamp, gt in tqdm(list(zip(r.frames, r.stamps_ns, r.poses, strict=True)), desc=f"bag {round_name}",
-                                     unit="frame", disable=None if show_progress else True):
+        rows = list(zip(r.frames, r.stamps_ns, r.poses, twists, strict=True))
+        for frame, stamp, gt, (linear, angular) in tqdm(rows, desc=f"bag {round_name}", unit="frame",
+                                                        disable=None if show_progress else True):
             cam_hdr = m.header(stamp, CAMERA_FRAME)
             map_hdr = m.header(stamp, MAP_FRAME)
             write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))
@@ -100,6 +114,7 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             noisy = noise.perturb(gt, rng)
             pwc = m.t["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(noisy), covariance=covariance)
             write("/gnss_imu/pose", stamp, m.t["geometry_msgs/msg/PoseWithCovarianceStamped"](header=map_hdr, pose=pwc))
+            write("/vehicle/twist", stamp, m.twist(cam_hdr, linear, angular, twist_covariance))
             write("/ground_truth/pose", stamp, m.t["geometry_msgs/msg/PoseStamped"](header=map_hdr, pose=m.pose(gt)))
             write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
     return ExportReport(out, len(r.frames), counts)
