@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
 from node_process import NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
@@ -16,6 +16,7 @@ from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.geometry import rotation_error, translation_error
 from dels3d_ros.core.noise import GpsImuNoise
+from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
@@ -44,6 +45,7 @@ class Drive(PosePlayer):
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
                                  lambda m: self.keep(self.refined, m), 50)
         self.create_subscription(Bool, "/dels3d/render/ready", lambda m: setattr(self, "ready", m.data), LATCHED)
+        self.twist_pub = self.create_publisher(TwistWithCovarianceStamped, "/vehicle/twist", 10)
         self.path: Path | None = None
         self.create_subscription(Path, "/dels3d/path/refined", lambda m: setattr(self, "path", m), LATCHED)
 
@@ -51,11 +53,21 @@ class Drive(PosePlayer):
     def keep(store, msg):
         store[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
 
-    def frame(self, ds, round_name, k, pose, stamp_ns):
+    def frame(self, ds, round_name, k, pose, stamp_ns, twist=None):
+        """Image, camera_info, the GPS/IMU pose unless None, and the odometry (linear, angular) when given."""
         sec, ns = divmod(stamp_ns, 10**9)
         hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
         self.image_pub.publish(conv.image_to_msg(ds.image(round_name, ds.rounds[round_name].frames[k]), "rgb8", hdr))
+        if twist is not None:
+            self.twist_pub.publish(twist_msg(hdr, *twist))
         self.send(ds, pose, stamp_ns)
+
+
+def twist_msg(hdr, linear, angular) -> TwistWithCovarianceStamped:
+    m = TwistWithCovarianceStamped(header=hdr)
+    m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = map(float, linear)
+    m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = map(float, angular)
+    return m
 
 
 @pytest.fixture(scope="module")
@@ -186,21 +198,27 @@ def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_s
     offset = 1000 * 10**9                       # a drive of its own: the GRU starts again
     stamps = [s + offset for s in r.stamps_ns]
     outage = range(10, 20)                      # frames 0.7 s apart: each one past the 0.5 s timeout
+    twists = OdometryNoise().draw(r.poses, np.asarray(r.stamps_ns) / 1e9, rng)
 
     def gnss_levels():
         return [(ord(s.level), s.message) for arr in node.diag for s in arr.status if s.name == "renderer: gnss"]
     for k in range(len(r.frames)):
-        node.frame(ds, name, k, None if k in outage else noisy[k], stamps[k])
+        node.frame(ds, name, k, None if k in outage else noisy[k], stamps[k], twists[k])
         spin_until(ex, lambda s=stamps[k]: s in node.refined, 5.0)
+        if k == outage[3]:
+            assert spin_until(ex, lambda: diagnostics(node, "pose_gru").get("tracking") == "odometry + map", 3), \
+                diagnostics(node, "pose_gru")
         if k == outage[-1]:
             assert spin_until(ex, lambda: any(lv[0] != 0 and "stale" in lv[1] for lv in gnss_levels()), 3), \
                 gnss_levels()[-3:]
     missing = [k for k, s in enumerate(stamps) if s not in node.refined]
     assert not missing, (missing, diagnostics(node, "gnss", "renderer"), procs[1].output[-2000:])
-    # (how well the pose holds during the outage is `dels3d eval outage`'s; on this drive, frames 0.7 s apart,
-    # it drifts: see the README). After it the graph locks on again.
+    # the pose CNN's poses fused with the odometry hold the pose through the outage (how well: `dels3d eval
+    # outage`, README); after it the graph locks on again
     def refined_error(k):
         return translation_error(conv.msg_to_pose(node.refined[stamps[k]].pose.pose), r.poses[k])
+    assert np.median([refined_error(k) for k in outage]) < np.median([translation_error(noisy[k], r.poses[k])
+                                                                       for k in outage])
     after = range(outage[-1] + 5, len(r.frames))
     assert np.median([refined_error(k) for k in after]) < np.median([translation_error(noisy[k], r.poses[k])
                                                                       for k in after])
@@ -249,7 +267,8 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
     pubs = {"info": node.info_pub, "gnss": node.pose_pub, "image": node.image_pub,
             "cnn": node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100),
             "coarse": node.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
-            "refined": node.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
+            "refined": node.create_publisher(LabelMap, "/dels3d/render/refined", 100),
+            "twist": node.twist_pub}
     assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 10)
     counters = {"pose_cnn": ("pose_cnn", "pose_cnn"), "segmenter": ("segmenter", "segmenter"),
                 "pose_gru": ("pose_gru", "pose_gru"), "renderer_pose": ("render_coarse", "renderer"),
@@ -276,9 +295,14 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
                  + [("gnss", m, ("renderer_pose",)) for m in _pose_mutations(noisy[k], pose_hdr)]
                  + [("cnn", m, ("pose_gru",)) for m in _pose_mutations(noisy[k], pose_hdr)]
                  + [("info", m, ("renderer_info",)) for m in bad_info]
+                 + [("twist", twist_msg(conv.header(hdr.stamp, frame), v, w), ("renderer_info", "pose_gru"))
+                    for frame, v, w in (("camera_optical", [float("nan"), 0, 0], [0, 0, 0]),
+                                        ("camera_optical", [0, 0, 5.0], [0, float("inf"), 0]),
+                                        ("camera_optical", [0, 0, 1e4], [0, 0, 0]),
+                                        ("base_link", [5.0, 0, 0], [0, 0, 0.1]))]
                  + [(topic, m, (who,)) for topic, who in (("coarse", "pose_cnn"), ("refined", "segmenter"))
                     for m in bad_maps])
-        for _ in range(3):                                               # 31 frames x 3 x 31: 2883 mutants
+        for _ in range(3):                                               # 31 frames x 3 x 35: 3255 mutants
             for topic, msg, who in batch:
                 pubs[topic].publish(msg)
                 for w in who:

@@ -33,6 +33,13 @@ def add_parser(esub) -> None:
     o.add_argument("--no-odometry", action="store_true",
                    help="withhold /vehicle/twist too: map-only tracking at constant velocity, the pose GRU's poses "
                         "with the outage drift")
+    o.add_argument("--offline", action="store_true",
+                   help="no DDS: the graph's pose path as one loop in this process (the same core calls, in frame "
+                        "order, no timing; seconds instead of the drive's length)")
+    o.add_argument("--cnn-inflation", type=float,
+                   help="pose_gru's outage_cnn_inflation for this run (default: the params file's)")
+    o.add_argument("--trace", type=Path, help="also write one CSV row per frame of the drive: stamp, whether in "
+                                              "the outage, the refined pose's errors and standard deviations")
     o.add_argument("--json", action="store_true")
     o.set_defaults(func=cmd_eval_outage)
 
@@ -62,22 +69,38 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
 def dead_reckoning(frames: list[dict], during: list[int], start) -> list | None:
     """The outage's frames dead-reckoned over the drive's odometry alone from `start` (stamp, the last refined
     pose message before the outage): what the map and the camera add is measured against this."""
-    from geometry_msgs.msg import TwistWithCovarianceStamped
-    from rclpy.serialization import deserialize_message
-
     from ..core.odometry import Odometry
     from ..nodes import conversions as conv
 
     odometry = Odometry()
     for f in frames:
-        msgs = dict(f["msgs"])
-        if "/vehicle/twist" in msgs:
-            twist = deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped)
-            odometry.add(f["stamp"] * 1e-9, *conv.msg_to_twist(twist, twist.header.frame_id))
+        twist = frame_inputs(f)[1]
+        if twist is not None:
+            odometry.add(f["stamp"] * 1e-9, *twist)
     if start is None or not during or not odometry.covers(start[0] * 1e-9, during[-1] * 1e-9):
         return None
     t0, pose = start[0] * 1e-9, conv.msg_to_pose(start[1].pose.pose)
     return [odometry.integrate(pose, t0, s * 1e-9)[0] for s in during]
+
+
+def write_trace(path: Path, stamps: list[int], window: tuple[int, int], refined: dict, truth: dict) -> None:
+    """One CSV row per frame with a refined pose: its errors (m, deg) and standard deviations (trace of each
+    covariance block, square-rooted: m, deg) against the ground truth."""
+    import csv
+
+    from ..nodes import conversions as conv
+
+    with open(path, "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["stamp_ns", "outage", "translation_m", "rotation_deg", "sigma_translation_m",
+                      "sigma_rotation_deg"])
+        for s in (s for s in stamps if s in refined):
+            est, gt = conv.msg_to_pose(refined[s].pose.pose), truth[s]
+            cov = np.asarray(refined[s].pose.covariance).reshape(6, 6)
+            out.writerow([s, int(window[0] <= s < window[1]), round(float(np.linalg.norm(est.t - gt.t)), 4),
+                          round(float(np.degrees(np.linalg.norm((gt.rotation * est.rotation.inv()).as_rotvec()))), 4),
+                          round(float(np.sqrt(np.trace(cov[:3, :3]))), 4),
+                          round(float(np.degrees(np.sqrt(np.trace(cov[3:, 3:])))), 4)])
 
 
 def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: int, args) -> int:
@@ -104,42 +127,113 @@ def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: in
     return 0
 
 
-def cmd_eval_outage(args: argparse.Namespace) -> int:
+def frame_inputs(frame: dict, skip: tuple[str, ...] = ()) -> tuple:
+    """A drive frame's GPS/IMU pose and odometry (linear, angular), decoded; None where it has none (or skipped)."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+
+    from ..nodes import conversions as conv
+
+    msgs = {t: d for t, d in frame["msgs"] if t not in skip}
+    gnss = twist = None
+    if "/gnss_imu/pose" in msgs:
+        gnss = conv.msg_to_pose(deserialize_message(msgs["/gnss_imu/pose"], PoseWithCovarianceStamped).pose.pose)
+    if "/vehicle/twist" in msgs:
+        m = deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped)
+        twist = conv.msg_to_twist(m, m.header.frame_id)
+    return gnss, twist
+
+
+def replay_over_dds(frames: list[dict], window: tuple[int, int], withheld: tuple[str, ...], config,
+                    rate: float) -> dict:
+    """The refined poses (stamp -> message) of the graph brought up as processes, the drive played into it."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.serialization import deserialize_message
+
+    from .demo import own_domain
+    from .stack_cmd import ProcessStack
+
+    own_domain()
+    outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
+    with tempfile.TemporaryDirectory(prefix="dels3d-outage-") as tmp:
+        stack = ProcessStack(config, Path(tmp), echo=False)
+        try:
+            got = play_with_outage(frames, window, rate, outputs, withheld=withheld)
+        finally:
+            stack.stop()
+    return {s: deserialize_message(d, PoseWithCovarianceStamped) for s, d in got["/dels3d/pose/refined"].items()}
+
+
+def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, int], withheld: tuple[str, ...],
+                   config) -> dict:
+    """The same, with the graph's pose path as one loop in this process (core/pose_path.py): no DDS, no timing."""
+    from tqdm import tqdm
+
+    from ..core.inference import PoseCorrector, PoseSmoother, StreamPolicy
+    from ..core.outage import OutagePolicy
+    from ..core.pose_path import GraphPosePath
+    from ..core.render import renderer_for_map
+    from ..core.semantic_map import SemanticMap
+    from ..core.weights import SHIPPED_WEIGHTS
+    from ..nodes import conversions as conv
+    from ..nodes.pose_gru import outage_tracker
+    from .stack_cmd import merged_params
+
+    p = {s.name: merged_params(s) for s in config.nodes}
+    cnn, gru = p["pose_cnn"], p["pose_gru"]
+    corrector = PoseCorrector(cnn.get("weights") or SHIPPED_WEIGHTS / "pose_cnn.safetensors")
+    smoother = PoseSmoother(gru.get("weights") or SHIPPED_WEIGHTS / "pose_gru.safetensors", 0,
+                            StreamPolicy(float(gru.get("max_gap_s", 1.0)), float(gru.get("max_jump_m", 15.0))))
+    smap = SemanticMap.load(Path(cnn["map_path"]))
+    renderer = renderer_for_map(smap)
+    path = GraphPosePath(corrector, smoother, renderer, ds.camera.scaled(*corrector.input_size), smap.road_grid,
+                         int(cnn.get("iterations", 1)), OutagePolicy(float(gru.get("gnss_timeout_s", 0.5))),
+                         outage_tracker(gru))
+    r = ds.rounds[round_name]
+    images = dict(zip(r.stamps_ns, r.frames, strict=True))
+    refined = {}
+    try:
+        for f in tqdm(frames, desc="offline", unit="frame", disable=None):
+            skip = withheld + (("/gnss_imu/pose",) if window[0] <= f["stamp"] < window[1] else ())
+            gnss, twist = frame_inputs(f, skip)
+            out = path.step(f["stamp"] * 1e-9, ds.image(round_name, images[f["stamp"]]), gnss, twist)
+            if out is not None:
+                sec, ns = divmod(f["stamp"], 10**9)
+                refined[f["stamp"]] = conv.pose_with_covariance_to_msg(*out, conv.header(conv.Time(sec=sec, nanosec=ns),
+                                                                                        "map"))
+    finally:
+        renderer.release()
+    return refined
+
+
+def cmd_eval_outage(args: argparse.Namespace) -> int:
 
     from ..core.metrics import nees, pose_errors
     from ..nodes import conversions as conv
     from ..nodes.drive_player import load_frames
-    from .demo import own_domain, prepare_drive, stack_for
-    from .stack_cmd import ProcessStack
+    from .demo import prepare_drive, stack_for
 
     ds, round_name, bag = prepare_drive(args.dataset, args.bags, args.round)
-    own_domain()
     frames = load_frames(bag)
     mid = (frames[0]["stamp"] + frames[-1]["stamp"]) // 2
     window = (mid - int(args.outage_s * 5e8), mid + int(args.outage_s * 5e8))
-    outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
     # the drift calibration is of map-only tracking (what pose_gru falls back to without odometry)
     no_odometry = ("/vehicle/twist",) if args.no_odometry or args.calibrate else ()
-    with tempfile.TemporaryDirectory(prefix="dels3d-outage-") as tmp:
-        config = stack_for(args.params, args.dataset)
-        if args.calibrate:
-            for spec in config.nodes:
-                if spec.name == "pose_gru":
-                    spec.parameters.update(outage_drift_m_per_s=0.0, outage_drift_deg_per_s=0.0)
-        stack = ProcessStack(config, Path(tmp), echo=False)
-        try:
-            print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle ...",
-                  file=sys.stderr, flush=True)
-            got = play_with_outage(frames, window, args.rate, outputs, withheld=no_odometry)
-        finally:
-            stack.stop()
+    config = stack_for(args.params, args.dataset)
+    for spec in config.nodes:
+        if spec.name == "pose_gru" and args.calibrate:
+            spec.parameters.update(outage_drift_m_per_s=0.0, outage_drift_deg_per_s=0.0)
+        if spec.name == "pose_gru" and args.cnn_inflation is not None:
+            spec.parameters["outage_cnn_inflation"] = args.cnn_inflation
+    print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle"
+          f"{' (offline)' if args.offline else ''} ...", file=sys.stderr, flush=True)
+    if args.offline:
+        refined = replay_offline(ds, round_name, frames, window, no_odometry, config)
+    else:
+        refined = replay_over_dds(frames, window, no_odometry, config, args.rate)
     r = ds.rounds[round_name]
     truth = dict(zip(r.stamps_ns, r.poses, strict=True))
-    noisy = {f["stamp"]: conv.msg_to_pose(deserialize_message(dict(f["msgs"])["/gnss_imu/pose"],
-                                                              PoseWithCovarianceStamped).pose.pose) for f in frames}
-    refined = {s: deserialize_message(d, PoseWithCovarianceStamped) for s, d in got["/dels3d/pose/refined"].items()}
+    noisy = {f["stamp"]: frame_inputs(f)[0] for f in frames}
     during = [f["stamp"] for f in frames if window[0] <= f["stamp"] < window[1]]
     after = [f["stamp"] for f in frames if f["stamp"] >= window[1]]
     have = [s for s in during if s in refined]
@@ -156,6 +250,8 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     if args.calibrate:
         return print_calibration(during, refined, truth, window[0] - max(f["stamp"] for f in frames
                                                                            if f["stamp"] < window[0]), args)
+    if args.trace:
+        write_trace(args.trace, [f["stamp"] for f in frames], window, refined, truth)
     inside, later = figures(during), figures(after)
     before = [s for s in refined if s < window[0]]
     reckoned = dead_reckoning(frames, during, (max(before), refined[max(before)]) if before else None)
@@ -168,7 +264,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
                                                            [truth[s] for s in during])["median_translation_m"], 3),
            "nees_translation_during": round(inside.get("nees_translation", float("nan")), 2),
            "nees_rotation_during": round(inside.get("nees_rotation", float("nan")), 2),
-           "odometry": not no_odometry,
+           "odometry": not no_odometry, "offline": args.offline,
            "dead_reckoning_median_translation_m_during": round(pose_errors(
                reckoned, [truth[s] for s in during])["median_translation_m"], 3) if reckoned else None,
            "median_translation_m_after": round(later.get("median_translation_m", float("nan")), 3),

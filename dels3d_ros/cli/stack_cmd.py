@@ -52,12 +52,16 @@ class StackConfig:
         return cls(nodes, bool(doc.get("restart", False)))
 
 
+def merged_params(spec: NodeSpec) -> dict:
+    """A node's parameters: its params file's with the stack's overrides on top."""
+    doc = yaml.safe_load(spec.params_file.read_text()) if spec.params_file else {}
+    return {**(doc or {}).get(spec.name, {}).get("ros__parameters", {}), **spec.parameters}
+
+
 def merged_params_file(spec: NodeSpec, folder: Path, managed: bool = False) -> Path:
     """One ROS params file per node: its params file with the stack's overrides on top (and, for a lifecycle
     node the stack brings up, autostart false)."""
-    doc = yaml.safe_load(spec.params_file.read_text()) if spec.params_file else {}
-    section = (doc or {}).get(spec.name, {}).get("ros__parameters", {})
-    section.update(spec.parameters)
+    section = merged_params(spec)
     if managed and spec.name in LIFECYCLE_NODES:
         section["autostart"] = False
     out = folder / f"{spec.name}.yaml"

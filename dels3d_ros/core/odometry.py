@@ -69,7 +69,7 @@ class Odometry:
     """Recent twist samples by stamp; each one holds over the interval that ends at its stamp (since the
     sample before it), as an odometer's averaged output does."""
 
-    def __init__(self, max_gap_s: float = 0.5, keep: int = 400) -> None:
+    def __init__(self, max_gap_s: float = 1.0, keep: int = 400) -> None:
         self.max_gap_s, self.keep = max_gap_s, keep
         self.stamps: list[float] = []
         self.twists: list[tuple[np.ndarray, np.ndarray]] = []

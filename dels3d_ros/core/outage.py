@@ -165,13 +165,14 @@ class OutageTracker:
     drift: OutageDrift = field(default_factory=OutageDrift)
     filter: DeadReckoningFilter = field(default_factory=DeadReckoningFilter)
     odometry: Odometry = field(default_factory=Odometry)
-    cnn_inflation: float = 10.0
+    cnn_inflation: float = 4.0
     last: tuple[float, Pose, np.ndarray] | None = None
     refused: int = 0                # CNN poses the filter's gate refused
 
-    def step(self, stamp_s: float, smoothed: tuple[Pose, np.ndarray], measured: tuple[Pose, np.ndarray],
+    def step(self, stamp_s: float, smoothed: tuple[Pose, np.ndarray], measured: tuple[Pose, np.ndarray | None],
              gnss_age_s: float | None) -> tuple[Pose, np.ndarray]:
-        """The pose and covariance to publish; gnss_age_s None while GPS/IMU is not stale."""
+        """The pose and covariance to publish; gnss_age_s None while GPS/IMU is not stale; a measured pose
+        without a covariance (unknown) is not fused: the step is dead reckoning alone."""
         if gnss_age_s is None or self.last is None or not self.odometry.covers(self.last[0], stamp_s):
             self.filter.stop()
             out = smoothed if gnss_age_s is None else (smoothed[0], self.drift.inflate(smoothed[1], gnss_age_s))
@@ -179,7 +180,7 @@ class OutageTracker:
             if not self.filter.active:
                 self.filter.start(*self.last)
             self.filter.predict(stamp_s, self.odometry)
-            if not self.filter.update(measured[0], measured[1] * self.cnn_inflation):
+            if measured[1] is not None and not self.filter.update(measured[0], measured[1] * self.cnn_inflation):
                 self.refused += 1
             out = (self.filter.pose, self.filter.covariance.copy())
         self.last = (stamp_s, *out)

@@ -131,12 +131,13 @@ def pose_with_covariance_to_msg(pose: Pose, covariance: np.ndarray, hdr: Header)
     return msg
 
 
-def msg_to_covariance(values) -> np.ndarray:
-    """A message's 36 covariance values as 6 x 6; ValueError unless finite, symmetric, with a positive diagonal."""
+def msg_to_covariance(values) -> np.ndarray | None:
+    """A message's 36 covariance values as 6 x 6, None when all zero (ROS for "unknown"); ValueError unless
+    finite and symmetric with a diagonal >= 0."""
     cov = np.asarray(values, dtype=np.float64).reshape(6, 6)
-    if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, atol=1e-9) or np.any(np.diag(cov) <= 0):
-        raise ValueError(f"covariance not finite, symmetric and positive on its diagonal: {np.diag(cov).tolist()}")
-    return cov
+    if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, atol=1e-9) or np.any(np.diag(cov) < 0):
+        raise ValueError(f"covariance not finite and symmetric with a diagonal >= 0: {np.diag(cov).tolist()}")
+    return None if not np.any(cov) else cov
 
 
 def msg_to_pose(msg: PoseMsg) -> Pose:

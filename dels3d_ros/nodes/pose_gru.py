@@ -37,7 +37,7 @@ PARAMS = (
           (0.0, 100.0)),
     Param("odometry_frame", "camera_optical", "the frame /vehicle/twist must be in (the camera's); others are "
           "dropped"),
-    Param("outage_cnn_inflation", 10.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
+    Param("outage_cnn_inflation", 4.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
           "this before it is fused with the dead reckoning (its errors are correlated while tracking)", (1.0, 1e6)),
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
@@ -45,6 +45,15 @@ PARAMS = (
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
 )
+
+
+def outage_tracker(p: dict) -> OutageTracker:
+    """The outage tracker these parameters describe (the node's, and `dels3d eval outage --offline`'s)."""
+    p = {**{q.name: q.default for q in PARAMS}, **p}
+    noise = OdometryNoise(speed_scale_sigma=float(p["odometry_speed_error"]),
+                          gyro_bias_sigma_deg_per_s=float(p["odometry_gyro_error_deg_per_s"]))
+    return OutageTracker(OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"]))),
+                         DeadReckoningFilter(noise), cnn_inflation=float(p["outage_cnn_inflation"]))
 
 
 class PoseGRUNode(ManagedNode):
@@ -67,11 +76,7 @@ class PoseGRUNode(ManagedNode):
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
-        noise = OdometryNoise(speed_scale_sigma=float(p["odometry_speed_error"]),
-                              gyro_bias_sigma_deg_per_s=float(p["odometry_gyro_error_deg_per_s"]))
-        self.tracker = OutageTracker(
-            OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"]))),
-            DeadReckoningFilter(noise), cnn_inflation=float(p["outage_cnn_inflation"]))
+        self.tracker = outage_tracker(p)
         self.odometry_frame = str(p["odometry_frame"])
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
