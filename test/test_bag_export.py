@@ -85,6 +85,22 @@ def test_gnss_imu_pose_carries_the_paper_noise_and_its_covariance(tiny_dataset, 
     assert msgs[0][1].header.frame_id == "map"
 
 
+def test_the_odometry_dead_reckons_the_ground_truth_within_its_noise_and_not_exactly(tiny_dataset, bag):
+    from dels3d_ros.core.odometry import Odometry
+
+    r = Dataset.load(tiny_dataset).rounds["round_02"]
+    msgs = read_rosbags(bag)["/vehicle/twist"]
+    assert all(m.header.frame_id == "camera_optical" for _, m in msgs)
+    odo = Odometry()
+    for stamp, m in msgs:
+        t = m.twist.twist
+        odo.add(stamp * 1e-9, [t.linear.x, t.linear.y, t.linear.z], [t.angular.x, t.angular.y, t.angular.z])
+    t0, t1 = r.stamps_ns[0] * 1e-9, r.stamps_ns[-1] * 1e-9
+    end, distance = odo.integrate(r.poses[0], t0, t1)
+    drift, turn = translation_error(end, r.poses[-1]), np.rad2deg(rotation_error(end, r.poses[-1]))
+    assert 0.0 < drift < 0.05 * distance and 0.0 < turn < 0.3 * (t1 - t0)    # 1 % speed, 0.05 deg/s bias: 3 sigma
+
+
 def test_export_refuses_an_unknown_round_and_an_existing_output(tiny_dataset, bag):
     cmd = [sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset)]
     bad = subprocess.run(cmd + ["--round", "round_99", "--out", str(bag.parent / "x")], capture_output=True, text=True)

@@ -255,6 +255,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     inside, later = figures(during), figures(after)
     before = [s for s in refined if s < window[0]]
     reckoned = dead_reckoning(frames, during, (max(before), refined[max(before)]) if before else None)
+    dr = pose_errors(reckoned, [truth[s] for s in during]) if reckoned else {}
     out = {"eval": "outage", "outage_s": args.outage_s, "frames": len(frames),
            "frames_with_pose": sum(f["stamp"] in refined for f in frames), "frames_during": len(during),
            "frames_with_pose_during": len(have),
@@ -265,8 +266,8 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
            "nees_translation_during": round(inside.get("nees_translation", float("nan")), 2),
            "nees_rotation_during": round(inside.get("nees_rotation", float("nan")), 2),
            "odometry": not no_odometry, "offline": args.offline,
-           "dead_reckoning_median_translation_m_during": round(pose_errors(
-               reckoned, [truth[s] for s in during])["median_translation_m"], 3) if reckoned else None,
+           "dead_reckoning_median_translation_m_during": round(dr["median_translation_m"], 3) if dr else None,
+           "dead_reckoning_median_rotation_deg_during": round(dr["median_rotation_deg"], 3) if dr else None,
            "median_translation_m_after": round(later.get("median_translation_m", float("nan")), 3),
            "dataset": str(args.dataset), "round": round_name}
     if not args.json:
