@@ -1,6 +1,8 @@
 """pose_gru: the pose CNN's poses through the pose GRU, streaming with its state carried from frame to
 frame (reset on a gap in time, a stamp going back, or a jump); the refined pose, with the covariance the
-GRU predicts for it, goes out on /dels3d/pose/refined with the image's stamp: what a planner subscribes to."""
+GRU predicts for it, goes out on /dels3d/pose/refined with the image's stamp: what a planner subscribes to.
+While GPS/IMU is stale, the pose CNN's poses are fused with the odometry's dead reckoning instead
+(core/outage.OutageTracker; without odometry, the GRU's poses with a covariance grown by the outage)."""
 
 from __future__ import annotations
 
@@ -37,11 +39,11 @@ PARAMS = (
           (0.0, 100.0)),
     Param("odometry_frame", "camera_optical", "the frame /vehicle/twist must be in (the camera's); others are "
           "dropped"),
-    Param("outage_cnn_inflation", 4.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
-          "this before it is fused with the dead reckoning (its errors are correlated while tracking)", (1.0, 1e6)),
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
+    Param("outage_cnn_inflation", 4.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
+          "this before it is fused with the dead reckoning (its errors are correlated while tracking)", (1.0, 1e6)),
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
 )
