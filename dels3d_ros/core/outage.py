@@ -111,10 +111,10 @@ CORRECTION_GATE = 22.46
 
 @dataclass
 class DeadReckoningFilter:
-    """Map-only tracking with odometry: an error-state Kalman filter on the pose (map-frame translation and a
-    rotation vector on the left, the ROS covariance's axes) whose prediction is dead reckoning over the twist
-    samples and whose measurement is the pose CNN's pose with its covariance (robot_localization's fusion of
-    odometry and a pose source, with the map and camera as the pose source)."""
+    """Tracking through a GNSS outage with odometry and the map: an error-state Kalman filter on the pose
+    (map-frame translation and a rotation vector on the left, the ROS covariance's axes) whose prediction is
+    dead reckoning over the twist samples and whose measurement is the pose CNN's pose with its covariance
+    (robot_localization's fusion of odometry and a pose source, with the map and camera as the pose source)."""
 
     noise: OdometryNoise = field(default_factory=OdometryNoise)
     gate: float = CORRECTION_GATE
