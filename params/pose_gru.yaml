@@ -13,7 +13,8 @@ pose_gru:
     outage_drift_deg_per_s: 0.065
     # with odometry (/vehicle/twist) an outage is tracked by a Kalman filter of the dead reckoning and the pose
     # CNN's poses (core/outage.DeadReckoningFilter); the drift above is then used only where odometry is missing
-    odometry_frame: camera_optical      # the frame the twists must be in (no tf2 here): the camera's
+    odometry_frame: camera_optical      # /vehicle/twist's frame, and the camera's pose in it (x y z qx qy qz qw;
+    camera_in_odometry_frame: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # no tf2 here): the renderer's values
     odometry_speed_error: 0.01          # the odometry's speed-scale error (fraction) and gyro bias (deg/s per
     odometry_gyro_error_deg_per_s: 0.05 # axis) the filter assumes: the drive bags' (core/odometry.OdometryNoise)
     # the pose CNN's covariance x this before fusing: while tracking, its errors follow the scene and are

@@ -13,3 +13,5 @@ renderer:
     gnss_timeout_s: 0.5        # camera time without a GPS/IMU pose before the refined pose, predicted, stands in
     gnss_error_after_s: 5.0    # an outage this long is an ERROR in /diagnostics (WARN before)
     gnss_wait_s: 0.4           # a camera frame waits this long (wall) for its GPS/IMU pose before the prediction
+    odometry_frame: camera_optical   # /vehicle/twist's frame (SynthTown's bags: the camera's own twist)
+    camera_in_odometry_frame: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # the camera's pose there: x y z qx qy qz qw

@@ -88,3 +88,33 @@ def test_the_tracker_publishes_the_gru_until_an_outage_then_the_filter_then_the_
     assert tracker.filter.active and np.linalg.norm(pose.t - poses[6].t) < 0.5
     pose, c = tracker.step(stamps[14], (poses[14], cov), (poses[14], cov), 3.0)   # no odometry there
     assert not tracker.filter.active and pose is poses[14] and np.allclose(c, cov)   # drift 0: unchanged
+
+
+def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():
+    from dels3d_ros.core.odometry import Mounting
+
+    # the camera 1.5 m ahead, 0.3 m left, 1.6 m up on base_link (x forward, z up), looking forward (optical axes)
+    optical = Rotation.from_matrix([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    mounting = Mounting.from_list([1.5, 0.3, 1.6, *optical.as_quat()])
+
+    def base(s):            # a car on a 20 m radius left turn at 8 m/s
+        yaw = 0.4 * s
+        return Pose.from_rotation(Rotation.from_euler("z", yaw), [20 * np.sin(yaw), 20 * (1 - np.cos(yaw)), 0.0])
+
+    def camera(s):
+        b = base(s)
+        return Pose.from_rotation(b.rotation * mounting.rotation, b.t + b.rotation.apply(mounting.position))
+
+    h = 1e-4
+
+    def twist(pose):        # the body-frame twist at s = 1, by central differences
+        a, b = pose(1.0 - h), pose(1.0 + h)
+        linear = pose(1.0).rotation.inv().apply(b.t - a.t) / (2 * h)
+        return linear, (a.rotation.inv() * b.rotation).as_rotvec() / (2 * h)
+    v, w = mounting.camera_twist(*twist(base))
+    v_cam, w_cam = twist(camera)
+    assert np.allclose(v, v_cam, atol=1e-5) and np.allclose(w, w_cam, atol=1e-6)
+    # the lever arm matters: 1.5 m ahead of the axle the camera also slides 0.6 m/s sideways in the turn
+    assert np.linalg.norm(v_cam - mounting.rotation.inv().apply(twist(base)[0])) > 0.5
+    with pytest.raises(ValueError, match="unit quaternion"):
+        Mounting.from_list([0, 0, 0, 0, 0, 0, 0])

@@ -66,7 +66,7 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
         player.close()
 
 
-def dead_reckoning(frames: list[dict], during: list[int], start) -> list | None:
+def dead_reckoning(frames: list[dict], during: list[int], start, odometry_input) -> list | None:
     """The outage's frames dead-reckoned over the drive's odometry alone from `start` (stamp, the last refined
     pose message before the outage): what the map and the camera add is measured against this."""
     from ..core.odometry import Odometry
@@ -74,7 +74,7 @@ def dead_reckoning(frames: list[dict], during: list[int], start) -> list | None:
 
     odometry = Odometry()
     for f in frames:
-        twist = frame_inputs(f)[1]
+        twist = frame_inputs(f, odometry_input)[1]
         if twist is not None:
             odometry.add(f["stamp"] * 1e-9, *twist)
     if start is None or not during or not odometry.covers(start[0] * 1e-9, during[-1] * 1e-9):
@@ -127,8 +127,9 @@ def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: in
     return 0
 
 
-def frame_inputs(frame: dict, skip: tuple[str, ...] = ()) -> tuple:
-    """A drive frame's GPS/IMU pose and odometry (linear, angular), decoded; None where it has none (or skipped)."""
+def frame_inputs(frame: dict, odometry, skip: tuple[str, ...] = ()) -> tuple:
+    """A drive frame's GPS/IMU pose and the camera's odometry (linear, angular; decoded by odometry, pose_gru's
+    nodes/odometry_input.OdometryInput); None where it has none (or skipped)."""
     from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
     from rclpy.serialization import deserialize_message
 
@@ -139,8 +140,7 @@ def frame_inputs(frame: dict, skip: tuple[str, ...] = ()) -> tuple:
     if "/gnss_imu/pose" in msgs:
         gnss = conv.msg_to_pose(deserialize_message(msgs["/gnss_imu/pose"], PoseWithCovarianceStamped).pose.pose)
     if "/vehicle/twist" in msgs:
-        m = deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped)
-        twist = conv.msg_to_twist(m, m.header.frame_id)
+        twist = odometry(deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped))[1:]
     return gnss, twist
 
 
@@ -165,8 +165,9 @@ def replay_over_dds(frames: list[dict], window: tuple[int, int], withheld: tuple
 
 
 def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, int], withheld: tuple[str, ...],
-                   config) -> dict:
-    """The same, with the graph's pose path as one loop in this process (core/pose_path.py): no DDS, no timing."""
+                   config, gru: dict, odometry) -> dict:
+    """The same, with the graph's pose path as one loop in this process (core/pose_path.py): no DDS, no timing;
+    gru: pose_gru's parameters (complete)."""
     from tqdm import tqdm
 
     from ..core.inference import PoseCorrector, PoseSmoother, StreamPolicy
@@ -179,15 +180,14 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     from ..nodes.pose_gru import outage_tracker
     from .stack_cmd import merged_params
 
-    p = {s.name: merged_params(s) for s in config.nodes}
-    cnn, gru = p["pose_cnn"], p["pose_gru"]
+    cnn = merged_params(next(n for n in config.nodes if n.name == "pose_cnn"))
     corrector = PoseCorrector(cnn.get("weights") or SHIPPED_WEIGHTS / "pose_cnn.safetensors")
-    smoother = PoseSmoother(gru.get("weights") or SHIPPED_WEIGHTS / "pose_gru.safetensors", 0,
-                            StreamPolicy(float(gru.get("max_gap_s", 1.0)), float(gru.get("max_jump_m", 15.0))))
+    smoother = PoseSmoother(gru["weights"] or SHIPPED_WEIGHTS / "pose_gru.safetensors", 0,
+                            StreamPolicy(float(gru["max_gap_s"]), float(gru["max_jump_m"])))
     smap = SemanticMap.load(Path(cnn["map_path"]))
     renderer = renderer_for_map(smap)
     path = GraphPosePath(corrector, smoother, renderer, ds.camera.scaled(*corrector.input_size), smap.road_grid,
-                         int(cnn.get("iterations", 1)), OutagePolicy(float(gru.get("gnss_timeout_s", 0.5))),
+                         int(cnn.get("iterations", 1)), OutagePolicy(float(gru["gnss_timeout_s"])),
                          outage_tracker(gru))
     r = ds.rounds[round_name]
     images = dict(zip(r.stamps_ns, r.frames, strict=True))
@@ -195,7 +195,7 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     try:
         for f in tqdm(frames, desc="offline", unit="frame", disable=None):
             skip = withheld + (("/gnss_imu/pose",) if window[0] <= f["stamp"] < window[1] else ())
-            gnss, twist = frame_inputs(f, skip)
+            gnss, twist = frame_inputs(f, odometry, skip)
             out = path.step(f["stamp"] * 1e-9, ds.image(round_name, images[f["stamp"]]), gnss, twist)
             if out is not None:
                 sec, ns = divmod(f["stamp"], 10**9)
@@ -211,7 +211,10 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     from ..core.metrics import nees, pose_errors
     from ..nodes import conversions as conv
     from ..nodes.drive_player import load_frames
+    from ..nodes.odometry_input import OdometryInput
+    from ..nodes.pose_gru import with_defaults
     from .demo import prepare_drive, stack_for
+    from .stack_cmd import merged_params
 
     ds, round_name, bag = prepare_drive(args.dataset, args.bags, args.round)
     frames = load_frames(bag)
@@ -225,15 +228,17 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
             spec.parameters.update(outage_drift_m_per_s=0.0, outage_drift_deg_per_s=0.0)
         if spec.name == "pose_gru" and args.cnn_inflation is not None:
             spec.parameters["outage_cnn_inflation"] = args.cnn_inflation
+    gru = with_defaults(merged_params(next(n for n in config.nodes if n.name == "pose_gru")))
+    odometry = OdometryInput(gru)
     print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle"
           f"{' (offline)' if args.offline else ''} ...", file=sys.stderr, flush=True)
     if args.offline:
-        refined = replay_offline(ds, round_name, frames, window, no_odometry, config)
+        refined = replay_offline(ds, round_name, frames, window, no_odometry, config, gru, odometry)
     else:
         refined = replay_over_dds(frames, window, no_odometry, config, args.rate)
     r = ds.rounds[round_name]
     truth = dict(zip(r.stamps_ns, r.poses, strict=True))
-    noisy = {f["stamp"]: frame_inputs(f)[0] for f in frames}
+    noisy = {f["stamp"]: frame_inputs(f, odometry)[0] for f in frames}
     during = [f["stamp"] for f in frames if window[0] <= f["stamp"] < window[1]]
     after = [f["stamp"] for f in frames if f["stamp"] >= window[1]]
     have = [s for s in during if s in refined]
@@ -254,7 +259,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         write_trace(args.trace, [f["stamp"] for f in frames], window, refined, truth)
     inside, later = figures(during), figures(after)
     before = [s for s in refined if s < window[0]]
-    reckoned = dead_reckoning(frames, during, (max(before), refined[max(before)]) if before else None)
+    reckoned = dead_reckoning(frames, during, (max(before), refined[max(before)]) if before else None, odometry)
     dr = pose_errors(reckoned, [truth[s] for s in during]) if reckoned else {}
     out = {"eval": "outage", "outage_s": args.outage_s, "frames": len(frames),
            "frames_with_pose": sum(f["stamp"] in refined for f in frames), "frames_during": len(during),

@@ -153,10 +153,11 @@ MAX_SPEED_M_PER_S, MAX_RATE_RAD_PER_S = 150.0, 20.0      # beyond any road vehic
 
 
 def msg_to_twist(msg, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
-    """(linear m/s, angular rad/s) of a TwistWithCovarianceStamped in frame_id (the camera's: there is no tf2
-    here to move it); ValueError for another frame, NaN/inf or a speed no vehicle has."""
+    """(linear m/s, angular rad/s) of a TwistWithCovarianceStamped in frame_id; ValueError for another frame
+    (there is no tf2 here to move it), NaN/inf or a speed no vehicle has."""
     if msg.header.frame_id != frame_id:
-        raise ValueError(f"twist in frame {msg.header.frame_id!r}: it must be in the camera's, {frame_id!r}")
+        raise ValueError(f"twist in frame {msg.header.frame_id!r}, not the odometry frame {frame_id!r} "
+                         "(odometry_frame, camera_in_odometry_frame)")
     t = msg.twist.twist
     linear = np.array([t.linear.x, t.linear.y, t.linear.z])
     angular = np.array([t.angular.x, t.angular.y, t.angular.z])

@@ -22,6 +22,7 @@ from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
+from .odometry_input import ODOMETRY_PARAMS, OdometryInput
 from .qos import LATCHED
 from .runner import Param, StartupError, declare_params, run_node
 
@@ -37,8 +38,7 @@ PARAMS = (
           "(rate x outage time)^2 per axis; `dels3d eval outage --calibrate` measures it", (0.0, 100.0)),
     Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
           (0.0, 100.0)),
-    Param("odometry_frame", "camera_optical", "the frame /vehicle/twist must be in (the camera's); others are "
-          "dropped"),
+    *ODOMETRY_PARAMS,
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
@@ -49,9 +49,13 @@ PARAMS = (
 )
 
 
+def with_defaults(p: dict) -> dict:
+    """These parameters with the declared defaults for the ones they lack (a params file read offline)."""
+    return {**{q.name: q.default for q in PARAMS}, **p}
+
+
 def outage_tracker(p: dict) -> OutageTracker:
-    """The outage tracker these parameters describe (the node's, and `dels3d eval outage --offline`'s)."""
-    p = {**{q.name: q.default for q in PARAMS}, **p}
+    """The outage tracker these (complete) parameters describe: the node's and `dels3d eval outage --offline`'s."""
     noise = OdometryNoise(speed_scale_sigma=float(p["odometry_speed_error"]),
                           gyro_bias_sigma_deg_per_s=float(p["odometry_gyro_error_deg_per_s"]))
     return OutageTracker(OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"]))),
@@ -79,7 +83,7 @@ class PoseGRUNode(ManagedNode):
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
         self.tracker = outage_tracker(p)
-        self.odometry_frame = str(p["odometry_frame"])
+        self.odometry_input = OdometryInput(p)
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
@@ -89,10 +93,9 @@ class PoseGRUNode(ManagedNode):
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:
-            linear, angular = conv.msg_to_twist(msg, self.odometry_frame)
+            self.tracker.odometry.add(*self.odometry_input(msg))
         except ValueError as e:
-            return self.stats.drop(self.get_logger(), f"odometry dropped: {e}")
-        self.tracker.odometry.add(stamp_ns(msg.header.stamp) * 1e-9, linear, angular)
+            self.stats.drop(self.get_logger(), f"odometry dropped: {e}")
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         t0 = time.perf_counter()

@@ -40,8 +40,9 @@ from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
+from .odometry_input import ODOMETRY_PARAMS, OdometryInput
 from .qos import LATCHED
-from .runner import declare, run_node
+from .runner import declare, declare_params, run_node
 
 REQUEST_TIMEOUT_S = 5.0
 
@@ -80,6 +81,7 @@ class Renderer(ManagedNode):
                                                            "(a WARN before)")))
         self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for its "
                                                                     "GPS/IMU pose before the predicted one stands in"))
+        self.odometry_input = OdometryInput(declare_params(self, ODOMETRY_PARAMS))
 
     def configure(self) -> None:
         self.coarse_source = CoarsePoseSource(self.outage_policy)
@@ -178,10 +180,9 @@ class Renderer(ManagedNode):
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:
-            linear, angular = conv.msg_to_twist(msg, self.frame_id)
+            self.coarse_source.odometry.add(*self.odometry_input(msg))
         except ValueError as e:
-            return self._reject("inputs", f"odometry dropped: {e}")
-        self.coarse_source.odometry.add(stamp_ns(msg.header.stamp) * 1e-9, linear, angular)
+            self._reject("inputs", f"odometry dropped: {e}")
 
     def _cover_frames_without_gnss(self, older_than: int | None = None) -> None:
         """Frames whose GPS/IMU pose did not come within gnss_wait_s (or that are older than a GPS/IMU pose
