@@ -49,6 +49,24 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
     assert a["median_translation_m_sd"] > 0
 
 
+def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and_says_how(tiny_dataset, tmp_path):
+    def outage(*extra):
+        res = run("eval", "outage", "--offline", "--dataset", str(tiny_dataset), "--bags", str(tmp_path),
+                  "--outage-s", "8", "--json", *extra)
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout.strip().splitlines()[-1])
+
+    fused, alone = outage(), outage("--no-odometry")
+    assert fused["frames_with_pose"] == fused["frames"]
+    assert fused["frames_with_pose_during"] == fused["frames_during"] > 5
+    assert fused["median_translation_m_during"] < fused["noisy_median_translation_m"]
+    assert fused["odometry"] and fused["offline"] and not alone["odometry"]
+    # tiny's frames are 7 m apart around 7 m corners: the refined pose the outage starts from is 11 deg off (and
+    # says so: sigma 74 deg), so the odometry alone drifts away; the map and the camera pull it back
+    assert fused["median_translation_m_during"] < fused["dead_reckoning_median_translation_m_during"]
+    assert alone["median_translation_m_during"] != fused["median_translation_m_during"]
+
+
 def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
     ok = run("map", "info", str(small_map))
     assert ok.returncode == 0 and "road grid" in ok.stdout

@@ -28,8 +28,9 @@ def add_parser(esub) -> None:
     o.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s)")
     o.add_argument("--round", help="the drive (default: the dataset's first test round)")
     o.add_argument("--calibrate", action="store_true",
-                   help="run with pose_gru's outage drift off and print the drift rates that bring the outage's "
-                        "mean NEES to 3 (measure them on a train round, not the one you evaluate on)")
+                   help="run without odometry and with pose_gru's outage drift off, and print the drift rates "
+                        "(of map-only tracking, pose_gru's fallback without odometry) that bring the outage's mean "
+                        "NEES to 3 (measure them on a train round, not the one you evaluate on)")
     o.add_argument("--no-odometry", action="store_true",
                    help="withhold /vehicle/twist too: map-only tracking at constant velocity, the pose GRU's poses "
                         "with the outage drift")
