@@ -81,9 +81,10 @@ class Renderer(ManagedNode):
                                                            "(a WARN before)")))
         self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for its "
                                                                     "GPS/IMU pose before the predicted one stands in"))
-        self.odometry_input = OdometryInput(declare_params(self, ODOMETRY_PARAMS))
+        self.odometry_params = declare_params(self, ODOMETRY_PARAMS)
 
     def configure(self) -> None:
+        self.odometry_input = OdometryInput(self.odometry_params)
         self.coarse_source = CoarsePoseSource(self.outage_policy)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self._gnss_seen: deque = deque(maxlen=200)               # recent GPS/IMU stamps
