@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 
 from dels3d_ros.core.drive_report import latency_ms
@@ -19,8 +20,15 @@ def main(bag: str, rate: float) -> None:
     use_project_profile()
     frames = load_frames(Path(bag))
     player = DrivePlayer(frames, {REFINED: PoseWithCovarianceStamped}, "drive_client", keep_data=False)
+    heard: dict[str, str] = {}          # the graph's last /diagnostics per status: what a failure prints
+    player.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: heard.update(
+        {s.name: " ".join(f"{kv.key}={kv.value}" for kv in s.values) for s in m.status}), 10)
     try:
-        player.warm_up(frames[0], timeout_s=90.0)
+        try:
+            player.warm_up(frames[0], timeout_s=90.0)
+        except RuntimeError:
+            print("\n".join(f"{k}: {v}" for k, v in sorted(heard.items())), file=sys.stderr)
+            raise
         sent = {}
         t0 = time.perf_counter()
         for k, f in enumerate(frames):

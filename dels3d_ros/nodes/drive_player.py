@@ -93,15 +93,19 @@ class DrivePlayer:
                 self.pubs[topic].publish(data if stamp is None else restamped(data, stamp))
 
     def warm_up(self, frame: dict, timeout_s: float = 120.0) -> None:
-        """Publish `frame` under a stamp of its own once a second until every output has answered it (every link
-        matched, the first tiles loaded), then forget the answers; RuntimeError after timeout_s."""
-        stamp = frame["stamp"] - 1000 * 10**9
+        """Publish `frame` once a second, each time under a stamp of its own, until every output has answered one
+        (every link matched, the first tiles loaded), then forget the answers; RuntimeError after timeout_s.
+        A repeat under the same stamp would not do: the pose CNN answers a stamp once (a repeat is late), and an
+        answer published before our subscription matched is gone."""
+        base = frame["stamp"] - 1000 * 10**9
+        sent: list[int] = []
         deadline = time.monotonic() + timeout_s
-        while not all(stamp in times for times in self.arrived.values()):
+        while not all(any(s in times for s in sent) for times in self.arrived.values()):
             if time.monotonic() > deadline:
-                missing = [t for t, times in self.arrived.items() if stamp not in times]
+                missing = [t for t, times in self.arrived.items() if not any(s in times for s in sent)]
                 raise RuntimeError(f"the graph gave no {', '.join(missing)} for a warm-up frame in {timeout_s:g} s")
-            self.publish(frame, stamp)
+            sent.append(base + len(sent) * 10**8)          # 0.1 s apart: forward in time, no GRU reset
+            self.publish(frame, sent[-1])
             time.sleep(1.0)
         time.sleep(2.0)             # the warm-up's repeats drain
         self.clear()
