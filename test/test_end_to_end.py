@@ -35,14 +35,15 @@ def demo(tiny_dataset, tmp_path_factory):
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
         run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset),
-                              "--out", str(out), "--bags", str(out / "bags"), "--json", "--settle", "5"],
+                              "--out", str(out), "--bags", str(out / "bags"), "--json"],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
     finally:
         stop(planner, 30.0)     # SIGINT, SIGKILL after 30 s: a stuck planner must not hide the failure above
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
     figures = json.loads(run.stdout.strip().splitlines()[-1])
     summary = json.loads(next(line for line in lines if '"planner_client"' in line))
-    print(run.stdout[-6000:])      # shown by pytest when a test of this module fails
+    # shown by pytest when a test of this module fails: the nodes' logs, and their /diagnostics if outputs are missing
+    print(run.stdout[-6000:], run.stderr[-6000:])
     return Dataset.load(tiny_dataset), out, figures, summary
 
 

@@ -163,9 +163,7 @@ def test_replay_plays_a_window_of_one_topic_remapped_with_clock_from_the_log_tim
         # acknowledged before the replay exited; the listener's thread may still be handing them over
         assert wait_until(lambda: len(listen.got["/replayed/pose"]) >= len(window), 10)
         assert listen.data("/replayed/pose") == [m.data for m in window]        # that window, that topic, as is
-        got = listen.got["/replayed/pose"]
         span = (window[-1].log_time_ns - window[0].log_time_ns) / 1e9
-        assert got[-1][0] - got[0][0] >= 0.9 * span / 4.0                       # paced at 4x
         ts = get_typestore(Stores.ROS2_KILTED)
         clock = [ts.deserialize_cdr(d, "rosgraph_msgs/msg/Clock").clock for d in listen.data("/clock")]
         clock_ns = [c.sec * 10**9 + c.nanosec for c in clock]
@@ -173,7 +171,10 @@ def test_replay_plays_a_window_of_one_topic_remapped_with_clock_from_the_log_tim
         assert set(clock_ns) <= {m.log_time_ns for m in window} and clock_ns[-1] == window[-1].log_time_ns
         last = ts.deserialize_cdr(listen.data("/diagnostics")[-1], "diagnostic_msgs/msg/DiagnosticArray").status[0]
         assert last.name == "bag_replay: replay"
-        assert {kv.key: kv.value for kv in last.values}["played"] == str(len(window))
+        values = {kv.key: kv.value for kv in last.values}
+        assert values["played"] == str(len(window))
+        # paced at 4x, as the replay published them: never early, and late by no more than scheduling
+        assert span / 4.0 - 0.01 <= float(values["pass_wall_s"]) <= span / 4.0 + 1.0, values
     finally:
         listen.close()
 

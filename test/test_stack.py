@@ -6,9 +6,10 @@ import sys
 import threading
 import time
 
+import pytest
 import rclpy
 import yaml
-from node_process import PosePlayer
+from node_process import PosePlayer, wait_until
 from rclpy.executors import SingleThreadedExecutor
 
 from dels3d_ros.core.datasets.format import Dataset
@@ -24,11 +25,47 @@ def stack_file(tmp_path, map_path, **renderer):
     return path
 
 
-def test_stack_starts_the_nodes_with_prefixed_logs_and_stops_cleanly(tiny_dataset, tmp_path):
-    res = subprocess.run([*DELS3D, "stack", "--params", str(stack_file(tmp_path, tiny_dataset / "map")),
-                          "--duration", "3"], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "[map_server] " in res.stdout and "serving" in res.stdout
+def alive(procs) -> list:
+    import psutil
+
+    def running(p):
+        try:
+            return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+        except psutil.Error:
+            return False
+    return [p for p in procs if running(p)]
+
+
+def start_stack(args, **popen):
+    """`dels3d stack ARGS` with SIGINT ignored, as a script's `dels3d stack &` starts it; (process, its lines)."""
+    proc = subprocess.Popen([*DELS3D, "stack", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN), **popen)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    return proc, lines
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_a_signal_to_the_stack_alone_ends_every_node_it_started(tiny_dataset, tmp_path, sig):
+    import psutil
+
+    proc, lines = start_stack(["--params", str(stack_file(tmp_path, tiny_dataset / "map"))])
+    try:
+        assert wait_until(lambda: any(x.startswith("[stack] active: ") for x in lines), 60), "".join(lines)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert len(alive(children)) == 2
+        proc.send_signal(sig)          # the stack's process only, not its group
+        assert wait_until(lambda: not alive(children), 10), [c.cmdline() for c in alive(children)]
+        assert proc.wait(10) == (-signal.SIGKILL if sig == signal.SIGKILL else 0), "".join(lines)
+    finally:
+        proc.kill()
+    if sig != signal.SIGKILL:
+        out = "".join(lines)
+        assert "[map_server] " in out and "serving" in out
+        # the lifecycle nodes were shut down, then each stopped on the first signal, all within 5 s
+        stopped = next(x for x in lines if x.startswith("[stack] stopped in "))
+        assert float(stopped.split()[3]) <= 5.0, stopped
+        assert stopped.count("exit 0 after SIGINT") == 2 and "lifecycle shutdown" not in out, out
 
 
 def test_a_node_that_fails_to_configure_is_named_with_its_reason_and_nothing_is_left_running(tmp_path):
@@ -89,9 +126,8 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
 
 
 def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
-    proc = subprocess.Popen([*DELS3D, "stack", "--single-process", "--duration", "60", "--params",
-                             str(stack_file(tmp_path, tiny_dataset / "map", tile_radius=60.0))],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc, lines = start_stack(["--single-process", "--duration", "60", "--params",
+                               str(stack_file(tmp_path, tiny_dataset / "map", tile_radius=60.0))])
     rclpy.init()
     node = PosePlayer()
     ex = SingleThreadedExecutor()
@@ -113,6 +149,6 @@ def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown()
-        proc.send_signal(signal.SIGINT)
-        out = proc.communicate(timeout=30)[0]
-    assert proc.returncode == 0, out
+        proc.send_signal(signal.SIGTERM)           # as systemd or `timeout` stops it
+        code = proc.wait(30)
+    assert code == 0, "".join(lines)

@@ -17,6 +17,7 @@ import yaml
 
 from .bench_common import machine_info, progress
 from .demo import add_drive_arguments
+from .processes import ros_env, stop
 
 OUTPUTS = {"pose": "/dels3d/pose/refined", "seg": "/dels3d/segmentation"}
 
@@ -34,6 +35,9 @@ def add_parser(bsub) -> None:
     st.add_argument("--frames", type=int, default=100, help="frames per rate step")
     st.add_argument("--rates", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0, 15.0, 20.0],
                     help="frames/s to try, rising")
+    st.add_argument("--idle-seconds", type=float, default=60.0,
+                    help="before the first step, how long each node's CPU is measured with no input (default "
+                         "%(default)s; 0: not measured)")
     st.add_argument("--no-single-process", action="store_true", help="skip the --single-process run")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_bench_stack)
@@ -77,8 +81,17 @@ class NodeMeter:
         return now
 
 
-def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -> dict:
-    """Publish whole frames at each rate; the highest rate with every output back, with its latencies."""
+def idle_cpu_pct(meter: NodeMeter, seconds: float) -> dict[str, float]:
+    """Each node's CPU use (percent of a core) over `seconds` with no input."""
+    cpu0, t0 = meter.cpu_s(), time.monotonic()
+    time.sleep(seconds)
+    cpu1, dt = meter.cpu_s(), time.monotonic() - t0
+    return {n: round(100 * (cpu1[n] - cpu0[n]) / dt, 2) for n in cpu1 if n in cpu0}
+
+
+def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, idle_s: float = 0.0) -> dict:
+    """Each node's idle CPU after the warm-up (when idle_s > 0); then whole frames published at each rate: the
+    highest rate with every output back, with its latencies."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import Image
 
@@ -93,6 +106,9 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
     step_offset = 1000 * 10**9
     try:
         player.warm_up(frames[0])
+        idle = idle_cpu_pct(meter, idle_s) if idle_s > 0 else None
+        if idle is not None:
+            progress(f"  idle CPU over {idle_s:g} s, percent of a core: {idle}")
         best, steps = None, []
         for j, rate in enumerate(rates):
             if j:
@@ -124,7 +140,8 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter) -
             if step["drops"] or queue:
                 break
             best = step
-        return {"best": best, "steps": steps, "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()}}
+        return {"best": best, "steps": steps, "idle_cpu_pct": idle,
+                "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()}}
     finally:
         player.close()
 
@@ -151,26 +168,28 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
         progress("separate processes ...")
         stack = ProcessStack(config, Path(tmp), echo=False)
         try:
-            multi = play_and_measure(frames, args.rates, NodeMeter({n: p.pid for n, p in stack.procs.items()}))
+            multi = play_and_measure(frames, args.rates, NodeMeter({n: p.pid for n, p in stack.procs.items()}),
+                                     args.idle_seconds)
         finally:
             stack.stop()
+        progress(f"  stopped in {stack.stop_s:.1f} s: {stack.ended}")
         single = {"best": None, "steps": []}
         if not args.no_single_process:
             progress("single process ...")
             proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "stack", "--single-process",
                                      "--params", str(_stack_file(config, Path(tmp)))],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                    env=ros_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             try:
                 single = play_and_measure(frames, args.rates, NodeMeter({"stack": proc.pid}))
             finally:
-                proc.send_signal(2)
-                proc.wait(30)
+                stop(proc)
     best = multi["best"] or {"rate": 0.0, "drops": None}
     out = {"bench": "stack", "fps": best["rate"], "drops": best["drops"],
            **{k: best.get(k) for k in ("latency_pose_median_ms", "latency_pose_p95_ms", "latency_seg_median_ms",
                                        "latency_seg_p95_ms")},
            "peak_rss_mb": round(sum(multi["peak_rss_mb"].values()), 1), "peak_rss_mb_per_node": multi["peak_rss_mb"],
-           "cpu_ms_per_frame": best.get("cpu_ms_per_frame"),
+           "cpu_ms_per_frame": best.get("cpu_ms_per_frame"), "idle_cpu_pct": multi["idle_cpu_pct"],
+           "shutdown_s": round(stack.stop_s, 2), "stopped_cleanly": stack.stopped_cleanly,
            "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
            "single_process_latency_pose_median_ms": (single["best"] or {}).get("latency_pose_median_ms"),
            "frames_per_step": len(frames), "steps": multi["steps"], "single_process_steps": single["steps"],

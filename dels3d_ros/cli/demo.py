@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .processes import start_node
+from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
@@ -31,7 +31,9 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
-    p.add_argument("--settle", type=float, default=3.0, help="seconds to wait after the replay for the last outputs")
+    p.add_argument("--settle", type=float, default=10.0,
+                   help="after the replay, the graph's outputs are awaited until every frame's are recorded or none "
+                        "came for this many seconds (default %(default)s)")
     p.add_argument("--json", action="store_true", help="also print the figures as JSON on the last line")
     p.set_defaults(func=cmd_demo)
 
@@ -86,14 +88,17 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None):
     return config
 
 
-def replay_through_stack(config, bag: Path, rate: float, settle_s: float, echo: bool = True) -> bool:
+def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: float, echo: bool = True) -> bool:
     """Bring up the graph, wait until the recorder (if any) holds the graph's topics, replay the drive once the
-    renderer has the tiles around its first pose, wait settle_s for the last outputs, stop. True if it played."""
+    renderer has the tiles around its first pose, wait until the recorder has each of the frames' outputs (or none
+    came for settle_s), stop. True if it played."""
     from ..core.drive_report import RECORDED_TOPICS
+    from ..nodes.recorder import wait_for_recorded
     from .stack_cmd import ProcessStack
 
     with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
         stack = ProcessStack(config, Path(tmp), echo=echo)
+        replay = None
         try:
             if "recorder" in stack.procs:
                 # the graph's own topics exist once every node is up (weights loaded); the drive's topics
@@ -109,10 +114,21 @@ def replay_through_stack(config, bag: Path, rate: float, settle_s: float, echo: 
             if replay.wait() != 0:
                 print("error: the replay failed (see its log above)", file=sys.stderr)
                 return False
-            time.sleep(settle_s)
+            if "recorder" in stack.procs:
+                counts, statuses = wait_for_recorded(frames, RECORDED_TOPICS, settle_s)
+                short = {t: n for t, n in counts.items() if n < frames}
+                if short:
+                    print(f"warning: {frames} frames played, but after {settle_s:g} s without a new output the "
+                          f"recording holds only {short}; the nodes' last /diagnostics:", file=sys.stderr)
+                    for name, values in sorted(statuses.items()):
+                        print(f"  {name}: {values}", file=sys.stderr)
+            else:
+                time.sleep(settle_s)
             return True
         finally:
-            stack.stop()      # the recorder first (last started), so it closes the recording
+            if replay is not None and replay.poll() is None:
+                stop_all({"bag_replay": replay})
+            stack.stop()
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -127,9 +143,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     shutil.rmtree(recording, ignore_errors=True)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    if not replay_through_stack(stack_for(args.params, args.dataset, recording), bag, args.rate, args.settle):
-        return 1
     r = ds.rounds[test_round]
+    if not replay_through_stack(stack_for(args.params, args.dataset, recording), bag, len(r.frames), args.rate,
+                                args.settle):
+        return 1
     frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
     rec = DriveRecording.read(recording, interface_msg_dirs())
     figures = drive_figures(rec, list(r.stamps_ns), lambda s: ds.labels(test_round, frame_of[s]))

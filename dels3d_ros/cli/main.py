@@ -24,6 +24,7 @@ from . import (
     train_cmd,
     view_cmd,
 )
+from .processes import stop_on_signals
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, train_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd,
             export_cmd, view_cmd, bench, demo, soak_cmd)
@@ -43,6 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     use_project_profile()     # for this process's own nodes (bench, demo) and the processes it starts
     args = build_parser().parse_args(argv)
+    stop_on_signals()
     try:
         code = args.func(args)
     except KeyboardInterrupt:

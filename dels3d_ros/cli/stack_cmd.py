@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from .processes import LIFECYCLE_NODES, node_executable, ros_env, stop
+from .processes import LIFECYCLE_NODES, StopTimeouts, held_signals, node_executable, ros_env, stop_all
 
 
 @dataclass
@@ -77,6 +77,10 @@ def add_parser(sub) -> None:
     p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
     p.add_argument("--single-process", action="store_true", help="all nodes in this process, multi-threaded")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.add_argument("--sigterm-timeout", type=float, default=StopTimeouts.sigterm_s,
+                   help="on stop, seconds a node has after SIGINT before it gets SIGTERM (default %(default)s)")
+    p.add_argument("--sigkill-timeout", type=float, default=StopTimeouts.sigkill_s,
+                   help="and after SIGTERM before SIGKILL (default %(default)s)")
     p.set_defaults(func=cmd_stack)
 
 
@@ -93,15 +97,18 @@ class BringUpError(RuntimeError):
 
 RESTART_MAX_DELAY_S = 30.0
 RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again at once (1 s)
+LIFECYCLE_STOP_S = 2.0     # on stop, how long the lifecycle nodes have to deactivate and shut down
 
 
 class ProcessStack:
     """The nodes as child processes: started together, their lifecycle nodes configured (all at once) and
     activated in the stack file's order, restarted or stopped together. BringUpError names a node that did not
-    come up."""
+    come up. stop() ends every child, whatever it takes (SIGINT, SIGTERM, SIGKILL); a child also ends when this
+    process dies (processes.end_with_parent)."""
 
-    def __init__(self, config: StackConfig, folder: Path, echo: bool = True, timeout_s: float = 300.0) -> None:
-        self.config, self.echo = config, echo
+    def __init__(self, config: StackConfig, folder: Path, echo: bool = True, timeout_s: float = 300.0,
+                 timeouts: StopTimeouts | None = None) -> None:
+        self.config, self.echo, self.timeouts = config, echo, timeouts or StopTimeouts()
         # each node's latest log lines, for callers that wait for a line
         self.output: dict[str, deque[str]] = {s.name: deque(maxlen=1000) for s in config.nodes}
         self.files = {s.name: merged_params_file(s, folder, managed=True) for s in config.nodes}
@@ -112,23 +119,26 @@ class ProcessStack:
         self._restart_at: dict[str, float] = {}
         self.stopping = threading.Event()   # ends watch() run from another thread
         self._readers: list[threading.Thread] = []
+        self._lifecycle = None               # the manager's client, kept to shut the nodes down
+        self.ended: dict[str, str] = {}      # after stop(): how each child ended
+        self.stop_s = 0.0                    # and how long stop() took
         for spec in config.nodes:
             node_executable(spec.name, self.env)     # fail before starting anything
-        for spec in config.nodes:
-            self._start(spec.name)
         try:
+            for spec in config.nodes:
+                self._start(spec.name)
             self._bring_up(timeout_s)
-        except BringUpError:
+        except BaseException:            # BringUpError, and a Ctrl-C or SIGTERM during the bring-up
             self.stop()
             raise
 
     def _bring_up(self, timeout_s: float) -> None:
         from ..nodes.lifecycle_client import ACTIVATE, CONFIGURE, LifecycleClient, TransitionFailed
 
-        managed = [s.name for s in self.config.nodes if s.name in LIFECYCLE_NODES]
+        managed = self._managed()
         if not managed:
             return
-        client = LifecycleClient()
+        client = self._lifecycle = LifecycleClient()
         step = "configure"
 
         def alive(name: str) -> bool:
@@ -142,8 +152,9 @@ class ProcessStack:
                 print(f"[stack] active: {', '.join(managed)}", flush=True)
         except TransitionFailed as e:
             raise BringUpError(f"{e.node} failed to {step}: {self._reason(e.node) or e}") from None
-        finally:
-            client.close()
+
+    def _managed(self) -> list[str]:
+        return [s.name for s in self.config.nodes if s.name in LIFECYCLE_NODES]
 
     def _reason(self, name: str) -> str:
         """What the node said went wrong: its 'configure failed' or 'error:' line (it may take a moment)."""
@@ -200,12 +211,45 @@ class ProcessStack:
             time.sleep(0.2)
         return 0
 
-    def stop(self) -> None:
+    def stop(self) -> dict[str, str]:
+        """The lifecycle nodes deactivated and shut down (within LIFECYCLE_STOP_S), then every child stopped as
+        ros2 launch does (processes.stop_all); how each ended. A signal during it is held until it is done."""
         self.stopping.set()
-        for proc in reversed(list(self.procs.values())):
-            stop(proc)
-        for reader in self._readers:
-            reader.join(5.0)              # the nodes' last words are in self.output
+        t0 = time.monotonic()
+        with held_signals():
+            self._shut_down_lifecycle()
+            # the recorder first (started last): it closes its recording while the graph still runs
+            self.ended.update(stop_all(dict(reversed(self.procs.items())), self.timeouts))
+            for reader in self._readers:
+                reader.join(5.0)          # the nodes' last words are in self.output
+        self.stop_s = time.monotonic() - t0
+        if self.echo:
+            print(f"[stack] stopped in {self.stop_s:.1f} s: "
+                  + ", ".join(f"{name} {how}" for name, how in self.ended.items()), flush=True)
+        return self.ended
+
+    @property
+    def stopped_cleanly(self) -> bool:
+        """Every child ended with code 0 or on the first signal, SIGINT (one still starting has no handler yet)."""
+        return all(how.startswith("exit 0") or how == "SIGINT after SIGINT" for how in self.ended.values())
+
+    def _shut_down_lifecycle(self) -> None:
+        from ..nodes.lifecycle_client import DEACTIVATE, SHUTDOWN, TransitionFailed
+
+        client, self._lifecycle = self._lifecycle, None
+        if client is None:
+            return
+        deadline = time.monotonic() + LIFECYCLE_STOP_S
+        try:
+            for transition in (DEACTIVATE, SHUTDOWN):
+                alive = [n for n in self._managed() if self.procs[n].poll() is None and n not in self._restart_at]
+                client.change(alive, transition, max(0.0, deadline - time.monotonic()),
+                              lambda n: self.procs[n].poll() is None)
+        except TransitionFailed as e:     # a node that is not active, or busy: the signals below end it
+            if self.echo:
+                print(f"[stack] lifecycle shutdown: {e}; stopping with signals", flush=True)
+        finally:
+            client.close()
 
 
 def node_class(name: str):
@@ -222,7 +266,9 @@ def run_single_process(config: StackConfig, folder: Path, duration: float) -> in
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
     from ..nodes.runner import StartupError
+    from .processes import end_with_parent
 
+    end_with_parent()
     args = ["--ros-args"]
     for spec in config.nodes:
         args += ["--params-file", str(merged_params_file(spec, folder))]
@@ -269,16 +315,19 @@ def cmd_stack(args: argparse.Namespace) -> int:
         if args.single_process:
             return run_single_process(config, Path(tmp), args.duration)
         try:
-            stack = ProcessStack(config, Path(tmp))
+            stack = ProcessStack(config, Path(tmp), timeouts=StopTimeouts(args.sigterm_timeout, args.sigkill_timeout))
         except FileNotFoundError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
         except BringUpError as e:
             print(f"[stack] {e}", flush=True)
             return 1
+        code = 0
         try:
-            return stack.watch(args.duration)
-        except KeyboardInterrupt:
-            return 0
+            code = stack.watch(args.duration)
+        except KeyboardInterrupt:          # Ctrl-C, SIGINT or SIGTERM (cli/main.py)
+            pass
         finally:
             stack.stop()
+        # 1: a node died, or one had to be made to stop (SIGTERM, SIGKILL) or exited with an error
+        return code or (0 if stack.stopped_cleanly else 1)

@@ -138,10 +138,12 @@ class BagReplay(GuardedNode):
                     sec, ns = divmod(msg.log_time_ns, 10**9)
                     self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=ns)))
                 self.pubs[msg.topic].publish(msg.data)
+                now = time.monotonic()
                 played += 1
                 self.stats.count("played")
                 self.stats.values["bag_time_s"] = round((msg.log_time_ns - self.source.start_ns) / 1e9, 3)
-                now = time.monotonic()
+                # the pacing as published (a listener's receive times also measure its own load)
+                self.stats.values["pass_wall_s"] = round(now - t0_wall, 3)     # the first goes out at t0_wall
                 if now >= next_diag:
                     next_diag = now + 1.0
                     self.diag.publish()

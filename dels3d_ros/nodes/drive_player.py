@@ -63,10 +63,11 @@ class DrivePlayer:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
 
         from .bag_replay import message_class
 
-        rclpy.init()
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)    # Ctrl-C / SIGTERM stay the command's
         self.node = rclpy.create_node(name)
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         types = {t: m for f in frames[:1] for t, m in f["types"].items()}

@@ -11,8 +11,10 @@ import rclpy
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 CONFIGURE, ACTIVATE = Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE
+DEACTIVATE, SHUTDOWN = Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_INACTIVE_SHUTDOWN
 
 
 class TransitionFailed(RuntimeError):
@@ -26,7 +28,8 @@ class TransitionFailed(RuntimeError):
 class LifecycleClient:
     def __init__(self, name: str = "dels3d_stack") -> None:
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        # no rclpy signal handlers: SIGINT and SIGTERM stay the manager's (dels3d stack stops its children then)
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)

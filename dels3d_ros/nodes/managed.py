@@ -12,7 +12,10 @@ from rclpy.qos import DurabilityPolicy
 
 from .runner import GuardedNode, StartupError, declare
 
-ENTITY_KINDS = ("publishers", "subscriptions", "services", "timers", "clients")
+# the Node property listing each kind of entity -> its destroy method
+ENTITY_KINDS = {"publishers": "destroy_publisher", "subscriptions": "destroy_subscription",
+                "services": "destroy_service", "timers": "destroy_timer", "clients": "destroy_client",
+                "guards": "destroy_guard_condition"}
 
 
 class ManagedNode(GuardedNode, LifecycleNode):
@@ -88,7 +91,7 @@ class ManagedNode(GuardedNode, LifecycleNode):
         if entities or attributes:
             self.release()
         for kind, entity in entities:
-            getattr(self, f"destroy_{kind[:-1]}")(entity)
+            getattr(self, ENTITY_KINDS[kind])(entity)
         for name in attributes:
             delattr(self, name)
         self._made = ([], set())

@@ -4,6 +4,7 @@ rosbags and mcap readers open. SIGINT or SIGTERM finalises the file; nothing rec
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 from ..core.bags import BagSink, typestore_with
@@ -47,10 +48,51 @@ class Recorder(GuardedNode):
         self.stats.count(topic)
 
     def destroy_node(self) -> None:
+        if not hasattr(self, "sink"):       # it never started (rclpy destroys it at shutdown all the same)
+            return super().destroy_node()
         self.sink.close()
         # plain print: after Ctrl-C the ROS context (and /rosout) is already gone
         print(f"[recorder] wrote {self.sink.path}: {self.sink.counts}", file=sys.stderr)
         super().destroy_node()
+
+
+def wait_for_recorded(expected: int, topics: list[str], quiet_s: float,
+                      timeout_s: float = 600.0) -> tuple[dict[str, int], dict[str, dict[str, str]]]:
+    """Until the recorder's /diagnostics say it wrote `expected` messages of every topic, or its counts stood still
+    for quiet_s (or timeout_s passed): the last counts it said, and every node's last /diagnostics (status name ->
+    its values), which say where anything missing went."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("recording_watch", context=context)
+    counts: dict[str, int] = dict.fromkeys(topics, 0)
+    statuses: dict[str, dict[str, str]] = {}
+    changed = [time.monotonic()]
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            statuses[status.name] = {kv.key: kv.value for kv in status.values}
+        now = {t: int(n) for t, n in statuses.get("recorder: recording", {}).items() if t in counts}
+        if any(n != counts[t] for t, n in now.items()):
+            counts.update(now)
+            changed[0] = time.monotonic()
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while (min(counts.values()) < expected and time.monotonic() - changed[0] < quiet_s
+               and time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return counts, statuses
 
 
 NODE = Recorder   # for `dels3d stack --single-process`

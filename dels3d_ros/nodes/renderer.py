@@ -113,9 +113,11 @@ class Renderer(ManagedNode):
         # its results to the GL thread through a queue drained between renders, so no frame waits for it.
         self._tile_ids: set[str] = set()              # uploaded or being prepared
         self._for_gl: queue.SimpleQueue = queue.SimpleQueue()     # callables for the GL thread
+        self._gl_wake = self.create_guard_condition(self._run_for_gl)    # the worker wakes the GL thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="renderer_worker")
-        self.create_timer(0.05, self._run_for_gl)
-        self.create_timer(0.02, self._cover_frames_without_gnss)
+        # runs only while frames wait for their GPS/IMU pose: an idle node costs nothing
+        self._gnss_timer = self.create_timer(0.02, self._cover_frames_without_gnss)
+        self._gnss_timer.cancel()
 
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -156,6 +158,8 @@ class Renderer(ManagedNode):
     def _await_gnss(self, stamp: int) -> None:
         if stamp not in self._gnss_seen and self.coarse_source.policy.timeout_s > 0:
             self._awaiting_gnss[stamp] = time.monotonic() + self.gnss_wait_s
+            if self._gnss_timer.is_canceled():
+                self._gnss_timer.reset()
 
     def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
         stamp = stamp_ns(msg.header.stamp)
@@ -214,6 +218,8 @@ class Renderer(ManagedNode):
                                                                          nanosec=stamp % 10**9), "map"))
             msg.pose.pose = conv.pose_to_msg(predicted)
             self.on_pose(msg, "render_coarse", True)
+        if not self._awaiting_gnss:
+            self._gnss_timer.cancel()
 
     def on_map_info(self, msg: MapInfo) -> None:
         sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}
@@ -240,7 +246,7 @@ class Renderer(ManagedNode):
     def _prepare_road_grid(self, grid) -> None:
         """Worker: the exact transform (seconds for a town) before the grid is used; until then, no road prior."""
         _ = grid.nearest_road_cell        # computed here, cached in the grid
-        self._for_gl.put(lambda: setattr(self, "road_grid", grid))
+        self._post_to_gl(lambda: setattr(self, "road_grid", grid))
 
     def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -357,10 +363,10 @@ class Renderer(ManagedNode):
             try:
                 xyz, labels = conv.msg_to_cloud(tile.cloud)
             except ValueError as e:
-                self._for_gl.put(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
+                self._post_to_gl(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
                 continue
             prepared = self.gl.prepare_tile(xyz, labels) if len(labels) else None
-            self._for_gl.put(lambda tid=tile.id, tile=prepared: self._upload(tid, tile))
+            self._post_to_gl(lambda tid=tile.id, tile=prepared: self._upload(tid, tile))
 
     def _upload(self, tid: str, tile) -> None:
         self._uploads_pending -= 1
@@ -379,6 +385,11 @@ class Renderer(ManagedNode):
             if not job.cancelled() and job.exception() is not None:   # a bug, not bad input: say so loudly
                 self.get_logger().error(f"{fn.__name__} failed: {job.exception()!r}")
         self._worker.submit(fn, *args).add_done_callback(done)
+
+    def _post_to_gl(self, fn) -> None:
+        """Worker: hand fn to the GL thread, which runs it as soon as it is free."""
+        self._for_gl.put(fn)
+        self._gl_wake.trigger()
 
     def _run_for_gl(self) -> None:
         """GL thread: apply what the worker has finished; say once when the first tiles are all in."""

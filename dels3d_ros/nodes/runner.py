@@ -13,6 +13,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from ..cli.processes import end_with_parent
 from .dds import use_project_profile
 
 
@@ -101,7 +102,7 @@ def spin_guarded(executor: Executor, node: Node) -> None:
     callback, say) is reported to the node instead of ending the process."""
     while rclpy.ok():
         try:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=1.0)     # a shutdown wakes it at once: the timeout only bounds idling
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
         except Exception as e:
@@ -112,6 +113,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Spin the node the factory builds (or call its run() when it has one, e.g. a player);
     returns the process exit code (2 when it cannot start)."""
     use_project_profile()
+    end_with_parent()
     rclpy.init(args=args)
     node = None
     code = 0

@@ -67,7 +67,9 @@ class SegmenterNode(ManagedNode):
         camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), camera_qos)
         self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
-        self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
+        # runs only while images wait for their label map: an idle node costs nothing
+        self.stale_timer = self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
+        self.stale_timer.cancel()
         self.get_logger().info(f"segment CNN from {paths[0]} (image alone: {paths[1]}), {self.size[0]}x{self.size[1]}")
 
     def on_input(self, name: str, msg) -> None:
@@ -80,10 +82,14 @@ class SegmenterNode(ManagedNode):
         self.stats.values.update(evicted=self.pairer.evicted, late=self.pairer.late)
         if pair is not None:
             self.segment(pair["image"], pair["render"])
+        elif self.stale_timer.is_canceled():
+            self.stale_timer.reset()
 
     def on_timer(self) -> None:
         for _, alone in self.pairer.take_stale("image", time.monotonic() - self.timeout_s):
             self.segment(alone["image"], None)
+        if not self.pairer.pending:
+            self.stale_timer.cancel()
 
     def segment(self, image_msg: Image, render: LabelMap | None) -> None:
         t0 = time.perf_counter()
