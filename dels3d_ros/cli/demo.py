@@ -115,9 +115,13 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
                 print("error: the replay failed (see its log above)", file=sys.stderr)
                 return False
             if "recorder" in stack.procs:
+                t_played = time.monotonic()
                 counts, statuses = wait_for_recorded(frames, RECORDED_TOPICS, settle_s)
                 short = {t: n for t, n in counts.items() if n < frames}
-                if short:
+                if not short:
+                    print(f"every frame's outputs recorded {time.monotonic() - t_played:.1f} s after the replay "
+                          "ended", flush=True)
+                else:
                     print(f"warning: {frames} frames played, but after {settle_s:g} s without a new output the "
                           f"recording holds only {short}; the nodes' last /diagnostics:", file=sys.stderr)
                     for name, values in sorted(statuses.items()):

@@ -68,15 +68,33 @@ class BagReplay(GuardedNode):
         self.diag = Diagnostics(self)       # published from the play loop: run() does not spin
         self.stats = self.diag.group("replay")
 
+    def _short_of_subscribers(self, of_graph: bool) -> dict[str, str]:
+        """Topics with fewer matched subscribers than wait_for_subscribers (or, of_graph, than the graph shows):
+        'matched of wanted'."""
+        short = {}
+        for t, p in self.pubs.items():
+            wanted = max(self.wait_subs, self.count_subscribers(p.topic_name) if of_graph else 0)
+            if p.get_subscription_count() < wanted:
+                short[t] = f"{p.get_subscription_count()} of {wanted}"
+        return short
+
     def _wait_for_subscribers(self) -> bool:
+        """Until every topic has wait_for_subscribers matched and every subscription the graph shows is matched:
+        a count of one must not start the drive while a second node's (the segmenter's images) is known but not
+        matched yet, or that node loses the first frames. False if fewer than wait_for_subscribers matched in
+        time; a known subscription that never matches (its QoS does not fit) is only warned about."""
         deadline = time.monotonic() + self.wait_timeout
         while time.monotonic() < deadline:
-            if all(p.get_subscription_count() >= self.wait_subs for p in self.pubs.values()):
+            if not self._short_of_subscribers(of_graph=True):
                 return True
             time.sleep(0.05)
-        short = [t for t, p in self.pubs.items() if p.get_subscription_count() < self.wait_subs]
-        self.get_logger().error(f"gave up after {self.wait_timeout} s waiting for subscribers on {short}")
-        return False
+        short = self._short_of_subscribers(of_graph=False)
+        if short:
+            self.get_logger().error(f"gave up after {self.wait_timeout} s waiting for subscribers: {short}")
+            return False
+        self.get_logger().warning(f"subscriptions on the graph not matched after {self.wait_timeout} s (QoS?): "
+                                  f"{self._short_of_subscribers(of_graph=True)}; playing")
+        return True
 
     def _wait_for_ready(self, start_ns: int) -> bool:
         """Spin until the latched ready topic says true, repeating the initial pose each second; False on timeout."""
@@ -113,6 +131,8 @@ class BagReplay(GuardedNode):
             return 1
         start = self.source.start_ns + int(self.start_offset * 1e9)
         if self.ready_topic and not self._wait_for_ready(start):
+            return 1
+        if self.wait_subs and self.ready_topic and not self._wait_for_subscribers():     # those discovered meanwhile
             return 1
         stop = start + int(self.duration * 1e9) if self.duration > 0 else None
         while True:
