@@ -92,8 +92,11 @@ train: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
+# Two workers (pytest-xdist), each test file on one of them (a module's fixtures are made once); TEST_WORKERS=0
+# runs the suite in this process.
+TEST_WORKERS ?= 2
 test: lint
-	$(VENV)/bin/pytest -q --durations=15
+	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # colcon build of this repo (both packages) with the venv as underlay, as on a full ROS 2 install.
 colcon-check: setup

@@ -6,9 +6,13 @@ import pytest
 
 from dels3d_ros.nodes.dds import use_project_profile
 
-# Keep DDS traffic on loopback and apart from other test runs on this machine.
+# Keep DDS traffic on loopback and apart from other test runs on this machine, and each pytest-xdist worker
+# (gw0, gw1, ...: they inherit the controller's environment) on a domain of its own.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(random.Random(os.getpid()).randint(1, 100)))
+os.environ.setdefault("DELS3D_TEST_DOMAIN_BASE", os.environ.get("ROS_DOMAIN_ID")
+                      or str(random.Random(os.getpid()).randint(1, 90)))
+os.environ["ROS_DOMAIN_ID"] = str(int(os.environ["DELS3D_TEST_DOMAIN_BASE"])
+                                  + int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0))
 # The same Fast DDS profile as the project's processes, for this process's test nodes too.
 use_project_profile()
 # The ament index must see this venv (the Makefile exports it; plain `pytest` may not have it).

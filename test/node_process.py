@@ -30,6 +30,18 @@ def wait_until(cond, timeout):
     return cond()
 
 
+def alive(procs: list) -> list:
+    """The psutil processes that still run (a zombie has ended)."""
+    import psutil
+
+    def running(p) -> bool:
+        try:
+            return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+        except psutil.Error:
+            return False
+    return [p for p in procs if running(p)]
+
+
 class NodeProcess:
     def __init__(self, name: str, params: dict):
         self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -33,7 +33,7 @@ def test_bench_render_scale_prints_one_json_object_with_a_row_per_map_size():
 def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset):
     def row(seed, method="noisy"):
         res = run("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed),
-                  "--method", method, "--json")
+                  "--method", method, "--no-render", "--json")
         assert res.returncode == 0, res.stderr
         return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -47,6 +47,23 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
     # |eps_t| ~ U(0, 7.5 m) and eps_r ~ U(0, 15 deg): medians near 3.75 m and 7.5 deg
     assert 2.5 < a["median_translation_m"] < 5.0 and 5.0 < a["median_rotation_deg"] < 10.0
     assert a["median_translation_m_sd"] > 0
+
+
+# What the shipped weights give on SynthTown tiny (seed 0; a town they never saw), the whole chain the nodes run
+# (road prior, two CNN passes, GRU): `dels3d eval pose --dataset <tiny> --method cnn_rnn_it2 --no-render
+# --simulations 2 --json`. A commit that moves these (the pose path, the renderer, the weights, the data) must
+# re-measure the README's figures that come from the pose chain, and update this pin with them.
+PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_deg": 2.4189,
+                              "nees_translation": 10.3108, "nees_rotation": 24.3265}
+
+
+def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset):
+    res = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--no-render",
+              "--simulations", "2", "--threads", "1", "--json")
+    assert res.returncode == 0, res.stderr
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    got = {key: row[key] for key in PINNED_CNN_RNN_IT2_ON_TINY}
+    assert got == pytest.approx(PINNED_CNN_RNN_IT2_ON_TINY, rel=0.01), "the shipped chain's figures moved: re-measure"
 
 
 def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and_says_how(tiny_dataset, tmp_path):

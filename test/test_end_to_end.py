@@ -3,6 +3,7 @@ through map_server, renderer, pose_cnn, pose_gru and segmenter as real processes
 their outputs and reports; the planner example listens beside it; evo reads the recording."""
 
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -14,7 +15,7 @@ from evo import main_ape
 from evo.core import metrics, sync
 from evo.tools import file_interface
 from mcap_ros2.reader import read_ros2_messages
-from node_process import wait_until
+from node_process import alive, wait_until
 from rosbags.rosbag2 import Reader
 
 from dels3d_ros.cli.processes import stop
@@ -26,7 +27,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def demo(tiny_dataset, tmp_path_factory):
+def bags(tmp_path_factory):
+    """Where the demos of this module export the drive bag (once)."""
+    return tmp_path_factory.mktemp("bags")
+
+
+@pytest.fixture(scope="module")
+def demo(tiny_dataset, bags, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     lines: list[str] = []
     planner = subprocess.Popen([sys.executable, str(ROOT / "examples/planner_client.py")], cwd=ROOT, text=True,
@@ -35,7 +42,7 @@ def demo(tiny_dataset, tmp_path_factory):
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
         run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset),
-                              "--out", str(out), "--bags", str(out / "bags"), "--json"],
+                              "--out", str(out), "--bags", str(bags), "--json"],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
     finally:
         stop(planner, 30.0)     # SIGINT, SIGKILL after 30 s: a stuck planner must not hide the failure above
@@ -96,22 +103,24 @@ def test_evo_reads_the_recording_and_its_ape_is_our_translation_error(demo, tmp_
     np.testing.assert_allclose(rows[:, 1:4], refined.positions_xyz, atol=1e-9)
 
 
-def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the_recording_whole(tiny_dataset,
-                                                                                                 tmp_path):
-    run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "eval", "restarts", "--dataset", str(tiny_dataset),
-                          "--bags", str(tmp_path / "bags"), "--recovered-after", "3", "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=400)
-    assert run.stdout.strip(), run.stderr[-4000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
-    assert run.returncode == 0, (out, run.stderr[-4000:])
-    assert list(out["restarts"]) == ["map_server", "renderer", "pose_cnn", "pose_gru", "segmenter"]
-    assert out["all_recovered"], out["restarts"]
-    # a node that held frames when it died costs frames: the kills happened (map_server's death costs none,
-    # the renderer holds its tiles)
-    assert out["restarts"]["pose_cnn"]["frames_lost_pose"] > 0, out["restarts"]
-    assert out["restarts"]["segmenter"]["frames_lost_seg"] > 0, out["restarts"]
-    rec = out["recording"]
-    # what the recorder counted is what it wrote; it may lack the first poses of a restarted pose_gru (they
-    # reached the player before the recorder had matched the new publisher: volatile topics, as ROS defaults)
-    assert rec["matches"] and rec["refined_received_by_player"] > 20, rec
-    assert rec["refined_missing"] <= 0.1 * rec["refined_received_by_player"], rec
+def test_a_demo_stopped_mid_drive_leaves_no_process_behind(tiny_dataset, bags, tmp_path):
+    import psutil
+
+    # SIGTERM to the demo alone, as `timeout` or systemd sends it; SIGINT ignored, as a script's `&` starts it
+    proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset), "--out",
+                             str(tmp_path / "demo"), "--bags", str(bags)], cwd=ROOT, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    try:
+        assert wait_until(lambda: any("is true: starting" in line for line in lines), 120), "".join(lines)
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert len(children) >= 7, children        # five nodes, the recorder and the replay
+        proc.send_signal(signal.SIGTERM)
+        assert wait_until(lambda: not alive(children), 10), [c.cmdline() for c in alive(children)]
+        assert proc.wait(10) != 0
+    finally:
+        proc.kill()
+    stopped = next(line for line in lines if line.startswith("[stack] stopped in "))
+    assert float(stopped.split()[3]) <= 5.0, stopped

@@ -9,7 +9,7 @@ import time
 import pytest
 import rclpy
 import yaml
-from node_process import PosePlayer, wait_until
+from node_process import PosePlayer, alive, wait_until
 from rclpy.executors import SingleThreadedExecutor
 
 from dels3d_ros.core.datasets.format import Dataset
@@ -23,17 +23,6 @@ def stack_file(tmp_path, map_path, **renderer):
         {"name": "map_server", "params": "params/map_server.yaml", "parameters": {"map_path": str(map_path)}},
         {"name": "renderer", "params": "params/renderer.yaml", "parameters": renderer}]}))
     return path
-
-
-def alive(procs) -> list:
-    import psutil
-
-    def running(p):
-        try:
-            return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
-        except psutil.Error:
-            return False
-    return [p for p in procs if running(p)]
 
 
 def start_stack(args, **popen):

@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from .mesh import Mesh
 from .world import Mover, movers_mesh
@@ -35,13 +34,18 @@ class ScannerConfig:
     chunk: float = 15.0            # m of drive simulated with the movers frozen at one instant
 
 
-def _scene(mesh: Mesh) -> o3d.t.geometry.RaycastingScene:
+def _scene(mesh: Mesh):
+    # imported here, not with the module: every `dels3d` command's parser imports this module (2 s)
+    import open3d as o3d
+
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
     return scene
 
 
 def _cast(scene, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    import open3d as o3d
+
     ans = scene.cast_rays(o3d.core.Tensor(rays))
     return ans["t_hit"].numpy(), ans["primitive_ids"].numpy().astype(np.int64)
 

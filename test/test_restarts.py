@@ -1,0 +1,30 @@
+"""Each node of the whole graph SIGKILLed mid-drive and restarted by the stack (`dels3d eval restarts` on a tiny
+SynthTown drive, a town the weights never saw): the graph recovers and the recording holds what it counted."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the_recording_whole(tiny_dataset,
+                                                                                                 tmp_path):
+    run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "eval", "restarts", "--dataset", str(tiny_dataset),
+                          "--bags", str(tmp_path / "bags"), "--recovered-after", "3", "--json"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=400)
+    assert run.stdout.strip(), run.stderr[-4000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert run.returncode == 0, (out, run.stderr[-4000:])
+    assert list(out["restarts"]) == ["map_server", "renderer", "pose_cnn", "pose_gru", "segmenter"]
+    assert out["all_recovered"], out["restarts"]
+    # a node that held frames when it died costs frames: the kills happened (map_server's death costs none,
+    # the renderer holds its tiles)
+    assert out["restarts"]["pose_cnn"]["frames_lost_pose"] > 0, out["restarts"]
+    assert out["restarts"]["segmenter"]["frames_lost_seg"] > 0, out["restarts"]
+    rec = out["recording"]
+    # what the recorder counted is what it wrote; it may lack the first poses of a restarted pose_gru (they
+    # reached the player before the recorder had matched the new publisher: volatile topics, as ROS defaults)
+    assert rec["matches"] and rec["refined_received_by_player"] > 20, rec
+    assert rec["refined_missing"] <= 0.1 * rec["refined_received_by_player"], rec
