@@ -1,3 +1,4 @@
+import contextlib
 import os
 import random
 import sys
@@ -46,3 +47,39 @@ def drive_bag(tiny_dataset, tmp_path_factory):
     subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
                    check=True, capture_output=True, timeout=300)
     return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_process_left_behind(request):
+    """A test module must stop every process it started: one left running joins the next module's graph (same
+    ROS domain, same node names). Whatever is left is killed, and the module's last test is failed for it."""
+    import psutil
+
+    yield
+    me = psutil.Process()
+    left = []
+    for child in me.children(recursive=True):
+        try:
+            if child.status() != psutil.STATUS_ZOMBIE and "dels3d" in " ".join(child.cmdline()):
+                left.append(child)
+        except psutil.Error:
+            continue
+    for child in left:
+        with contextlib.suppress(psutil.Error):
+            child.kill()
+    if left:
+        names = []
+        for child in left:
+            with contextlib.suppress(psutil.Error):
+                names.append(" ".join(child.cmdline())[:160])
+        pytest.fail(f"{request.module.__name__} left processes running: {names}", pytrace=False)
+
+
+# The slowest modules first: with two workers (`make test`), the suite ends when its last long module does.
+SLOW_MODULES_FIRST = ("test_train_cmd.py", "test_restarts.py", "test_end_to_end.py", "test_cli.py", "test_colcon.py",
+                      "test_synthtown.py", "test_pose_gru.py", "test_two_hosts.py", "test_stack.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(SLOW_MODULES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable: each module keeps its order

@@ -14,8 +14,9 @@ def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the
     run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "eval", "restarts", "--dataset", str(tiny_dataset),
                           "--bags", str(tmp_path / "bags"), "--recovered-after", "3", "--json"],
                          cwd=ROOT, capture_output=True, text=True, timeout=400)
-    assert run.stdout.strip(), run.stderr[-4000:]
-    out = json.loads(run.stdout.strip().splitlines()[-1])
+    last = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else ""
+    assert last.startswith("{"), run.stdout[-2000:] + run.stderr[-6000:]
+    out = json.loads(last)
     assert run.returncode == 0, (out, run.stderr[-4000:])
     assert list(out["restarts"]) == ["map_server", "renderer", "pose_cnn", "pose_gru", "segmenter"]
     assert out["all_recovered"], out["restarts"]
