@@ -14,6 +14,10 @@ os.environ.setdefault("DELS3D_TEST_DOMAIN_BASE", os.environ.get("ROS_DOMAIN_ID")
                       or str(random.Random(os.getpid()).randint(1, 90)))
 os.environ["ROS_DOMAIN_ID"] = str(int(os.environ["DELS3D_TEST_DOMAIN_BASE"])
                                   + int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0))
+# Under pytest-xdist the workers fill the cores: one torch thread each, here and in the processes tests start
+# (unless a test asks for more), or OpenMP's spinning threads starve each other.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 # The same Fast DDS profile as the project's processes, for this process's test nodes too.
 use_project_profile()
 # The ament index must see this venv (the Makefile exports it; plain `pytest` may not have it).

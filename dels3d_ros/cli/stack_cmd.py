@@ -98,6 +98,7 @@ class BringUpError(RuntimeError):
 RESTART_MAX_DELAY_S = 30.0
 RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again at once (1 s)
 LIFECYCLE_STOP_S = 2.0     # on stop, how long the lifecycle nodes have to deactivate and shut down
+RESTART_PENDING = " (had died; restart pending)"
 
 
 class ProcessStack:
@@ -220,6 +221,8 @@ class ProcessStack:
             self._shut_down_lifecycle()
             # the recorder first (started last): it closes its recording while the graph still runs
             self.ended.update(stop_all(dict(reversed(self.procs.items())), self.timeouts))
+            for name in self._restart_at:       # died before the stop (said then), its restart was pending
+                self.ended[name] += RESTART_PENDING
             for reader in self._readers:
                 reader.join(5.0)          # the nodes' last words are in self.output
         self.stop_s = time.monotonic() - t0
@@ -230,8 +233,10 @@ class ProcessStack:
 
     @property
     def stopped_cleanly(self) -> bool:
-        """Every child ended with code 0 or on the first signal, SIGINT (one still starting has no handler yet)."""
-        return all(how.startswith("exit 0") or how == "SIGINT after SIGINT" for how in self.ended.values())
+        """Every child ended with code 0 or on the first signal, SIGINT (one still starting has no handler yet);
+        one that died before and was to be restarted does not count (restart: true expects deaths)."""
+        return all(how.startswith("exit 0") or how == "SIGINT after SIGINT" or how.endswith(RESTART_PENDING)
+                   for how in self.ended.values())
 
     def _shut_down_lifecycle(self) -> None:
         from ..nodes.lifecycle_client import DEACTIVATE, SHUTDOWN, TransitionFailed
