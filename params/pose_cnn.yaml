@@ -5,3 +5,4 @@ pose_cnn:
     iterations: 2            # pose CNN passes (declared default 1); more than one renders again from map_path
     map_path: data/synthtown-small/map
     pairing_capacity: 30     # frames waiting for their image or label map
+    camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)

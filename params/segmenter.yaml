@@ -6,3 +6,4 @@ segmenter:
     prior_timeout_s: 0.5     # an image waits this long for its label map, then is segmented alone
     overlay_alpha: 0.5       # class colours over the image on /dels3d/segmentation/color
     pairing_capacity: 30     # frames waiting for their image or label map
+    camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)

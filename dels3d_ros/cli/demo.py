@@ -18,6 +18,7 @@ from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
+IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
 
 
 def add_parser(sub) -> None:
@@ -75,7 +76,8 @@ def own_domain() -> None:
 
 
 def stack_for(params: Path, dataset: Path, recording: Path | None = None):
-    """The stack file's graph reading `dataset`'s map, plus a recorder of the demo's topics when asked."""
+    """The stack file's graph reading `dataset`'s map, taking the images reliably (a replay or a drive player
+    publishes them, reliable), plus a recorder of the demo's topics when asked."""
     from ..core.drive_report import RECORDED_TOPICS
     from .stack_cmd import NodeSpec, StackConfig
 
@@ -83,6 +85,8 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None):
     for spec in config.nodes:
         if spec.name in MAP_PATH_NODES:
             spec.parameters["map_path"] = str(Path(dataset) / "map")
+        if spec.name in IMAGE_NODES:      # a best-effort reader lost the first frame under load
+            spec.parameters.setdefault("camera_reliability", "reliable")
     if recording is not None:
         config.nodes.append(NodeSpec("recorder", None, {"output": str(recording), "topics": RECORDED_TOPICS}))
     return config

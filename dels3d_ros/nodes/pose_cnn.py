@@ -10,7 +10,6 @@ import time
 
 from dels3d_msgs.msg import LabelMap
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from ..core.inference import PoseCorrector, ResidualCovariance
@@ -22,6 +21,7 @@ from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
+from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
@@ -32,6 +32,7 @@ PARAMS = (
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
+    CAMERA_RELIABILITY,
 )
 IMAGE_ENCODINGS = ("rgb8", "bgr8")
 
@@ -64,8 +65,11 @@ class PoseCNNNode(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
-        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), camera_qos)
+        try:
+            images = camera_qos(str(p["camera_reliability"]))
+        except ValueError as e:
+            raise StartupError(str(e)) from None
+        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), images)
         self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"
                                f"{self.corrector.input_size[1]}")

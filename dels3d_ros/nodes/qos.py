@@ -3,6 +3,8 @@
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from .runner import Param
+
 # Latched data (the map): late subscribers still get the last message.
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -16,3 +18,20 @@ def matching_publishers(node: Node, topic: str, depth: int) -> QoSProfile:
     return QoSProfile(depth=depth,
                       reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+# The camera topics' subscriptions (pose_cnn, segmenter: images; renderer: camera_info). Best effort accepts
+# camera drivers (best effort) and reliable publishers alike, but a best-effort reader loses what a publisher
+# sends before the reader's side has matched it: a replay's first frame under load. Fed by a reliable
+# publisher (our replay, a drive player), reliable loses nothing; it does not match a best-effort driver.
+CAMERA_RELIABILITY = Param("camera_reliability", "best_effort",
+                           "QoS of the camera subscriptions: best_effort (camera drivers, and any publisher) or "
+                           "reliable (a reliable publisher such as bag_replay: nothing lost at the start)")
+
+
+def camera_qos(reliability: str) -> QoSProfile:
+    """The camera subscriptions' QoS for a camera_reliability value; ValueError names a bad one."""
+    policies = {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}
+    if reliability not in policies:
+        raise ValueError(f"parameter camera_reliability={reliability!r}: expected best_effort or reliable")
+    return QoSProfile(depth=100, reliability=policies[reliability])

@@ -12,7 +12,6 @@ import time
 import cv2
 import numpy as np
 from dels3d_msgs.msg import LabelMap
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from ..core.inference import Segmenter
@@ -23,6 +22,7 @@ from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
+from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
@@ -36,6 +36,7 @@ PARAMS = (
           (0.0, 1.0)),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
+    CAMERA_RELIABILITY,
 )
 IMAGE_ENCODINGS = ("rgb8", "bgr8")
 MAX_ASPECT_DIFFERENCE = 0.02      # a label map of another size but this aspect is rescaled; of another aspect, refused
@@ -64,8 +65,11 @@ class SegmenterNode(ManagedNode):
         self.stats.values["prior"] = "waiting for the first frame"
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
-        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), camera_qos)
+        try:
+            images = camera_qos(str(p["camera_reliability"]))
+        except ValueError as e:
+            raise StartupError(str(e)) from None
+        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), images)
         self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
         # runs only while images wait for their label map: an idle node costs nothing
         self.stale_timer = self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
