@@ -19,6 +19,9 @@ from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
 IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
+# who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
+DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/camera_info": ("renderer",),
+                 "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"), "/ground_truth/pose": ("recorder",)}
 
 
 def add_parser(sub) -> None:
@@ -111,8 +114,11 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
                     if not stack.wait_for_line("recorder", f"recording {topic}", 120.0):
                         print(f"error: the graph never published {topic} (see the node logs above)", file=sys.stderr)
                         return False
+            names = list(stack.procs)
+            readers = [f"{t}:={sum(n in names for n in nodes)}" for t, nodes in DRIVE_READERS.items()]
             replay = start_node("bag_replay", {
                 "bag_path": str(bag), "rate": rate, "wait_for_subscribers": 1,
+                "topic_subscribers": "[" + ", ".join(f'"{r}"' for r in readers) + "]",
                 "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
                 "topics": '["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose", "/ground_truth/pose"]'})
             if replay.wait() != 0:

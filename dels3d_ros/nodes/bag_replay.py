@@ -39,6 +39,10 @@ class BagReplay(GuardedNode):
         remap = dict(r.split(":=", 1) for r in declare(self, "remap", [""], "list of 'from:=to' topic renames") if r)
         self.wait_subs = int(declare(self, "wait_for_subscribers", 0,
                                      "wait until every topic has this many subscribers"))
+        self.topic_subs = {t: int(n) for t, n in (r.split(":=", 1) for r in declare(
+            self, "topic_subscribers", [""], "list of 'topic:=n': wait until that topic has n subscribers matched "
+                                           "(a graph's known readers: a drive started before one matched loses "
+                                           "that reader its first frames)") if r)}
         self.wait_timeout = float(declare(self, "wait_timeout", 30.0, "seconds to wait for the subscribers"))
         self.ready_topic = declare(self, "wait_for_ready", "", "latched std_msgs/Bool topic that must read true "
                                    "before the first message (e.g. /dels3d/render/ready); empty: no wait")
@@ -73,7 +77,8 @@ class BagReplay(GuardedNode):
         'matched of wanted'."""
         short = {}
         for t, p in self.pubs.items():
-            wanted = max(self.wait_subs, self.count_subscribers(p.topic_name) if of_graph else 0)
+            wanted = max(self.wait_subs, self.topic_subs.get(t, 0),
+                         self.count_subscribers(p.topic_name) if of_graph else 0)
             if p.get_subscription_count() < wanted:
                 short[t] = f"{p.get_subscription_count()} of {wanted}"
         return short
@@ -127,12 +132,13 @@ class BagReplay(GuardedNode):
 
     def run(self) -> int:
         """Play (and loop); exit code 0, or 1 on a bad record or missing subscribers."""
-        if self.wait_subs and not self._wait_for_subscribers():
+        if (self.wait_subs or self.topic_subs) and not self._wait_for_subscribers():
             return 1
         start = self.source.start_ns + int(self.start_offset * 1e9)
         if self.ready_topic and not self._wait_for_ready(start):
             return 1
-        if self.wait_subs and self.ready_topic and not self._wait_for_subscribers():     # those discovered meanwhile
+        waits = self.wait_subs or self.topic_subs
+        if waits and self.ready_topic and not self._wait_for_subscribers():     # those discovered meanwhile
             return 1
         stop = start + int(self.duration * 1e9) if self.duration > 0 else None
         while True:
