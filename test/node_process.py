@@ -1,9 +1,12 @@
 """A node executable started as its own process, its merged output collected by a thread."""
 
+import signal
 import subprocess
+import sys
 import threading
 import time
 
+import pytest
 from dels3d_msgs.msg import LabelMap
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -28,6 +31,24 @@ def wait_until(cond, timeout):
     while time.monotonic() < deadline and not cond():
         time.sleep(0.05)
     return cond()
+
+
+def run_cli(args: list[str], timeout: float, **popen) -> subprocess.CompletedProcess:
+    """`dels3d ARGS` to its end, output captured. Past timeout it gets SIGINT (it stops what it started and
+    prints what it has) and the test fails with its last output: where it hung, not only that it did."""
+    proc = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **popen)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        pytest.fail(f"dels3d {' '.join(args)} ran past {timeout:g} s; its last output:\n{out[-8000:]}\n{err[-4000:]}")
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def alive(procs: list) -> list:

@@ -1,14 +1,11 @@
 import json
-import subprocess
-import sys
 
 import pytest
-
-DELS3D = [sys.executable, "-m", "dels3d_ros.cli"]
+from node_process import run_cli
 
 
 def run(*args, **kw):
-    return subprocess.run([*DELS3D, *args], capture_output=True, text=True, timeout=300, **kw)
+    return run_cli(list(args), 300, **kw)
 
 
 def test_bench_map_prints_one_json_object_on_the_last_line():

@@ -15,7 +15,7 @@ from evo import main_ape
 from evo.core import metrics, sync
 from evo.tools import file_interface
 from mcap_ros2.reader import read_ros2_messages
-from node_process import alive, wait_until
+from node_process import alive, run_cli, wait_until
 from rosbags.rosbag2 import Reader
 
 from dels3d_ros.cli.processes import stop
@@ -41,9 +41,8 @@ def demo(tiny_dataset, bags, tmp_path_factory):
     threading.Thread(target=lambda: lines.extend(planner.stdout), daemon=True).start()
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
-        run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "demo", "--dataset", str(tiny_dataset),
-                              "--out", str(out), "--bags", str(bags), "--json"],
-                             cwd=ROOT, capture_output=True, text=True, timeout=300)
+        run = run_cli(["demo", "--dataset", str(tiny_dataset), "--out", str(out), "--bags", str(bags), "--json"],
+                      300, cwd=ROOT)
     finally:
         stop(planner, 30.0)     # SIGINT, SIGKILL after 30 s: a stuck planner must not hide the failure above
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]

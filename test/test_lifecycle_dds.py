@@ -1,14 +1,17 @@
 """Lifecycle nodes: a graph node started with autostart false waits for a manager and takes inputs only while
 active; the transitions over its services, driven by the stack's LifecycleClient."""
 
+import time
 from importlib.metadata import entry_points
 
 import pytest
 import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.task import Future
 
 from dels3d_ros.cli.processes import LIFECYCLE_NODES, stop
 from dels3d_ros.cli.stack_cmd import node_class
@@ -83,3 +86,33 @@ def test_a_node_without_autostart_waits_and_takes_inputs_only_while_active():
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+class AnswersLost(LifecycleClient):
+    """Every change_state answer lost, as rmw_fastrtps drops one whose client reader matched too late."""
+
+    def _call(self, client, request):
+        future = super()._call(client, request)
+        return Future() if isinstance(request, ChangeState.Request) else future
+
+
+def test_a_transition_whose_answer_is_lost_completes_once_the_node_says_its_state():
+    gru = NodeProcess("pose_gru", {"autostart": False})
+    manager, plain = AnswersLost("lifecycle_lost_answers"), LifecycleClient("lifecycle_answers_kept")
+
+    def change(client: LifecycleClient, transition: int, timeout_s: float = 60.0) -> None:
+        client.change(["pose_gru"], transition, timeout_s, alive=lambda n: gru.p.poll() is None)
+    try:
+        t0 = time.monotonic()
+        change(manager, Transition.TRANSITION_CONFIGURE)
+        change(manager, Transition.TRANSITION_ACTIVATE)
+        assert time.monotonic() - t0 < 30, "the state polls came too late"
+        assert "pose GRU from" in gru.output, gru.output
+        change(plain, Transition.TRANSITION_DEACTIVATE)          # refused unless it is active
+        with pytest.raises(TransitionFailed, match="did not answer within 3 s"):   # refused, the answer lost:
+            change(manager, Transition.TRANSITION_ACTIVE_SHUTDOWN, 3.0)           # its state is not the goal
+        assert gru.p.poll() is None
+    finally:
+        manager.close()
+        plain.close()
+        stop(gru.p)

@@ -2,18 +2,17 @@
 SynthTown drive, a town the weights never saw): the graph recovers and the recording holds what it counted."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
+
+from node_process import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the_recording_whole(tiny_dataset,
                                                                                                  tmp_path):
-    run = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "eval", "restarts", "--dataset", str(tiny_dataset),
-                          "--bags", str(tmp_path / "bags"), "--recovered-after", "3", "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=400)
+    run = run_cli(["eval", "restarts", "--dataset", str(tiny_dataset), "--bags", str(tmp_path / "bags"),
+                   "--recovered-after", "3", "--json"], 400, cwd=ROOT)
     last = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else ""
     assert last.startswith("{"), run.stdout[-2000:] + run.stderr[-6000:]
     out = json.loads(last)
