@@ -99,3 +99,12 @@ def test_equal_rotations_get_equal_quaternions():
     a = Pose(np.array([0.0, 0.0, 0.6, -0.8]), np.zeros(3))
     assert a.q[3] >= 0
     np.testing.assert_allclose(a.q, [0.0, 0.0, -0.6, 0.8])
+
+
+def test_interpolation_past_the_end_extrapolates_at_constant_velocity():
+    a = Pose.from_euler(0.0, 0.1, 0.2, [0, 0, 0])
+    b = Pose.from_euler(0.0, 0.1, 0.5, [1, 2, 0])
+    c = a.interpolate(b, 2.0)
+    assert rotation_error(b, c) == pytest.approx(rotation_error(a, b), abs=1e-9)
+    np.testing.assert_allclose(c.t, [2, 4, 0], atol=1e-12)
+    assert_same_pose(a.interpolate(b, -1.0).interpolate(a, 0.5), a.interpolate(b, -0.5))

@@ -100,7 +100,7 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     # subscription matched is lost)
 
     def ready():
-        node.send(ds, noisy[0], r.stamps_ns[0] - 10**9)
+        node.send(ds, noisy[0], r.stamps_ns[0] - 10 * 10**9)     # (camera time goes forward from here)
         return spin_until(ex, lambda: node.ready, 2.0)
     assert spin_until(ex, ready, 60), procs[1].output
     # warm-up: a frame before the drive, again until its refined pose and segmentation come (every DDS link
@@ -271,7 +271,7 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
             "twist": node.twist_pub}
     assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 10)
     counters = {"pose_cnn": ("pose_cnn", "pose_cnn"), "segmenter": ("segmenter", "segmenter"),
-                "pose_gru": ("pose_gru", "pose_gru"), "renderer_pose": ("render_coarse", "renderer"),
+                "pose_gru": ("pose_gru", "pose_gru"), "renderer_pose": ("gnss", "renderer"),
                 "renderer_info": ("inputs", "renderer")}
 
     def dropped():

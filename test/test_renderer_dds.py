@@ -5,7 +5,6 @@ import time
 
 import pytest
 import rclpy
-from geometry_msgs.msg import PoseWithCovarianceStamped
 from node_process import NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
 
@@ -41,13 +40,24 @@ def drive(ds, node, ex, frames, wait=2.0, period=0.0):
     return r
 
 
+def until_seen(ds, node, ex, pose, first_stamp: int, seen, attempts: int = 20):
+    """The pose sent as a new frame (stamps first_stamp, +1 ns, ...: a camera never repeats one) until
+    seen(label map) holds; that label map, or None."""
+    for stamp in range(first_stamp, first_stamp + attempts):
+        node.send(ds, pose, stamp)
+        if spin_until(ex, lambda s=stamp: s in node.out, 3) and seen(node.out[stamp]):
+            return node.out[stamp]
+        spin_until(ex, lambda: False, 0.5)
+    return None
+
+
 def test_label_maps_arrive_for_every_pose_with_its_stamp_and_tiles_follow_the_vehicle(graph):
     ds, node, ex, _, renderer = graph
     r = ds.rounds["round_02"]
     assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20), renderer.output
-    # warm-up until the tiles around the start have arrived
-    assert spin_until(ex, lambda: (drive(ds, node, ex, [0], 1.0).stamps_ns[0] in node.out
-                                   and node.out[r.stamps_ns[0]].coverage > 0.05), 30), renderer.output
+    # warm-up, 10 s of camera time before the drive, until the tiles around the start have arrived
+    assert until_seen(ds, node, ex, r.poses[0], r.stamps_ns[0] - 10 * 10**9, lambda m: m.coverage > 0.05), \
+        renderer.output
     frames = list(range(len(r.frames)))
     # 10 frames/s: the tiny drive's frames are 7 m apart, so this is a vehicle at 70 m/s; tiles are
     # prepared beside the renders, which do not wait for them
@@ -78,15 +88,8 @@ def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
     off.position.y += 20.0      # from the first street into the middle of the block
     # the road prior applies once the grid's distance transform (a worker computes it) is ready
     assert spin_until(ex, lambda: node.count_subscribers("/gnss_imu/pose") > 0, 20)
-    m = None
-    for attempt in range(1, 21):
-        node.send(ds, off, r.stamps_ns[5] + attempt)
-        if spin_until(ex, lambda a=attempt: r.stamps_ns[5] + a in node.out, 3):
-            m = node.out[r.stamps_ns[5] + attempt]
-            if m.moved_to_road:
-                break
-        spin_until(ex, lambda: False, 0.5)
-    assert m is not None and m.moved_to_road and m.input_pose.position.y == pytest.approx(off.position.y)
+    m = until_seen(ds, node, ex, off, r.stamps_ns[-1] + 10**9, lambda m: m.moved_to_road)   # after the drive
+    assert m is not None and m.input_pose.position.y == pytest.approx(off.position.y)
     assert abs(m.pose.position.y - off.position.y) > 5.0
 
 
@@ -109,10 +112,8 @@ def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
     tiny_focal = conv.camera_to_msg(ds.camera, conv.header(frame_id="camera_optical"))
     tiny_focal.k = [1e-300, 0.0, 303.5, 0.0, 1e-300, 255.5, 0.0, 0.0, 1.0]
     node.info_pub.publish(tiny_focal)
-    alone = PoseWithCovarianceStamped()
-    alone.header = conv.header(conv.Time(sec=0, nanosec=10), "map")
-    alone.pose.pose = conv.pose_to_msg(r.poses[3])
-    node.pose_pub.publish(alone)             # rendered with the last valid camera
+    node.send(ds, r.poses[3], 10)       # stamps far back (a looped replay): the GPS/IMU buffer starts again
+    assert spin_until(ex, lambda: 10 in node.out, 10), renderer.output
     node.send(ds, r.poses[3], r.stamps_ns[3] + 2)
     assert spin_until(ex, lambda: r.stamps_ns[3] + 2 in node.out and 10 in node.out, 10), renderer.output
     assert node.out[10].camera_info.k[0] == pytest.approx(ds.camera.scaled(152, 128).fx)
@@ -122,7 +123,7 @@ def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
         vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
                 if s.name == f"renderer: {group}"]
         return bool(vals) and int(vals[-1].get("dropped", 0)) >= n
-    assert spin_until(ex, lambda: dropped("render_coarse", 3) and dropped("inputs", 2), 5)
+    assert spin_until(ex, lambda: dropped("gnss", 3) and dropped("inputs", 2), 5)
     assert "Traceback" not in renderer.output and "internal error" not in renderer.output
 
 
@@ -134,9 +135,7 @@ def test_a_restarted_map_server_is_survived(graph, tiny_dataset):
     assert r.stamps_ns[11] in node.out and renderer.p.poll() is None
     again = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     try:
-        node.out.clear()
-        assert spin_until(ex, lambda: bool(drive(ds, node, ex, [20], 1.0)) and r.stamps_ns[20] in node.out
-                          and node.out[r.stamps_ns[20]].coverage > 0.05, 30)
+        assert until_seen(ds, node, ex, r.poses[20], r.stamps_ns[20], lambda m: m.coverage > 0.05)
         assert renderer.p.poll() is None
     finally:
         stop(again.p)

@@ -21,7 +21,25 @@ def add_parser(sub) -> None:
     e.add_argument("--seed", type=int, default=0, help="seed of the GPS/IMU noise (default %(default)s)")
     e.add_argument("--max-translation", type=float, default=7.5, help="noise bound, metres (default %(default)s)")
     e.add_argument("--max-rotation-deg", type=float, default=15.0, help="noise bound, degrees (default %(default)s)")
+    add_gnss_clock_arguments(e)
     e.set_defaults(func=cmd_export)
+
+
+def add_gnss_clock_arguments(p) -> None:
+    """--gnss-rate and --gnss-offset-ms: a GPS/IMU on its own clock, as a car records it."""
+    p.add_argument("--gnss-rate", type=float, metavar="HZ",
+                   help="GPS/IMU poses a second on their own clock, the frames' noisy poses interpolated to it "
+                        "(default: one with every camera frame, with its stamp)")
+    p.add_argument("--gnss-offset-ms", type=float, default=0.0, metavar="MS",
+                   help="with --gnss-rate: the GPS/IMU clock's stamps this far after the camera's (default "
+                        "%(default)s)")
+
+
+def gnss_clock(args: argparse.Namespace):
+    """The GnssClock the arguments ask for, or None (with every frame)."""
+    from ..core.datasets.bag_export import GnssClock
+
+    return GnssClock(args.gnss_rate, args.gnss_offset_ms) if args.gnss_rate is not None else None
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -32,8 +50,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     try:
         dataset = Dataset.load(args.dataset)
         name = args.round or (dataset.split("test") or list(dataset.rounds))[0]
-        report = export_round(dataset, name, args.out, args.seed, GpsImuNoise(args.max_translation,
-                                                                              args.max_rotation_deg))
+        report = export_round(dataset, name, args.out, args.seed,
+                              GpsImuNoise(args.max_translation, args.max_rotation_deg), gnss=gnss_clock(args))
     except (DatasetError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -14,6 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from .bag_cmd import add_gnss_clock_arguments, gnss_clock
 from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
@@ -32,6 +33,7 @@ def add_parser(sub) -> None:
                                    "recording the pose errors, the label maps' pixel accuracy, the segmentation "
                                    "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
     add_drive_arguments(p)
+    add_gnss_clock_arguments(p)
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
@@ -52,9 +54,9 @@ def add_drive_arguments(p, bags: bool = True) -> None:
                        help="where the drive bag is exported once and reused (default %(default)s)")
 
 
-def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None):
+def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None, gnss=None):
     """The dataset (SynthTown small generated when missing), a round (default: its first test round) and that
-    round's drive bag (exported once into `bags`)."""
+    round's drive bag (exported once into `bags`, its GPS/IMU on the GnssClock `gnss` if given)."""
     from ..core.bags import BagSource
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
@@ -63,12 +65,12 @@ def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str
     test_round = round_name or ds.split("test")[0]
     if test_round not in ds.rounds:
         raise SystemExit(f"error: {dataset} has no round {test_round!r} (it has {', '.join(ds.rounds)})")
-    bag = Path(bags) / f"{Path(dataset).name}-{test_round}"
+    bag = Path(bags) / "-".join([Path(dataset).name, test_round, *([gnss.name] if gnss else [])])
     if not (bag / "metadata.yaml").is_file() or "/vehicle/twist" not in BagSource(bag).topics:   # or older
         print(f"exporting {test_round} to {bag} ...", flush=True)
         shutil.rmtree(bag, ignore_errors=True)
         bag.parent.mkdir(parents=True, exist_ok=True)
-        export_round(ds, test_round, bag, seed=0, show_progress=False)
+        export_round(ds, test_round, bag, seed=0, show_progress=False, gnss=gnss)
     return ds, test_round, bag
 
 
@@ -151,7 +153,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..core.semantic_map import SemanticMap
     from ..nodes.recorder import interface_msg_dirs
 
-    ds, test_round, bag = prepare_drive(args.dataset, args.bags)
+    ds, test_round, bag = prepare_drive(args.dataset, args.bags, gnss=gnss_clock(args))
     own_domain()
     recording = args.out / "recording"
     shutil.rmtree(recording, ignore_errors=True)

@@ -3,6 +3,7 @@ mIoU, frame rate and latencies, read back from the rosbag2 folder against the da
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from .bags import BagSource, typestore_with
 from .evaluation import RenderScores, segmentation_row
 from .geometry import Pose
 from .metrics import confusion, nees, pose_errors
+from .pose_track import TrackLimits, resample
 from .stamps import stamp_ns
 
 POSE_TOPICS = {"noisy": "/gnss_imu/pose", "truth": "/ground_truth/pose", "cnn": "/dels3d/pose/cnn",
@@ -19,6 +21,8 @@ POSE_TOPICS = {"noisy": "/gnss_imu/pose", "truth": "/ground_truth/pose", "cnn": 
 MAP_TOPICS = {"coarse": "/dels3d/render/coarse", "refined": "/dels3d/render/refined"}
 SEGMENTATION_TOPIC = "/dels3d/segmentation"
 RECORDED_TOPICS = [*POSE_TOPICS.values(), *MAP_TOPICS.values(), SEGMENTATION_TOPIC]
+# the GPS/IMU pose at a frame, as the renderer reads it (its own clock; any gap the drive has)
+GNSS_AT_FRAME = TrackLimits(max_gap_s=float("inf"))
 
 
 def pose_of(msg) -> Pose:
@@ -67,6 +71,12 @@ class DriveRecording:
                 rec.segmentation[stamp] = mono8_of(msg)
         return rec
 
+    def poses_at(self, stamps: list[int]) -> dict[str, dict[int, Pose]]:
+        """The poses by frame stamp, the GPS/IMU's read at each frame (it runs on its own clock)."""
+        gnss = sorted(self.poses["noisy"])
+        noisy = resample(gnss, [self.poses["noisy"][s] for s in gnss], stamps, GNSS_AT_FRAME)
+        return {**self.poses, "noisy": {s: p for s, p in zip(stamps, noisy, strict=True) if p is not None}}
+
 
 def _resized_truth(truth_of, stamp: int, shape: tuple[int, int]) -> np.ndarray:
     import cv2
@@ -85,14 +95,16 @@ def latency_ms(sent: dict[int, int], arrived: dict[int, int]) -> dict[str, float
 def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> dict:
     """The demo's figures over a drive's frames (`stamps`); truth_labels_of(stamp) -> the frame's labels.
     Pose errors compare only frames that every pose topic holds, so the rows are comparable."""
-    common = [s for s in stamps if all(s in rec.poses[k] for k in POSE_TOPICS)]
-    truth = [rec.poses["truth"][s] for s in common]
+    poses = rec.poses_at(stamps)
+    gnss = sorted(rec.poses["noisy"])
+    common = [s for s in stamps if all(s in poses[k] for k in POSE_TOPICS)]
+    truth = [poses["truth"][s] for s in common]
     out: dict = {"frames": len(stamps), **{f"frames_with_{k}": sum(s in rec.poses[k] for s in stamps)
                                            for k in ("cnn", "refined")},
                  "frames_with_segmentation": sum(s in rec.segmentation for s in stamps)}
     if common:
         for key in ("noisy", "cnn", "refined"):
-            errors = pose_errors([rec.poses[key][s] for s in common], truth)
+            errors = pose_errors([poses[key][s] for s in common], truth)
             out[f"{key}_translation_m"] = round(errors["median_translation_m"], 3)
             out[f"{key}_rotation_deg"] = round(errors["median_rotation_deg"], 3)
         refined_nees = nees([rec.poses["refined"][s] for s in common], [rec.covariance[s] for s in common], truth)
@@ -115,7 +127,9 @@ def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> di
     refined_at = sorted(arrivals["pose"].values())
     span_s = (refined_at[-1] - refined_at[0]) / 1e9 if len(refined_at) > 1 else 0.0
     out["fps"] = round((len(refined_at) - 1) / span_s, 2) if span_s > 0 else None
-    sent = rec.received.get(POSE_TOPICS["noisy"], {})
+    # from the arrival of the first GPS/IMU pose stamped at or after the frame: the one it waited for
+    gnss_arrived = rec.received.get(POSE_TOPICS["noisy"], {})
+    sent = {s: gnss_arrived[gnss[i]] for s in stamps if (i := bisect.bisect_left(gnss, s)) < len(gnss)}
     for key, arrived in arrivals.items():
         out.update({f"latency_{key}_{k}": v for k, v in latency_ms(sent, arrived).items()})
     return out

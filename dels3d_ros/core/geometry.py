@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 # A quaternion whose norm is further than this from 1 is rejected instead of normalised.
 QUATERNION_NORM_TOLERANCE = 1e-2
@@ -99,9 +99,11 @@ class Pose:
         return self.rotation.apply(points) + self.t
 
     def interpolate(self, other: Pose, s: float) -> Pose:
-        """Slerp on rotation, linear on translation; s=0 gives self, s=1 gives other."""
-        slerp = Slerp([0.0, 1.0], Rotation.from_quat(np.stack([self.q, other.q])))
-        return Pose.from_rotation(slerp([s])[0], (1.0 - s) * self.t + s * other.t)
+        """Slerp on rotation, linear on translation; s=0 gives self, s=1 gives other, s outside [0, 1]
+        extrapolates at constant velocity."""
+        step = other.rotation * self.rotation.inv()          # slerp: (R_b R_a^-1)^s R_a
+        return Pose.from_rotation(Rotation.from_rotvec(s * step.as_rotvec()) * self.rotation,
+                                  (1.0 - s) * self.t + s * other.t)
 
     def __repr__(self) -> str:
         return f"Pose(q={np.round(self.q, 6).tolist()}, t={np.round(self.t, 4).tolist()})"

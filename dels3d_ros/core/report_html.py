@@ -39,8 +39,9 @@ def plot_trajectory(rec: DriveRecording, stamps: list[int], map_xyz: np.ndarray,
     fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1.0) + 0.5))
     ax.scatter(map_xyz[pick, 0], map_xyz[pick, 1], s=0.2, c=DEFAULT_TABLE.colorize(map_labels[pick]) / 255.0,
                linewidths=0, rasterized=True)
+    poses = rec.poses_at(stamps)
     for key in ("truth", "noisy", "cnn", "refined"):
-        t = np.array([rec.poses[key][s].t[:2] for s in stamps if s in rec.poses[key]])
+        t = np.array([poses[key][s].t[:2] for s in stamps if s in poses[key]])
         if len(t):
             label, color, width = STYLES[key]
             ax.plot(t[:, 0], t[:, 1], color=color, lw=width, label=label)
@@ -55,13 +56,14 @@ def plot_trajectory(rec: DriveRecording, stamps: list[int], map_xyz: np.ndarray,
 def plot_errors(rec: DriveRecording, stamps: list[int], out: Path) -> None:
     """Translation and rotation error per frame, the refined pose's 2-sigma bound shaded."""
     plt = _pyplot()
-    common = [s for s in stamps if all(s in rec.poses[k] for k in STYLES)]
+    poses = rec.poses_at(stamps)
+    common = [s for s in stamps if all(s in poses[k] for k in STYLES)]
     t_s = (np.array(common) - common[0]) / 1e9
-    truth = [rec.poses["truth"][s] for s in common]
+    truth = [poses["truth"][s] for s in common]
     fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for key in ("noisy", "cnn", "refined"):
         label, color, width = STYLES[key]
-        est = [rec.poses[key][s] for s in common]
+        est = [poses[key][s] for s in common]
         ax_t.plot(t_s, [translation_error(e, g) for e, g in zip(est, truth, strict=True)], color=color, lw=width,
                   label=label)
         ax_r.plot(t_s, [np.rad2deg(rotation_error(e, g)) for e, g in zip(est, truth, strict=True)], color=color,

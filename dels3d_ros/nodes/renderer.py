@@ -25,6 +25,7 @@ from std_msgs.msg import Bool
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
 from ..core.outage import CoarsePoseSource, OutagePolicy
+from ..core.pose_track import PoseTrack, TrackLimits
 from ..core.render import (
     ReferenceRenderer,
     RenderResult,
@@ -79,16 +80,24 @@ class Renderer(ManagedNode):
                                                        "predicted to the frame; 0: never")),
             float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
                                                            "(a WARN before)")))
-        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for its "
-                                                                    "GPS/IMU pose before the predicted one stands in"))
+        # the GPS/IMU runs on its own clock: each camera frame's coarse pose is read off its recent poses
+        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for a "
+                                                                    "GPS/IMU pose stamped after it before its pose "
+                                                                    "is extrapolated (or predicted)"))
+        self.gnss_limits = TrackLimits(
+            float(declare(self, "gnss_max_gap_s", 0.5, "GPS/IMU poses further apart than this (s) are not "
+                                                       "interpolated between")),
+            float(declare(self, "gnss_max_extrapolation_s", 0.1, "a frame at most this long (s) past the last "
+                                                                 "GPS/IMU pose gets it extrapolated at constant "
+                                                                 "velocity; further, the outage path")))
         self.odometry_params = declare_params(self, ODOMETRY_PARAMS)
 
     def configure(self) -> None:
         self.odometry_input = OdometryInput(self.odometry_params)
         self.coarse_source = CoarsePoseSource(self.outage_policy)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
-        self._gnss_seen: deque = deque(maxlen=200)               # recent GPS/IMU stamps
-        self._predicted: deque = deque(maxlen=200)               # frames rendered at the predicted pose
+        self.gnss_track = PoseTrack(self.gnss_limits)
+        self._went_on_without = -1        # the newest frame rendered without a GPS/IMU pose after it
         self.gl = open_renderer(splat_table({}))
         if isinstance(self.gl, ReferenceRenderer):
             self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
@@ -116,7 +125,7 @@ class Renderer(ManagedNode):
         self._gl_wake = self.create_guard_condition(self._run_for_gl)    # the worker wakes the GL thread
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="renderer_worker")
         # runs only while frames wait for their GPS/IMU pose: an idle node costs nothing
-        self._gnss_timer = self.create_timer(0.02, self._cover_frames_without_gnss)
+        self._gnss_timer = self.create_timer(0.02, self._cover_frames)
         self._gnss_timer.cancel()
 
         # best effort accepts both camera drivers (best effort) and bag replays (reliable)
@@ -153,30 +162,40 @@ class Renderer(ManagedNode):
             self.on_pose(*self._before_camera_info.popleft())
         self._await_gnss(stamp_ns(msg.header.stamp))
 
-    # --- GNSS outages: a camera frame whose GPS/IMU pose does not come gets the predicted pose ----------
+    # --- the coarse pose of each camera frame: the GPS/IMU's, read at the frame's stamp ----------------
 
     def _await_gnss(self, stamp: int) -> None:
-        if stamp not in self._gnss_seen and self.coarse_source.policy.timeout_s > 0:
-            self._awaiting_gnss[stamp] = time.monotonic() + self.gnss_wait_s
-            if self._gnss_timer.is_canceled():
-                self._gnss_timer.reset()
+        self._awaiting_gnss[stamp] = time.monotonic() + self.gnss_wait_s
+        self._cover_frames()
 
     def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        stamp = stamp_ns(msg.header.stamp)
-        self.coarse_source.on_gnss(stamp * 1e-9)
-        self._awaiting_gnss.pop(stamp, None)
-        self._gnss_seen.append(stamp)
         group = self.stats["gnss"]
+        if msg.header.frame_id not in (self.map_frame, ""):
+            return self._reject("gnss", f"GPS/IMU pose dropped: frame {msg.header.frame_id!r}, not the map's "
+                                        f"{self.map_frame!r}")
+        try:
+            pose = conv.msg_to_pose(msg.pose.pose)
+            covariance = conv.msg_to_covariance(msg.pose.covariance)     # None: unknown
+        except ValueError as e:
+            return self._reject("gnss", f"GPS/IMU pose dropped: {e}")
+        stamp = stamp_ns(msg.header.stamp)
+        note = self.gnss_track.add(stamp, pose, np.zeros((6, 6)) if covariance is None else covariance)
+        if note in ("duplicate", "out of order"):
+            return self._reject("gnss", f"GPS/IMU pose dropped: {note} (stamp {stamp * 1e-9:.3f} s, the last "
+                                        f"{self.gnss_track.latest_ns * 1e-9:.3f} s)")
+        if note == "restart":
+            self._went_on_without = -1
+            self.get_logger().info("GPS/IMU stamps jumped back (a replay looped?): its buffer starts again")
+        if note is not None:
+            group.count(f"{note}s")
+        if stamp <= self._went_on_without:      # too late: its frame went on with an extrapolated or predicted pose
+            group.count("late")
+        self.coarse_source.on_gnss(stamp * 1e-9)
         if group.condition is not None:
             group.clear_condition()
             self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
-        if stamp in self._predicted:          # too late: this frame went on with the predicted pose
-            group.count("late")
-            return
-        # GPS/IMU poses come in stamp order: older frames still waiting will not get theirs, and must go out
-        # before this one (the pose CNN pairs in stamp order: a later frame first would make them stale)
-        self._cover_frames_without_gnss(older_than=stamp)
-        self.on_pose(msg, "render_coarse", True)
+        self._request_tiles(pose.t)
+        self._cover_frames()
 
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
         with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
@@ -189,37 +208,63 @@ class Renderer(ManagedNode):
         except ValueError as e:
             self._reject("inputs", f"odometry dropped: {e}")
 
-    def _cover_frames_without_gnss(self, older_than: int | None = None) -> None:
-        """Frames whose GPS/IMU pose did not come within gnss_wait_s (or that are older than a GPS/IMU pose
-        that came) get their coarse label map at the refined pose predicted to them (dead-reckoned over
-        /vehicle/twist when it comes, else at constant velocity); past gnss_timeout_s of
-        camera time it is an outage (WARN, then ERROR)."""
+    def _cover_frames(self) -> None:
+        """Each waiting frame, in stamp order, gets its coarse label map: at the GPS/IMU pose interpolated to
+        its stamp once a pose after it came; else, once it waited gnss_wait_s, extrapolated up to
+        gnss_max_extrapolation_s; else at the refined pose predicted to it (the outage path). A frame that must
+        still wait holds back the later ones: the pose CNN pairs in stamp order."""
         now = time.monotonic()
-        for stamp in sorted(s for s, deadline in self._awaiting_gnss.items()
-                            if deadline <= now or (older_than is not None and s < older_than)):
+        group, track = self.stats["gnss"], self.gnss_track
+        for stamp in sorted(self._awaiting_gnss):
+            waited = self._awaiting_gnss[stamp] <= now
+            # no better pose will come, unless the camera's clock jumped back (a looped replay) and so will this
+            after = track.latest_ns is not None and 0 <= track.latest_ns - stamp <= track.limits.horizon_s * 1e9
+            got = track.at(stamp, extrapolate=waited or after)
+            if got is None and not (waited or after):
+                break
             del self._awaiting_gnss[stamp]
-            group, source = self.stats["gnss"], self.coarse_source
-            age = source.gnss_age(stamp * 1e-9)
-            if source.in_outage(stamp * 1e-9):
-                group.values["age_s"] = round(age, 2)
-                error = age > source.policy.error_after_s
-                if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
-                    self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose "
-                                              "predicted to each frame")
-                group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
-                                    f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
-            predicted = source.predict(stamp * 1e-9)
-            if predicted is None:
-                group.count("frames_without_prediction")
-                continue
-            group.count("predicted")
-            self._predicted.append(stamp)
-            msg = PoseWithCovarianceStamped(header=conv.header(conv.Time(sec=stamp // 10**9,
-                                                                         nanosec=stamp % 10**9), "map"))
-            msg.pose.pose = conv.pose_to_msg(predicted)
-            self.on_pose(msg, "render_coarse", True)
-        if not self._awaiting_gnss:
+            if got is not None:
+                group.count("extrapolated" if got.extrapolated_s > 0 else "interpolated")
+                group.values["interpolation_span_ms"] = round(got.span_s * 1e3, 1)
+                if got.extrapolated_s > 0:
+                    group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
+                    self._went_on_without = max(self._went_on_without, stamp)
+                self._render_coarse(stamp, got.pose)
+            else:
+                self._went_on_without = max(self._went_on_without, stamp)
+                self._cover_with_prediction(stamp)
+        if self._awaiting_gnss and self._gnss_timer.is_canceled():
+            self._gnss_timer.reset()
+        elif not self._awaiting_gnss and not self._gnss_timer.is_canceled():
             self._gnss_timer.cancel()
+
+    def _cover_with_prediction(self, stamp: int) -> None:
+        """No GPS/IMU pose for the frame: the refined pose predicted to it (dead-reckoned over /vehicle/twist
+        when it comes, else at constant velocity); past gnss_timeout_s of camera time it is an outage (WARN,
+        then ERROR)."""
+        group, source = self.stats["gnss"], self.coarse_source
+        if source.policy.timeout_s <= 0:
+            return group.count("frames_without_pose")
+        age = source.gnss_age(stamp * 1e-9)
+        if source.in_outage(stamp * 1e-9):
+            group.values["age_s"] = round(age, 2)
+            error = age > source.policy.error_after_s
+            if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
+                self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose "
+                                          "predicted to each frame")
+            group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
+                                f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
+        predicted = source.predict(stamp * 1e-9)
+        if predicted is None:
+            return group.count("frames_without_prediction")
+        group.count("predicted")
+        self._render_coarse(stamp, predicted)
+
+    def _render_coarse(self, stamp: int, pose: Pose) -> None:
+        msg = PoseWithCovarianceStamped(header=conv.header(conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
+                                                           self.map_frame))
+        msg.pose.pose = conv.pose_to_msg(pose)
+        self.on_pose(msg, "render_coarse", True)
 
     def on_map_info(self, msg: MapInfo) -> None:
         sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}

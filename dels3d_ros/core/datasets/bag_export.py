@@ -16,6 +16,7 @@ from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..noise import GpsImuNoise
 from ..odometry import OdometryNoise
+from ..pose_track import TrackLimits, resample
 from .format import Dataset, DatasetError
 
 TOPICS = {
@@ -28,6 +29,29 @@ TOPICS = {
 }
 CAMERA_FRAME = "camera_optical"
 MAP_FRAME = "map"
+
+
+@dataclass(frozen=True)
+class GnssClock:
+    """A GPS/IMU on its own clock, as a car's is: `rate_hz` poses a second, stamped `offset_ms` after the
+    camera's first frame (modulo its period), from one period before the drive to one period after it."""
+
+    rate_hz: float
+    offset_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"GPS/IMU rate must be > 0 Hz, got {self.rate_hz}")
+
+    @property
+    def name(self) -> str:
+        return f"gnss{self.rate_hz:g}hz{self.offset_ms:+g}ms"
+
+    def stamps(self, first_ns: int, last_ns: int) -> list[int]:
+        period = 1e9 / self.rate_hz
+        origin = first_ns + (self.offset_ms * 1e6) % period
+        k = np.arange(-1 - int((origin - first_ns) // period), int((last_ns - origin) // period) + 2)
+        return [int(round(origin + i * period)) for i in k]
 
 
 @dataclass(frozen=True)
@@ -81,9 +105,10 @@ class _Messages:
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
                  noise: GpsImuNoise | None = None, odometry: OdometryNoise | None = None,
-                 show_progress: bool = True) -> ExportReport:
-    """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise,
-    /vehicle/twist the GT motion with odometry noise (its own random stream: the GPS/IMU draws are unchanged)."""
+                 show_progress: bool = True, gnss: GnssClock | None = None) -> ExportReport:
+    """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise (with
+    each frame; or on `gnss`'s clock, the frames' noisy poses interpolated to it), /vehicle/twist the GT motion
+    with odometry noise (its own random stream: the GPS/IMU draws are unchanged)."""
     if round_name not in dataset.rounds:
         raise DatasetError(f"{dataset.root}: no round {round_name!r} (has {sorted(dataset.rounds)})")
     out = Path(out)
@@ -104,17 +129,32 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             sink.write(topic, TOPICS[topic], stamp, m.serialize(msg, topic))
             counts[topic] += 1
 
+        def write_gnss(stamp: int, pose: Pose) -> None:
+            pwc = m.t["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(pose), covariance=covariance)
+            write("/gnss_imu/pose", stamp, m.t["geometry_msgs/msg/PoseWithCovarianceStamped"](
+                header=m.header(stamp, MAP_FRAME), pose=pwc))
+
+        noisy = [noise.perturb(gt, rng) for gt in r.poses]
+        if gnss is None:
+            gnss_poses = list(zip(r.stamps_ns, noisy, strict=True))
+        else:
+            at = gnss.stamps(r.stamps_ns[0], r.stamps_ns[-1])
+            on_clock = resample(list(r.stamps_ns), noisy, at, TrackLimits(float("inf"), 1.0 / gnss.rate_hz))
+            gnss_poses = list(zip(at, on_clock, strict=True))
         rows = list(zip(r.frames, r.stamps_ns, r.poses, twists, strict=True))
         for frame, stamp, gt, (linear, angular) in tqdm(rows, desc=f"bag {round_name}", unit="frame",
                                                         disable=None if show_progress else True):
+            while gnss_poses and gnss_poses[0][0] < stamp:     # in log-time order, as a recorder writes them
+                write_gnss(*gnss_poses.pop(0))
             cam_hdr = m.header(stamp, CAMERA_FRAME)
             map_hdr = m.header(stamp, MAP_FRAME)
             write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))
             write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
-            noisy = noise.perturb(gt, rng)
-            pwc = m.t["geometry_msgs/msg/PoseWithCovariance"](pose=m.pose(noisy), covariance=covariance)
-            write("/gnss_imu/pose", stamp, m.t["geometry_msgs/msg/PoseWithCovarianceStamped"](header=map_hdr, pose=pwc))
+            if gnss_poses and gnss_poses[0][0] == stamp:
+                write_gnss(*gnss_poses.pop(0))
             write("/vehicle/twist", stamp, m.twist(cam_hdr, linear, angular, twist_covariance))
             write("/ground_truth/pose", stamp, m.t["geometry_msgs/msg/PoseStamped"](header=map_hdr, pose=m.pose(gt)))
             write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
+        for stamp, pose in gnss_poses:
+            write_gnss(stamp, pose)
     return ExportReport(out, len(r.frames), counts)
