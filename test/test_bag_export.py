@@ -107,3 +107,39 @@ def test_export_refuses_an_unknown_round_and_an_existing_output(tiny_dataset, ba
     assert bad.returncode == 2 and "round_99" in bad.stderr
     again = subprocess.run(cmd + ["--out", str(bag)], capture_output=True, text=True)
     assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def test_a_gnss_on_its_own_clock_is_exported_in_log_order_and_each_frame_plays_with_the_poses_after_it(
+        tiny_dataset, bag, tmp_path):
+    from dels3d_ros.core.bags import BagSource
+    from dels3d_ros.nodes.drive_player import cdr_stamp_ns, load_frames
+
+    out = tmp_path / "gnss50"
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--round",
+                          "round_02", "--out", str(out), "--seed", "5", "--gnss-rate", "50", "--gnss-offset-ms", "13"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    synced, on_clock = read_rosbags(bag), read_rosbags(out)
+    frames = [s for s, _ in synced["/camera/camera_info"]]
+    gnss = [s for s, m in on_clock["/gnss_imu/pose"]]
+    assert [s for s, _ in on_clock["/camera/camera_info"]] == frames
+    assert np.allclose(np.diff(gnss), 2e7, atol=1) and (gnss[0] - frames[0]) % 20_000_000 == 13_000_000
+    assert gnss[0] < frames[0] and gnss[-1] > frames[-1]
+    log = [m.log_time_ns for m in BagSource(out).messages(list(TOPICS))]
+    assert log == sorted(log)                              # as a recorder writes them
+    # the same noise draws: at each frame the 50 Hz poses pass through the synchronised export's noisy pose
+    # (read between the two around it: the noise turns at the frame, up to ~40 m/s, so a few cm off; noise ~4 m)
+    poses = dict((s, pose_of(m.pose.pose)) for s, m in on_clock["/gnss_imu/pose"])
+    for s, m in synced["/gnss_imu/pose"]:
+        after = min(g for g in gnss if g > s)
+        before = max(g for g in gnss if g < s)
+        assert translation_error(poses[before].interpolate(poses[after], (s - before) / (after - before)),
+                                 pose_of(m.pose.pose)) < 0.25
+    # played by frame: a frame carries the GPS/IMU poses up to the next frame, the first also those before it
+    played = load_frames(out)
+    assert [f["stamp"] for f in played] == frames
+    for k, f in enumerate(played):
+        stamps = [cdr_stamp_ns(d) for t, d in f["msgs"] if t == "/gnss_imu/pose"]
+        nxt = frames[k + 1] if k + 1 < len(frames) else float("inf")
+        assert stamps and all((k == 0 or s > f["stamp"]) and s < nxt for s in stamps)
+    assert sum(t == "/gnss_imu/pose" for f in played for t, _ in f["msgs"]) == len(gnss)

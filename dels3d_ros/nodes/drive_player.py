@@ -37,20 +37,27 @@ def looped(frames: list[dict], k: int) -> tuple[dict, int]:
     return frames[f], frames[f]["stamp"] + loop * LOOP_OFFSET_NS
 
 
+CAMERA_TOPICS = ("/camera/image_raw", "/camera/camera_info")
+
+
 def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[dict]:
-    """The bag's messages on those of `topics` it has, grouped by log time: [{"stamp", "msgs": [(topic, data)],
-    "types": {topic: type}}]."""
+    """The bag's messages on those of `topics` it has, grouped by camera frame: [{"stamp" (its log time),
+    "msgs": [(topic, data)], "types": {topic: type}}]. A message of another sensor (a GPS/IMU on its own
+    clock) goes with the last frame before it, those before the first frame with the first: a frame then
+    carries the pose just after it, and plays without waiting for the next frame."""
     source = BagSource(bag)
     topics = [t for t in topics if t in source.topics]       # a drive without odometry plays without it
-    by_stamp: dict[int, dict] = {}
+    frames: list[dict] = []
+    before_first: list[tuple[str, bytes]] = []
+    types: dict[str, str] = {}
     for m in source.messages(topics):
-        f = by_stamp.setdefault(m.log_time_ns, {"stamp": m.log_time_ns, "msgs": [], "types": {}})
-        f["msgs"].append((m.topic, m.data))
-        f["types"][m.topic] = m.msgtype
-    frames = [by_stamp[s] for s in sorted(by_stamp)]
+        types[m.topic] = m.msgtype
+        if m.topic in CAMERA_TOPICS and (not frames or frames[-1]["stamp"] != m.log_time_ns):
+            frames.append({"stamp": m.log_time_ns, "msgs": before_first if not frames else [], "types": types})
+        (frames[-1]["msgs"] if frames else before_first).append((m.topic, m.data))
     frames = frames[:count] if count else frames
     for f in frames:
-        f["msgs"].sort(key=lambda tm: topics.index(tm[0]))
+        f["msgs"].sort(key=lambda tm: topics.index(tm[0]))      # stable: each sensor's own order is kept
     return frames
 
 
@@ -70,7 +77,7 @@ class DrivePlayer:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)    # Ctrl-C / SIGTERM stay the command's
         self.node = rclpy.create_node(name)
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-        types = {t: m for f in frames[:1] for t, m in f["types"].items()}
+        types = {t: m for f in frames[:1] for t, m in f["types"].items()}      # every frame's: the bag's
         self.pubs = {t: self.node.create_publisher(message_class(m), t, qos) for t, m in types.items()}
         self.arrived: dict[str, dict[int, float]] = {t: {} for t in outputs}
         self.data: dict[str, dict[int, bytes]] = {t: {} for t in outputs}
@@ -89,9 +96,12 @@ class DrivePlayer:
             self.data[topic].setdefault(stamp, bytes(data))
 
     def publish(self, frame: dict, stamp: int | None = None, skip: tuple[str, ...] = ()) -> None:
+        """The frame's messages; under `stamp`, each moved as much as the frame (another sensor's stamps keep
+        their offset from the camera's)."""
+        shift = 0 if stamp is None else stamp - frame["stamp"]
         for topic, data in frame["msgs"]:
             if topic not in skip:
-                self.pubs[topic].publish(data if stamp is None else restamped(data, stamp))
+                self.pubs[topic].publish(restamped(data, cdr_stamp_ns(data) + shift) if shift else data)
 
     def warm_up(self, frame: dict, timeout_s: float = 120.0) -> None:
         """Publish `frame` once a second, each time under a stamp of its own, until every output has answered one

@@ -49,9 +49,9 @@ class GnssClock:
 
     def stamps(self, first_ns: int, last_ns: int) -> list[int]:
         period = 1e9 / self.rate_hz
-        origin = first_ns + (self.offset_ms * 1e6) % period
-        k = np.arange(-1 - int((origin - first_ns) // period), int((last_ns - origin) // period) + 2)
-        return [int(round(origin + i * period)) for i in k]
+        origin = (self.offset_ms * 1e6) % period          # after first_ns; in integers past it (float64 of a
+        k = np.arange(-1, int((last_ns - first_ns - origin) // period) + 2)       # stamp is off by ~100 ns)
+        return [first_ns + int(round(origin + i * period)) for i in k]
 
 
 @dataclass(frozen=True)

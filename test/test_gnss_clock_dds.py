@@ -1,0 +1,91 @@
+"""A GPS/IMU on its own clock over real DDS: a tiny drive exported with its GPS/IMU at twice and at half the
+camera's rate, stamped off the camera's, replayed into map_server and the renderer. Every camera frame gets
+its coarse label map with the image's stamp, rendered at the GPS/IMU pose slerped to that stamp."""
+
+import numpy as np
+import pytest
+import rclpy
+from dels3d_msgs.msg import LabelMap
+from diagnostic_msgs.msg import DiagnosticArray
+from node_process import NodeProcess, spin_until
+from rclpy.executors import SingleThreadedExecutor
+from scipy.spatial.transform import Rotation, Slerp
+
+from dels3d_ros.cli.processes import stop
+from dels3d_ros.core.bags import BagSource
+from dels3d_ros.core.datasets.bag_export import GnssClock, export_round
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.drive_report import pose_of
+from dels3d_ros.core.stamps import stamp_ns
+
+CAMERA_HZ = 1.35     # SynthTown tiny's frames are 0.74 s apart
+
+
+@pytest.fixture(scope="module")
+def graph(tiny_dataset):
+    rclpy.init()
+    node = rclpy.create_node("gnss_clock_test")
+    node.maps, node.diag = {}, []
+    node.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: node.maps.setdefault(
+        stamp_ns(m.header.stamp), m), 100)
+    node.create_subscription(DiagnosticArray, "/diagnostics", node.diag.append, 50)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
+    # SynthTown's slow camera: a pose may be 1.5 s from the next one
+    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0})
+    yield Dataset.load(tiny_dataset), node, ex, renderer
+    for proc in (renderer, server):
+        stop(proc.p)
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def slerped(bag, stamp: int):
+    """The bag's GPS/IMU pose at `stamp`, from the two around it (scipy's Slerp: not the code under test)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_KILTED)
+    poses = {}
+    for m in BagSource(bag).messages(["/gnss_imu/pose"]):
+        msg = ts.deserialize_cdr(m.data, m.msgtype)
+        poses[stamp_ns(msg.header.stamp)] = pose_of(msg.pose.pose)
+    stamps = sorted(poses)
+    i = np.searchsorted(stamps, stamp)
+    a, b = stamps[i - 1], stamps[i]
+    s = (stamp - a) / (b - a)
+    q = Slerp([0, 1], Rotation.from_quat([poses[a].q, poses[b].q]))([s])[0].as_quat()
+    return q, (1 - s) * poses[a].t + s * poses[b].t
+
+
+@pytest.mark.parametrize("ratio, offset_ms", [(2.0, 37.0), (0.5, -13.0)])
+def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, tmp_path, ratio, offset_ms):
+    ds, node, ex, renderer = graph
+    name = ds.split("test")[0]
+    bag = tmp_path / "drive"
+    export_round(ds, name, bag, show_progress=False, gnss=GnssClock(CAMERA_HZ * ratio, offset_ms))
+    frames = [m.log_time_ns for m in BagSource(bag).messages(["/camera/camera_info"])]
+    gnss = [m.log_time_ns for m in BagSource(bag).messages(["/gnss_imu/pose"])]
+    assert not set(frames) & set(gnss) and abs(len(gnss) / len(frames) - ratio) < 0.15    # its own clock
+    node.maps.clear()
+    play = NodeProcess("bag_replay", {"bag_path": str(bag), "rate": 4.0, "wait_for_subscribers": 1,
+                                      "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
+                                      "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
+    try:
+        assert spin_until(ex, lambda: play.p.poll() is not None, 120), play.output
+        assert play.p.returncode == 0, play.output + renderer.output
+        assert spin_until(ex, lambda: set(node.maps) >= set(frames), 10), (len(node.maps), len(frames),
+                                                                          renderer.output)
+    finally:
+        stop(play.p)
+    for stamp in frames:
+        q, t = slerped(bag, stamp)
+        got = node.maps[stamp].input_pose
+        np.testing.assert_allclose([got.position.x, got.position.y, got.position.z], t, atol=1e-6)
+        assert abs(np.dot([got.orientation.x, got.orientation.y, got.orientation.z, got.orientation.w], q)) \
+            == pytest.approx(1.0, abs=1e-9)
+    assert set(node.maps) == set(frames)                 # one label map a frame, none for a GPS/IMU stamp
+    gnss_diag = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+                 if s.name == "renderer: gnss"]
+    assert "predicted" not in gnss_diag[-1] and "dropped" not in gnss_diag[-1], gnss_diag[-1]
