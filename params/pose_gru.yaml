@@ -13,8 +13,9 @@ pose_gru:
     outage_drift_deg_per_s: 0.065
     # with odometry (/vehicle/twist) an outage is tracked by a Kalman filter of the dead reckoning and the pose
     # CNN's poses (core/outage.DeadReckoningFilter); the drift above is then used only where odometry is missing
-    odometry_frame: camera_optical      # /vehicle/twist's frame, and the camera's pose in it (x y z qx qy qz qw;
-    camera_in_odometry_frame: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # no tf2 here): the renderer's values
+    base_frame: base_link               # the vehicle's frame: /dels3d/pose/refined is its pose in map
+    camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # camera optical frame in base_link (the renderer's)
+    odometry_frame: camera_optical      # /vehicle/twist's frame: base_frame or the camera's (SynthTown's bags)
     odometry_speed_error: 0.01          # the odometry's speed-scale error (fraction) and gyro bias (deg/s per
     odometry_gyro_error_deg_per_s: 0.05 # axis) the filter assumes: the drive bags' (core/odometry.OdometryNoise)
     # the pose CNN's covariance x this before fusing: while tracking, its errors follow the scene and are

@@ -12,6 +12,9 @@ renderer:
     lod_pixels: 8.0            # cells where a 5 cm splat is under 8 px draw a thinned subsample (0 = all)
     gnss_timeout_s: 0.5        # camera time without a GPS/IMU pose before the refined pose, predicted, stands in
     gnss_error_after_s: 5.0    # an outage this long is an ERROR in /diagnostics (WARN before)
-    gnss_wait_s: 0.4           # a camera frame waits this long (wall) for its GPS/IMU pose before the prediction
-    odometry_frame: camera_optical   # /vehicle/twist's frame (SynthTown's bags: the camera's own twist)
-    camera_in_odometry_frame: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # the camera's pose there: x y z qx qy qz qw
+    gnss_wait_s: 0.4           # a camera frame waits this long (wall) for a GPS/IMU pose after it, then extrapolates
+    gnss_max_gap_s: 0.5        # GPS/IMU poses further apart are not interpolated between
+    gnss_max_extrapolation_s: 0.1   # past the last GPS/IMU pose at constant velocity; further: the outage path
+    base_frame: base_link      # the vehicle's frame: /gnss_imu/pose is its pose in map
+    camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # camera optical frame in base_link: x y z qx qy qz qw
+    odometry_frame: camera_optical   # /vehicle/twist's frame: base_frame or the camera's (SynthTown's bags)

@@ -1,6 +1,7 @@
-"""A GPS/IMU on its own clock over real DDS: a tiny drive exported with its GPS/IMU at twice and at half the
-camera's rate, stamped off the camera's, replayed into map_server and the renderer. Every camera frame gets
-its coarse label map with the image's stamp, rendered at the GPS/IMU pose slerped to that stamp."""
+"""A car's GPS/IMU over real DDS: a tiny drive exported as a car records it (base_link's poses at twice and at
+half the camera's rate, stamped off the camera's; the camera mounted ahead of and above base_link), replayed into
+map_server and the renderer. Every camera frame gets its coarse label map with the image's stamp, rendered at the
+GPS/IMU pose slerped to that stamp and moved to the camera."""
 
 import numpy as np
 import pytest
@@ -13,12 +14,16 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource
-from dels3d_ros.core.datasets.bag_export import GnssClock, export_round
+from dels3d_ros.core.datasets.bag_export import CarRecording, GnssClock, export_round
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.drive_report import pose_of
+from dels3d_ros.core.mounting import Mounting
 from dels3d_ros.core.stamps import stamp_ns
 
 CAMERA_HZ = 1.35     # SynthTown tiny's frames are 0.74 s apart
+# the camera 1.6 m ahead of base_link and 1.4 m above it, facing forward, pitched 3 deg down
+OPTICAL = Rotation.from_euler("y", 3, degrees=True) * Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+MOUNT = [1.6, 0.0, 1.4, *map(float, OPTICAL.as_quat())]
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +38,7 @@ def graph(tiny_dataset):
     ex.add_node(node)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     # SynthTown's slow camera: a pose may be 1.5 s from the next one
-    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0})
+    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0, "camera_in_base_link": MOUNT})
     yield Dataset.load(tiny_dataset), node, ex, renderer
     for proc in (renderer, server):
         stop(proc.p)
@@ -43,7 +48,8 @@ def graph(tiny_dataset):
 
 
 def slerped(bag, stamp: int):
-    """The bag's GPS/IMU pose at `stamp`, from the two around it (scipy's Slerp: not the code under test)."""
+    """The camera's pose at `stamp` from the bag's two GPS/IMU poses around it (scipy's Slerp, not the code
+    under test)."""
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_KILTED)
@@ -55,8 +61,9 @@ def slerped(bag, stamp: int):
     i = np.searchsorted(stamps, stamp)
     a, b = stamps[i - 1], stamps[i]
     s = (stamp - a) / (b - a)
-    q = Slerp([0, 1], Rotation.from_quat([poses[a].q, poses[b].q]))([s])[0].as_quat()
-    return q, (1 - s) * poses[a].t + s * poses[b].t
+    base = Slerp([0, 1], Rotation.from_quat([poses[a].q, poses[b].q]))([s])[0]
+    camera = base * OPTICAL                                 # base_link's pose composed with the mounting
+    return camera.as_quat(), (1 - s) * poses[a].t + s * poses[b].t + base.apply(MOUNT[:3])
 
 
 @pytest.mark.parametrize("ratio, offset_ms", [(2.0, 37.0), (0.5, -13.0)])
@@ -64,7 +71,8 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
     ds, node, ex, renderer = graph
     name = ds.split("test")[0]
     bag = tmp_path / "drive"
-    export_round(ds, name, bag, show_progress=False, gnss=GnssClock(CAMERA_HZ * ratio, offset_ms))
+    export_round(ds, name, bag, show_progress=False,
+                 car=CarRecording(GnssClock(CAMERA_HZ * ratio, offset_ms), Mounting.from_list(MOUNT)))
     frames = [m.log_time_ns for m in BagSource(bag).messages(["/camera/camera_info"])]
     gnss = [m.log_time_ns for m in BagSource(bag).messages(["/gnss_imu/pose"])]
     assert not set(frames) & set(gnss) and abs(len(gnss) / len(frames) - ratio) < 0.15    # its own clock

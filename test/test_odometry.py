@@ -91,7 +91,7 @@ def test_the_tracker_publishes_the_gru_until_an_outage_then_the_filter_then_the_
 
 
 def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():
-    from dels3d_ros.core.odometry import Mounting
+    from dels3d_ros.core.mounting import Mounting
 
     # the camera 1.5 m ahead, 0.3 m left, 1.6 m up on base_link (x forward, z up), looking forward (optical axes)
     optical = Rotation.from_matrix([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -118,3 +118,22 @@ def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():
     assert np.linalg.norm(v_cam - mounting.rotation.inv().apply(twist(base)[0])) > 0.5
     with pytest.raises(ValueError, match="unit quaternion"):
         Mounting.from_list([0, 0, 0, 0, 0, 0, 0])
+
+
+def test_a_camera_pose_s_covariance_moved_to_base_link_is_what_its_samples_give():
+    from dels3d_ros.core.mounting import Mounting
+
+    optical = Rotation.from_matrix([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    mounting = Mounting.from_list([1.6, 0.0, 1.4, *optical.as_quat()])
+    camera = mounting.camera_pose(Pose.from_euler(0.0, 0.0, 0.7, [10.0, -3.0, 0.5]))
+    assert np.allclose(mounting.camera_pose(mounting.base_pose(camera)).t, camera.t)
+    cov = np.diag([0.04, 0.09, 0.01, 1e-4, 4e-4, 9e-4])
+    rng = np.random.default_rng(0)
+    base = mounting.base_pose(camera)
+    errors = []
+    for d in rng.multivariate_normal(np.zeros(6), cov, 20000):      # map-axis perturbations of the camera pose
+        moved = Pose.from_rotation(Rotation.from_rotvec(d[3:]) * camera.rotation, camera.t + d[:3])
+        b = mounting.base_pose(moved)
+        errors.append([*(b.t - base.t), *(b.rotation * base.rotation.inv()).as_rotvec()])
+    np.testing.assert_allclose(np.cov(np.array(errors).T), mounting.base_covariance(camera, cov), atol=2e-3)
+    assert not np.allclose(mounting.base_covariance(camera, cov), cov, atol=1e-3)     # the lever arm shows

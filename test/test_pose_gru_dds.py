@@ -1,6 +1,7 @@
 """pose_gru as a real process: stamps that go backwards (a replay started again, a clock jump) restart the GRU,
 each counted in /diagnostics, and every pose still gets its refined pose."""
 
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -50,6 +51,54 @@ def test_stamps_going_backwards_restart_the_gru_each_counted_and_every_pose_is_a
         # the warm-up -> the first run is a gap (one reset), then three steps back
         assert spin_until(ex, lambda: resets() - before == 4, 5), (resets(), before)
         assert gru.p.poll() is None and "Traceback" not in gru.output
+    finally:
+        stop(gru.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_and_the_camera_s_has_its_own_topic():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from dels3d_ros.core.geometry import Pose
+    from dels3d_ros.core.mounting import Mounting
+
+    # the camera 1.6 m ahead of base_link and 1.4 m above, facing forward, pitched 3 deg down
+    optical = Rotation.from_euler("y", 3, degrees=True) * Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    mounting = Mounting.from_list([1.6, 0.0, 1.4, *optical.as_quat()])
+    rclpy.init()
+    node = rclpy.create_node("gru_frames_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    got: dict[str, dict[int, PoseWithCovarianceStamped]] = {"base": {}, "camera": {}}
+    for key, topic in (("base", "/dels3d/pose/refined"), ("camera", "/dels3d/pose/refined_camera")):
+        node.create_subscription(PoseWithCovarianceStamped, topic, lambda m, k=key: got[k].setdefault(
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m), 100)
+    pub = node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
+    gru = NodeProcess("pose_gru", {"camera_in_base_link": [float(v) for v in (1.6, 0.0, 1.4, *optical.as_quat())]})
+    cov = np.diag([0.5, 0.5, 0.5, 1e-3, 1e-3, 1e-3])
+    try:
+        for k in range(80):
+            camera = mounting.camera_pose(Pose.from_euler(0.0, 0.0, 0.05 * k, [2.0 * k, 0.1 * k, 0.0]))
+            stamp = 10**9 + k * 10**8
+            pub.publish(conv.pose_with_covariance_to_msg(camera, cov, conv.header(
+                conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), "map")))
+            if spin_until(ex, lambda s=stamp: s in got["base"] and s in got["camera"], 0.3) and len(got["base"]) > 5:
+                break
+        both = sorted(set(got["base"]) & set(got["camera"]))
+        assert both, gru.output
+        for s in both:
+            cam, base = got["camera"][s].pose, got["base"][s].pose
+            expected = mounting.base_pose(conv.msg_to_pose(cam.pose))
+            np.testing.assert_allclose(conv.msg_to_pose(base.pose).t, expected.t, atol=1e-6)
+            assert abs(np.dot(conv.msg_to_pose(base.pose).q, expected.q)) == pytest.approx(1.0, abs=1e-9)
+            cam_cov = np.array(cam.covariance).reshape(6, 6)
+            np.testing.assert_allclose(np.array(base.covariance).reshape(6, 6),
+                                       mounting.base_covariance(conv.msg_to_pose(cam.pose), cam_cov), atol=1e-9)
+            # base_link sits 1.6 m behind and 1.4 m below the camera, whatever the GRU made of the pose
+            assert np.linalg.norm(conv.msg_to_pose(cam.pose).t - expected.t) == pytest.approx(np.hypot(1.6, 1.4))
     finally:
         stop(gru.p)
         ex.shutdown()

@@ -21,25 +21,34 @@ def add_parser(sub) -> None:
     e.add_argument("--seed", type=int, default=0, help="seed of the GPS/IMU noise (default %(default)s)")
     e.add_argument("--max-translation", type=float, default=7.5, help="noise bound, metres (default %(default)s)")
     e.add_argument("--max-rotation-deg", type=float, default=15.0, help="noise bound, degrees (default %(default)s)")
-    add_gnss_clock_arguments(e)
+    add_car_arguments(e)
     e.set_defaults(func=cmd_export)
 
 
-def add_gnss_clock_arguments(p) -> None:
-    """--gnss-rate and --gnss-offset-ms: a GPS/IMU on its own clock, as a car records it."""
+def add_car_arguments(p) -> None:
+    """--gnss-rate, --gnss-offset-ms and --camera-mount: the drive as a car records it."""
     p.add_argument("--gnss-rate", type=float, metavar="HZ",
                    help="GPS/IMU poses a second on their own clock, the frames' noisy poses interpolated to it "
                         "(default: one with every camera frame, with its stamp)")
     p.add_argument("--gnss-offset-ms", type=float, default=0.0, metavar="MS",
                    help="with --gnss-rate: the GPS/IMU clock's stamps this far after the camera's (default "
                         "%(default)s)")
+    p.add_argument("--camera-mount", metavar="'X Y Z QX QY QZ QW'",
+                   help="the camera optical frame's pose in base_link (m, unit quaternion): the GPS/IMU poses, the "
+                        "odometry and the ground truth are base_link's (default: the camera's own)")
 
 
-def gnss_clock(args: argparse.Namespace):
-    """The GnssClock the arguments ask for, or None (with every frame)."""
-    from ..core.datasets.bag_export import GnssClock
+def car_recording(args: argparse.Namespace):
+    """The CarRecording the arguments ask for; SystemExit naming a bad --camera-mount."""
+    from ..core.datasets.bag_export import CarRecording, GnssClock
+    from ..core.mounting import IDENTITY, Mounting
 
-    return GnssClock(args.gnss_rate, args.gnss_offset_ms) if args.gnss_rate is not None else None
+    gnss = GnssClock(args.gnss_rate, args.gnss_offset_ms) if args.gnss_rate is not None else None
+    try:
+        mounting = Mounting.from_list([float(v) for v in (args.camera_mount or "").split()] or IDENTITY)
+    except ValueError as e:
+        raise SystemExit(f"error: --camera-mount {args.camera_mount!r}: {e}") from None
+    return CarRecording(gnss, mounting)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -51,7 +60,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         dataset = Dataset.load(args.dataset)
         name = args.round or (dataset.split("test") or list(dataset.rounds))[0]
         report = export_round(dataset, name, args.out, args.seed,
-                              GpsImuNoise(args.max_translation, args.max_rotation_deg), gnss=gnss_clock(args))
+                              GpsImuNoise(args.max_translation, args.max_rotation_deg), car=car_recording(args))
     except (DatasetError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from .bag_cmd import add_gnss_clock_arguments, gnss_clock
+from .bag_cmd import add_car_arguments, car_recording
 from .bench_common import machine_info, progress
 from .demo import add_drive_arguments
 from .processes import ros_env, stop
@@ -33,7 +33,7 @@ def add_parser(bsub) -> None:
                                      "publishing the image to receiving each, and the CPU time per frame of each "
                                      "node (which node takes the cores).")
     add_drive_arguments(st, bags=False)
-    add_gnss_clock_arguments(st)
+    add_car_arguments(st)
     st.add_argument("--frames", type=int, default=100, help="frames per rate step")
     st.add_argument("--rates", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0, 15.0, 20.0],
                     help="frames/s to try, rising")
@@ -162,10 +162,11 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     from .demo import own_domain, prepare_drive, stack_for
     from .stack_cmd import ProcessStack
 
-    _, _, bag = prepare_drive(args.dataset, gnss=gnss_clock(args))
+    car = car_recording(args)
+    _, _, bag = prepare_drive(args.dataset, car=car)
     own_domain()
     frames = load_frames(bag, args.frames)
-    config = stack_for(args.params, args.dataset)
+    config = stack_for(args.params, args.dataset, car=car)
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
         progress("separate processes ...")
         stack = ProcessStack(config, Path(tmp), echo=False)

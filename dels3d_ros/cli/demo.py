@@ -14,12 +14,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from .bag_cmd import add_gnss_clock_arguments, gnss_clock
+from .bag_cmd import add_car_arguments, car_recording
 from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
 IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
+VEHICLE_NODES = ("renderer", "pose_gru")         # camera_in_base_link: where the car's camera sits
 # who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
 DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/camera_info": ("renderer",),
                  "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"), "/ground_truth/pose": ("recorder",)}
@@ -33,7 +34,7 @@ def add_parser(sub) -> None:
                                    "recording the pose errors, the label maps' pixel accuracy, the segmentation "
                                    "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
     add_drive_arguments(p)
-    add_gnss_clock_arguments(p)
+    add_car_arguments(p)
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
@@ -54,9 +55,9 @@ def add_drive_arguments(p, bags: bool = True) -> None:
                        help="where the drive bag is exported once and reused (default %(default)s)")
 
 
-def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None, gnss=None):
+def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str | None = None, car=None):
     """The dataset (SynthTown small generated when missing), a round (default: its first test round) and that
-    round's drive bag (exported once into `bags`, its GPS/IMU on the GnssClock `gnss` if given)."""
+    round's drive bag (exported once into `bags`, as the CarRecording `car` records it if given)."""
     from ..core.bags import BagSource
     from ..core.datasets.bag_export import export_round
     from ..core.datasets.format import Dataset
@@ -65,12 +66,12 @@ def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str
     test_round = round_name or ds.split("test")[0]
     if test_round not in ds.rounds:
         raise SystemExit(f"error: {dataset} has no round {test_round!r} (it has {', '.join(ds.rounds)})")
-    bag = Path(bags) / "-".join([Path(dataset).name, test_round, *([gnss.name] if gnss else [])])
+    bag = Path(bags) / "-".join([Path(dataset).name, test_round, *([car.name] if car and car.name else [])])
     if not (bag / "metadata.yaml").is_file() or "/vehicle/twist" not in BagSource(bag).topics:   # or older
         print(f"exporting {test_round} to {bag} ...", flush=True)
         shutil.rmtree(bag, ignore_errors=True)
         bag.parent.mkdir(parents=True, exist_ok=True)
-        export_round(ds, test_round, bag, seed=0, show_progress=False, gnss=gnss)
+        export_round(ds, test_round, bag, seed=0, show_progress=False, car=car)
     return ds, test_round, bag
 
 
@@ -80,9 +81,10 @@ def own_domain() -> None:
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics: dels3d topic list)", flush=True)
 
 
-def stack_for(params: Path, dataset: Path, recording: Path | None = None):
+def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=None):
     """The stack file's graph reading `dataset`'s map, taking the images reliably (a replay or a drive player
-    publishes them, reliable), plus a recorder of the demo's topics when asked."""
+    publishes them, reliable), with the CarRecording `car`'s camera mounting if given, plus a recorder of the
+    demo's topics when asked."""
     from ..core.drive_report import RECORDED_TOPICS
     from .stack_cmd import NodeSpec, StackConfig
 
@@ -92,6 +94,10 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None):
             spec.parameters["map_path"] = str(Path(dataset) / "map")
         if spec.name in IMAGE_NODES:      # a best-effort reader lost the first frame under load
             spec.parameters.setdefault("camera_reliability", "reliable")
+        if spec.name in VEHICLE_NODES and car is not None and not car.mounting.is_identity:
+            m = car.mounting
+            spec.parameters.update(camera_in_base_link=[*map(float, m.position), *map(float, m.rotation.as_quat())],
+                                   odometry_frame="base_link")     # as the export writes the car's odometry
     if recording is not None:
         config.nodes.append(NodeSpec("recorder", None, {"output": str(recording), "topics": RECORDED_TOPICS}))
     return config
@@ -153,18 +159,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..core.semantic_map import SemanticMap
     from ..nodes.recorder import interface_msg_dirs
 
-    ds, test_round, bag = prepare_drive(args.dataset, args.bags, gnss=gnss_clock(args))
+    car = car_recording(args)
+    ds, test_round, bag = prepare_drive(args.dataset, args.bags, car=car)
     own_domain()
     recording = args.out / "recording"
     shutil.rmtree(recording, ignore_errors=True)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     r = ds.rounds[test_round]
-    if not replay_through_stack(stack_for(args.params, args.dataset, recording), bag, len(r.frames), args.rate,
+    if not replay_through_stack(stack_for(args.params, args.dataset, recording, car), bag, len(r.frames), args.rate,
                                 args.settle):
         return 1
     frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
     rec = DriveRecording.read(recording, interface_msg_dirs())
+    rec.mounting = car.mounting
     figures = drive_figures(rec, list(r.stamps_ns), lambda s: ds.labels(test_round, frame_of[s]))
     _print_figures(figures, time.monotonic() - t0)
     if figures["frames_with_refined"] == 0:

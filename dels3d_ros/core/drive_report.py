@@ -13,6 +13,7 @@ from .bags import BagSource, typestore_with
 from .evaluation import RenderScores, segmentation_row
 from .geometry import Pose
 from .metrics import confusion, nees, pose_errors
+from .mounting import Mounting
 from .pose_track import TrackLimits, resample
 from .stamps import stamp_ns
 
@@ -47,6 +48,7 @@ class DriveRecording:
     tiles_missing: dict[int, bool] = field(default_factory=dict)      # of the coarse label map
     segmentation: dict[int, np.ndarray] = field(default_factory=dict)
     received: dict[str, dict[int, int]] = field(default_factory=dict)
+    mounting: Mounting = field(default_factory=Mounting)    # the drive's camera on base_link (its truth's frame)
 
     @classmethod
     def read(cls, path: Path, msg_dirs: list[Path] = ()) -> DriveRecording:
@@ -72,10 +74,12 @@ class DriveRecording:
         return rec
 
     def poses_at(self, stamps: list[int]) -> dict[str, dict[int, Pose]]:
-        """The poses by frame stamp, the GPS/IMU's read at each frame (it runs on its own clock)."""
+        """The poses by frame stamp, all base_link's: the GPS/IMU's read at each frame (it runs on its own clock),
+        the pose CNN's (the camera's) moved by the mounting."""
         gnss = sorted(self.poses["noisy"])
         noisy = resample(gnss, [self.poses["noisy"][s] for s in gnss], stamps, GNSS_AT_FRAME)
-        return {**self.poses, "noisy": {s: p for s, p in zip(stamps, noisy, strict=True) if p is not None}}
+        return {**self.poses, "noisy": {s: p for s, p in zip(stamps, noisy, strict=True) if p is not None},
+                "cnn": {s: self.mounting.base_pose(p) for s, p in self.poses["cnn"].items()}}
 
 
 def _resized_truth(truth_of, stamp: int, shape: tuple[int, int]) -> np.ndarray:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -25,28 +25,6 @@ def dead_reckon(pose: Pose, linear: np.ndarray, angular: np.ndarray, dt: float) 
     """One step of a constant body twist: R <- R exp(w dt), t <- t + R exp(w dt / 2) v dt (midpoint heading)."""
     half = pose.rotation * Rotation.from_rotvec(angular * dt / 2)
     return Pose.from_rotation(pose.rotation * Rotation.from_rotvec(angular * dt), pose.t + half.apply(linear) * dt)
-
-
-@dataclass(frozen=True)
-class Mounting:
-    """Where the camera sits on the body the odometry is measured on (base_link): its position (m) and
-    orientation there. A rigid body's twist becomes the camera's own: w_c = R^T w, v_c = R^T (v + w x p)."""
-
-    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    rotation: Rotation = field(default_factory=Rotation.identity)
-
-    @classmethod
-    def from_list(cls, values: Sequence[float]) -> Mounting:
-        """From [x, y, z, qx, qy, qz, qw]; ValueError unless 7 finite numbers with a unit quaternion."""
-        v = np.asarray(values, dtype=np.float64)
-        if v.shape != (7,) or not np.all(np.isfinite(v)) or abs(np.linalg.norm(v[3:]) - 1.0) > 1e-3:
-            raise ValueError(f"expected [x, y, z, qx, qy, qz, qw] with a unit quaternion, got {list(values)}")
-        return cls(v[:3], Rotation.from_quat(v[3:]))
-
-    def camera_twist(self, linear: np.ndarray, angular: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The body's twist (in its own frame) as the camera's twist (in the camera's frame)."""
-        inverse = self.rotation.inv()
-        return inverse.apply(linear + np.cross(angular, self.position)), inverse.apply(angular)
 
 
 @dataclass(frozen=True)

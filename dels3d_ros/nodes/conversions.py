@@ -157,7 +157,7 @@ def msg_to_twist(msg, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
     (there is no tf2 here to move it), NaN/inf or a speed no vehicle has."""
     if msg.header.frame_id != frame_id:
         raise ValueError(f"twist in frame {msg.header.frame_id!r}, not the odometry frame {frame_id!r} "
-                         "(odometry_frame, camera_in_odometry_frame)")
+                         "(odometry_frame: base_frame or the camera's)")
     t = msg.twist.twist
     linear = np.array([t.linear.x, t.linear.y, t.linear.z])
     angular = np.array([t.angular.x, t.angular.y, t.angular.z])

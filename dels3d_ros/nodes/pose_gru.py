@@ -22,7 +22,7 @@ from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .odometry_input import ODOMETRY_PARAMS, OdometryInput
+from .odometry_input import VEHICLE_PARAMS, OdometryInput, mounting_of
 from .qos import LATCHED
 from .runner import Param, StartupError, declare_params, run_node
 
@@ -38,7 +38,7 @@ PARAMS = (
           "(rate x outage time)^2 per axis; `dels3d eval outage --calibrate` measures it", (0.0, 100.0)),
     Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
           (0.0, 100.0)),
-    *ODOMETRY_PARAMS,
+    *VEHICLE_PARAMS,
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
@@ -77,7 +77,10 @@ class PoseGRUNode(ManagedNode):
             raise StartupError(str(e)) from None
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_gru")
+        # the vehicle's pose for planners (base_link, REP-105), the camera's for the renderer's refined label map
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
+        self.camera_pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", 100)
+        self.mounting = mounting_of(p)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
@@ -120,7 +123,10 @@ class PoseGRUNode(ManagedNode):
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
                                    throttle_duration_sec=5.0)
-        out = conv.pose_with_covariance_to_msg(refined, cov, conv.header(msg.header.stamp, self.map_frame))
+        hdr = conv.header(msg.header.stamp, self.map_frame)
+        self.camera_pub.publish(conv.pose_with_covariance_to_msg(refined, cov, hdr))
+        out = conv.pose_with_covariance_to_msg(self.mounting.base_pose(refined),
+                                               self.mounting.base_covariance(refined, cov), hdr)
         self.pub.publish(out)
         self.stats.count("published")
         if self.path is not None:

@@ -41,7 +41,7 @@ from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .odometry_input import ODOMETRY_PARAMS, OdometryInput
+from .odometry_input import VEHICLE_PARAMS, OdometryInput, mounting_of
 from .qos import LATCHED
 from .runner import declare, declare_params, run_node
 
@@ -90,10 +90,11 @@ class Renderer(ManagedNode):
             float(declare(self, "gnss_max_extrapolation_s", 0.1, "a frame at most this long (s) past the last "
                                                                  "GPS/IMU pose gets it extrapolated at constant "
                                                                  "velocity; further, the outage path")))
-        self.odometry_params = declare_params(self, ODOMETRY_PARAMS)
+        self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
 
     def configure(self) -> None:
-        self.odometry_input = OdometryInput(self.odometry_params)
+        self.odometry_input = OdometryInput(self.vehicle_params)
+        self.mounting = mounting_of(self.vehicle_params)       # /gnss_imu/pose is base_link's
         self.coarse_source = CoarsePoseSource(self.outage_policy)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self.gnss_track = PoseTrack(self.gnss_limits)
@@ -133,7 +134,7 @@ class Renderer(ManagedNode):
         self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, camera_qos)
         # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose", self.on_gnss_pose, 100)
-        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined", self.on_refined_pose, 100)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", self.on_refined_pose, 100)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
@@ -229,7 +230,7 @@ class Renderer(ManagedNode):
                 if got.extrapolated_s > 0:
                     group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
                     self._went_on_without = max(self._went_on_without, stamp)
-                self._render_coarse(stamp, got.pose)
+                self._render_coarse(stamp, self.mounting.camera_pose(got.pose))
             else:
                 self._went_on_without = max(self._went_on_without, stamp)
                 self._cover_with_prediction(stamp)

@@ -4,7 +4,7 @@ bag_replay publishes. Written through core.bags.BagSink (the mcap library's writ
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,7 @@ from tqdm import tqdm
 from ..bags import BagSink
 from ..camera import PinholeCamera
 from ..geometry import Pose
+from ..mounting import Mounting
 from ..noise import GpsImuNoise
 from ..odometry import OdometryNoise
 from ..pose_track import TrackLimits, resample
@@ -23,11 +24,12 @@ TOPICS = {
     "/camera/image_raw": "sensor_msgs/msg/Image",
     "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "/gnss_imu/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "/vehicle/twist": "geometry_msgs/msg/TwistWithCovarianceStamped",     # wheel speed + gyro, camera frame
+    "/vehicle/twist": "geometry_msgs/msg/TwistWithCovarianceStamped",     # wheel speed + gyro, body frame
     "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
     "/ground_truth/labels": "sensor_msgs/msg/Image",
 }
 CAMERA_FRAME = "camera_optical"
+BASE_FRAME = "base_link"
 MAP_FRAME = "map"
 
 
@@ -52,6 +54,24 @@ class GnssClock:
         origin = (self.offset_ms * 1e6) % period          # after first_ns; in integers past it (float64 of a
         k = np.arange(-1, int((last_ns - first_ns - origin) // period) + 2)       # stamp is off by ~100 ns)
         return [first_ns + int(round(origin + i * period)) for i in k]
+
+
+@dataclass(frozen=True)
+class CarRecording:
+    """How a car would have recorded the drive: its GPS/IMU's clock (None: a pose with every frame, with its
+    stamp) and where its camera sits on base_link (identity: the poses are the camera's, as SynthTown's)."""
+
+    gnss: GnssClock | None = None
+    mounting: Mounting = field(default_factory=Mounting)
+
+    @property
+    def name(self) -> str:
+        """A suffix naming it ('' for SynthTown's own)."""
+        parts = [self.gnss.name] if self.gnss else []
+        if not self.mounting.is_identity:
+            values = (*self.mounting.position, *self.mounting.rotation.as_quat())
+            parts.append("mount" + "_".join(f"{v:.4g}" for v in values))
+        return "-".join(parts)
 
 
 @dataclass(frozen=True)
@@ -105,10 +125,12 @@ class _Messages:
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
                  noise: GpsImuNoise | None = None, odometry: OdometryNoise | None = None,
-                 show_progress: bool = True, gnss: GnssClock | None = None) -> ExportReport:
+                 show_progress: bool = True, car: CarRecording | None = None) -> ExportReport:
     """Write one round as a rosbag2/MCAP directory; /gnss_imu/pose is the GT pose with the paper's noise (with
-    each frame; or on `gnss`'s clock, the frames' noisy poses interpolated to it), /vehicle/twist the GT motion
-    with odometry noise (its own random stream: the GPS/IMU draws are unchanged)."""
+    each frame; or on the `car`'s GPS/IMU clock, the frames' noisy poses interpolated to it), /vehicle/twist the
+    GT motion with odometry noise (its own random stream: the GPS/IMU draws are unchanged). With the car's camera
+    mounting, the poses, the twist and the ground truth are base_link's (the camera's composed with the inverse
+    mounting)."""
     if round_name not in dataset.rounds:
         raise DatasetError(f"{dataset.root}: no round {round_name!r} (has {sorted(dataset.rounds)})")
     out = Path(out)
@@ -120,7 +142,11 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
     rng = np.random.default_rng(seed)
     covariance = noise.covariance().ravel()
     odometry = odometry or OdometryNoise()
-    twists = odometry.draw(r.poses, np.asarray(r.stamps_ns) / 1e9, np.random.default_rng([seed, 1]))
+    car = car or CarRecording()
+    gnss, mounting = car.gnss, car.mounting
+    truth = [mounting.base_pose(p) for p in r.poses]
+    body_frame = CAMERA_FRAME if mounting.is_identity else BASE_FRAME
+    twists = odometry.draw(truth, np.asarray(r.stamps_ns) / 1e9, np.random.default_rng([seed, 1]))
     twist_covariance = odometry.covariance().ravel()
     counts = dict.fromkeys(TOPICS, 0)
     with BagSink(out, m.ts) as sink:
@@ -134,14 +160,14 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             write("/gnss_imu/pose", stamp, m.t["geometry_msgs/msg/PoseWithCovarianceStamped"](
                 header=m.header(stamp, MAP_FRAME), pose=pwc))
 
-        noisy = [noise.perturb(gt, rng) for gt in r.poses]
+        noisy = [noise.perturb(gt, rng) for gt in truth]
         if gnss is None:
             gnss_poses = list(zip(r.stamps_ns, noisy, strict=True))
         else:
             at = gnss.stamps(r.stamps_ns[0], r.stamps_ns[-1])
             on_clock = resample(list(r.stamps_ns), noisy, at, TrackLimits(float("inf"), 1.0 / gnss.rate_hz))
             gnss_poses = list(zip(at, on_clock, strict=True))
-        rows = list(zip(r.frames, r.stamps_ns, r.poses, twists, strict=True))
+        rows = list(zip(r.frames, r.stamps_ns, truth, twists, strict=True))
         for frame, stamp, gt, (linear, angular) in tqdm(rows, desc=f"bag {round_name}", unit="frame",
                                                         disable=None if show_progress else True):
             while gnss_poses and gnss_poses[0][0] < stamp:     # in log-time order, as a recorder writes them
@@ -152,7 +178,7 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
             if gnss_poses and gnss_poses[0][0] == stamp:
                 write_gnss(*gnss_poses.pop(0))
-            write("/vehicle/twist", stamp, m.twist(cam_hdr, linear, angular, twist_covariance))
+            write("/vehicle/twist", stamp, m.twist(m.header(stamp, body_frame), linear, angular, twist_covariance))
             write("/ground_truth/pose", stamp, m.t["geometry_msgs/msg/PoseStamped"](header=map_hdr, pose=m.pose(gt)))
             write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
         for stamp, pose in gnss_poses:
