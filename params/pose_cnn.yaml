@@ -6,3 +6,4 @@ pose_cnn:
     map_path: data/synthtown-small/map
     pairing_capacity: 30     # frames waiting for their image or label map
     camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)
+    image_transport: raw     # raw: sensor_msgs/Image (rgb8, bgr8, mono8, bayer_*); compressed: JPEG/PNG on /camera/image_raw/compressed

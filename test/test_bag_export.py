@@ -143,3 +143,24 @@ def test_a_gnss_on_its_own_clock_is_exported_in_log_order_and_each_frame_plays_w
         nxt = frames[k + 1] if k + 1 < len(frames) else float("inf")
         assert stamps and all((k == 0 or s > f["stamp"]) and s < nxt for s in stamps)
     assert sum(t == "/gnss_imu/pose" for f in played for t, _ in f["msgs"]) == len(gnss)
+
+
+def test_a_compressed_export_carries_jpeg_images_that_decode_to_the_frames(tiny_dataset, tmp_path):
+    from sensor_msgs.msg import CompressedImage
+
+    from dels3d_ros.core.datasets.bag_export import COMPRESSED, CarRecording, export_round
+    from dels3d_ros.nodes.camera_image import camera_image_rgb
+
+    ds = Dataset.load(tiny_dataset)
+    report = export_round(ds, "round_02", tmp_path / "jpeg", show_progress=False, car=CarRecording(compressed=True))
+    assert report.topics["/camera/image_raw/compressed"] == report.frames and "/camera/image_raw" not in report.topics
+    ts = get_typestore(Stores.ROS2_KILTED)
+    with Reader(tmp_path / "jpeg") as reader:
+        assert {c.topic: c.msgtype for c in reader.connections}.items() >= COMPRESSED.items()
+        conns = [c for c in reader.connections if c.topic in COMPRESSED]
+        for k, (conn, _, raw) in enumerate(reader.messages(conns)):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            image = camera_image_rgb(CompressedImage(format=msg.format, data=bytes(msg.data)))
+            truth = ds.image("round_02", ds.rounds["round_02"].frames[k])
+            assert image.shape == truth.shape and np.abs(image.astype(int) - truth).mean() < 4
+            assert len(msg.data) < truth.size / 4                       # compressed, not a copy

@@ -158,7 +158,7 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
     sec, ns = divmod(stamp, 10**9)
     hdr = conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical")
     image = ds.image(name, r.frames[0])
-    node.image_pub.publish(conv.image_to_msg(image[..., 0], "mono8", hdr))          # not a colour image
+    node.image_pub.publish(conv.image_to_msg(image[..., 0].astype(np.uint16), "16UC1", hdr))   # a depth image
     node.send(ds, r.poses[0], stamp)                                                          # its label map
     nan = PoseWithCovarianceStamped()
     nan.header = conv.header(hdr.stamp, "map")
@@ -235,7 +235,7 @@ def _image_mutations(image_msg):
         for k, v in fields.items():
             setattr(out, k, v)
         return out
-    return [m(encoding="yuv422"), m(encoding="mono8"), m(step=image_msg.width), m(data=bytes(image_msg.data[:100])),
+    return [m(encoding="yuv422"), m(encoding="16UC1"), m(step=image_msg.width), m(data=bytes(image_msg.data[:100])),
             m(width=100000, height=100000), m(width=0, height=0, step=0, data=b""), m(encoding="")]
 
 

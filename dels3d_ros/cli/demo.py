@@ -22,8 +22,9 @@ MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map f
 IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
 VEHICLE_NODES = ("renderer", "pose_gru")         # camera_in_base_link: where the car's camera sits
 # who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
-DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/camera_info": ("renderer",),
-                 "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"), "/ground_truth/pose": ("recorder",)}
+DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/image_raw/compressed": IMAGE_NODES,
+                 "/camera/camera_info": ("renderer",), "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"),
+                 "/ground_truth/pose": ("recorder",)}
 
 
 def add_parser(sub) -> None:
@@ -94,6 +95,8 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
             spec.parameters["map_path"] = str(Path(dataset) / "map")
         if spec.name in IMAGE_NODES:      # a best-effort reader lost the first frame under load
             spec.parameters.setdefault("camera_reliability", "reliable")
+            if car is not None and car.compressed:
+                spec.parameters["image_transport"] = "compressed"
         if spec.name in VEHICLE_NODES and car is not None and not car.mounting.is_identity:
             m = car.mounting
             spec.parameters.update(camera_in_base_link=[*map(float, m.position), *map(float, m.rotation.as_quat())],
@@ -107,6 +110,7 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
     """Bring up the graph, wait until the recorder (if any) holds the graph's topics, replay the drive once the
     renderer has the tiles around its first pose, wait until the recorder has each of the frames' outputs (or none
     came for settle_s), stop. True if it played."""
+    from ..core.bags import BagSource
     from ..core.drive_report import RECORDED_TOPICS
     from ..nodes.recorder import wait_for_recorded
     from .stack_cmd import ProcessStack
@@ -128,7 +132,7 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
                 "bag_path": str(bag), "rate": rate, "wait_for_subscribers": 1,
                 "topic_subscribers": "[" + ", ".join(f'"{r}"' for r in readers) + "]",
                 "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
-                "topics": '["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose", "/ground_truth/pose"]'})
+                "topics": json.dumps([t for t in DRIVE_READERS if t in BagSource(bag).topics])})
             if replay.wait() != 0:
                 print("error: the replay failed (see its log above)", file=sys.stderr)
                 return False

@@ -61,10 +61,7 @@ class CoarsePoseSource:
         if len(self.refined) < 2 or stamp_s <= t1:
             return p1
         t0, p0 = self.refined[0]
-        k = (stamp_s - t1) / max(t1 - t0, 1e-6)
-        step = p1.rotation * p0.rotation.inv()                      # rotation over [t0, t1], map frame
-        rotation = Rotation.from_rotvec(step.as_rotvec() * k) * p1.rotation
-        return Pose.from_rotation(rotation, p1.t + k * (p1.t - p0.t))
+        return p0.interpolate(p1, 1.0 + (stamp_s - t1) / max(t1 - t0, 1e-6))      # on at constant velocity
 
 
 @dataclass(frozen=True)

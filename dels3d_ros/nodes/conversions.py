@@ -29,7 +29,8 @@ _CLOUD_FIELDS = [PointField(name="x", offset=0, datatype=PointField.FLOAT32, cou
                  PointField(name="z", offset=8, datatype=PointField.FLOAT32, count=1),
                  PointField(name="label", offset=12, datatype=PointField.UINT8, count=1)]
 _IMAGE_ENCODINGS = {"mono8": (np.uint8, 1), "rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3),
-                    "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1)}
+                    "32FC1": (np.float32, 1), "16UC1": (np.uint16, 1),
+                    **{f"bayer_{p}8": (np.uint8, 1) for p in ("rggb", "bggr", "gbrg", "grbg")}}
 
 
 def header(stamp: Time | None = None, frame_id: str = "") -> Header:
@@ -90,14 +91,6 @@ def check_image(msg: Image, encodings: tuple[str, ...]) -> None:
     if msg.step < msg.width * channels * np.dtype(base).itemsize or len(msg.data) < msg.step * msg.height:
         raise ValueError(f"image: {len(msg.data)} bytes with step {msg.step} do not hold "
                          f"{msg.width}x{msg.height} {msg.encoding}")
-
-
-def check_frame_input(name: str, msg, image_encodings: tuple[str, ...]) -> None:
-    """check_image for a pairing node's input: the camera image ("image") or a LabelMap's labels (mono8)."""
-    if name == "image":
-        check_image(msg, image_encodings)
-    else:
-        check_image(msg.labels, ("mono8",))
 
 
 def msg_to_image(msg: Image) -> np.ndarray:

@@ -12,7 +12,8 @@ from pathlib import Path
 from ..core.bags import BagSource
 
 # the image first: latency starts there
-INPUTS = ["/camera/image_raw", "/camera/camera_info", "/gnss_imu/pose", "/vehicle/twist"]
+INPUTS = ["/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info", "/gnss_imu/pose",
+          "/vehicle/twist"]
 
 
 def cdr_stamp_ns(data: bytes) -> int:
@@ -37,7 +38,7 @@ def looped(frames: list[dict], k: int) -> tuple[dict, int]:
     return frames[f], frames[f]["stamp"] + loop * LOOP_OFFSET_NS
 
 
-CAMERA_TOPICS = ("/camera/image_raw", "/camera/camera_info")
+CAMERA_TOPICS = ("/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info")
 
 
 def load_frames(bag: Path, count: int = 0, topics: list[str] = INPUTS) -> list[dict]:

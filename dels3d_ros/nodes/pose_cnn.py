@@ -19,9 +19,9 @@ from ..core.semantic_map import SemanticMap
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
+from .camera_image import CAMERA_IMAGE_PARAMS, camera_image_rgb, check_frame_input, subscribe_camera_image
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
@@ -32,9 +32,8 @@ PARAMS = (
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
-    CAMERA_RELIABILITY,
+    *CAMERA_IMAGE_PARAMS,
 )
-IMAGE_ENCODINGS = ("rgb8", "bgr8")
 
 
 class PoseCNNNode(ManagedNode):
@@ -65,18 +64,14 @@ class PoseCNNNode(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
-        try:
-            images = camera_qos(str(p["camera_reliability"]))
-        except ValueError as e:
-            raise StartupError(str(e)) from None
-        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), images)
+        subscribe_camera_image(self, p, lambda m: self.on_input("image", m))
         self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"
                                f"{self.corrector.input_size[1]}")
 
     def on_input(self, name: str, msg) -> None:
         try:     # a bad frame is refused now, so that it does not take a valid one's place in the pairer
-            conv.check_frame_input(name, msg, IMAGE_ENCODINGS)
+            check_frame_input(name, msg)
         except ValueError as e:
             return self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
         stamp = stamp_ns(msg.header.stamp)
@@ -88,11 +83,7 @@ class PoseCNNNode(ManagedNode):
     def on_pair(self, image_msg: Image, render: LabelMap) -> None:
         t0 = time.perf_counter()
         try:
-            if image_msg.encoding not in IMAGE_ENCODINGS:
-                raise ValueError(f"image encoding {image_msg.encoding!r} (expected one of {IMAGE_ENCODINGS})")
-            image = conv.msg_to_image(image_msg)
-            if image_msg.encoding == "bgr8":
-                image = image[..., ::-1]
+            image = camera_image_rgb(image_msg)
             labels = conv.msg_to_image(render.labels)
             if labels.ndim != 2:
                 raise ValueError(f"label map encoding {render.labels.encoding!r} (expected mono8)")

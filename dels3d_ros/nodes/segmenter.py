@@ -20,9 +20,9 @@ from ..core.pairing import ExactStampPairer
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
+from .camera_image import CAMERA_IMAGE_PARAMS, camera_image_rgb, check_frame_input, subscribe_camera_image
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError, declare_params, run_node
 
 PARAMS = (
@@ -36,9 +36,8 @@ PARAMS = (
           (0.0, 1.0)),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
-    CAMERA_RELIABILITY,
+    *CAMERA_IMAGE_PARAMS,
 )
-IMAGE_ENCODINGS = ("rgb8", "bgr8")
 MAX_ASPECT_DIFFERENCE = 0.02      # a label map of another size but this aspect is rescaled; of another aspect, refused
 
 
@@ -65,11 +64,7 @@ class SegmenterNode(ManagedNode):
         self.stats.values["prior"] = "waiting for the first frame"
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
-        try:
-            images = camera_qos(str(p["camera_reliability"]))
-        except ValueError as e:
-            raise StartupError(str(e)) from None
-        self.create_subscription(Image, "/camera/image_raw", lambda m: self.on_input("image", m), images)
+        subscribe_camera_image(self, p, lambda m: self.on_input("image", m))
         self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
         # runs only while images wait for their label map: an idle node costs nothing
         self.stale_timer = self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
@@ -78,7 +73,7 @@ class SegmenterNode(ManagedNode):
 
     def on_input(self, name: str, msg) -> None:
         try:     # a bad frame is refused now, so that it does not take a valid one's place in the pairer
-            conv.check_frame_input(name, msg, IMAGE_ENCODINGS)
+            check_frame_input(name, msg)
         except ValueError as e:
             return self.stats.drop(self.get_logger(), f"{name} dropped: {e}")
         stamp = stamp_ns(msg.header.stamp)
@@ -98,7 +93,7 @@ class SegmenterNode(ManagedNode):
     def segment(self, image_msg: Image, render: LabelMap | None) -> None:
         t0 = time.perf_counter()
         try:
-            image = self.image(image_msg)
+            image = camera_image_rgb(image_msg)
             labels = None if render is None else self.label_map(render, image.shape)
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"frame dropped: {e}")
@@ -118,13 +113,6 @@ class SegmenterNode(ManagedNode):
         self.color_pub.publish(conv.image_to_msg(blended, "rgb8", hdr))
         self.stats.count("published")
         self.stats.processed((time.perf_counter() - t0) * 1e3)
-
-    @staticmethod
-    def image(msg: Image) -> np.ndarray:
-        if msg.encoding not in IMAGE_ENCODINGS:
-            raise ValueError(f"image encoding {msg.encoding!r} (expected one of {IMAGE_ENCODINGS})")
-        image = conv.msg_to_image(msg)
-        return image[..., ::-1] if msg.encoding == "bgr8" else image
 
     def label_map(self, render: LabelMap, image_shape: tuple[int, ...]) -> np.ndarray:
         labels = conv.msg_to_image(render.labels)

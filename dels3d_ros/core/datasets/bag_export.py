@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
@@ -28,6 +29,8 @@ TOPICS = {
     "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
     "/ground_truth/labels": "sensor_msgs/msg/Image",
 }
+COMPRESSED = {"/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage"}   # image_transport's JPEG
+JPEG_QUALITY = 90
 CAMERA_FRAME = "camera_optical"
 BASE_FRAME = "base_link"
 MAP_FRAME = "map"
@@ -63,11 +66,19 @@ class CarRecording:
 
     gnss: GnssClock | None = None
     mounting: Mounting = field(default_factory=Mounting)
+    compressed: bool = False          # JPEG images on /camera/image_raw/compressed instead of rgb8
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """The export's topics and types."""
+        if not self.compressed:
+            return dict(TOPICS)
+        return {**{t: m for t, m in TOPICS.items() if t != "/camera/image_raw"}, **COMPRESSED}
 
     @property
     def name(self) -> str:
         """A suffix naming it ('' for SynthTown's own)."""
-        parts = [self.gnss.name] if self.gnss else []
+        parts = ([self.gnss.name] if self.gnss else []) + (["jpeg"] if self.compressed else [])
         if not self.mounting.is_identity:
             values = (*self.mounting.position, *self.mounting.rotation.as_quat())
             parts.append("mount" + "_".join(f"{v:.4g}" for v in values))
@@ -119,8 +130,10 @@ class _Messages:
         return self.t["geometry_msgs/msg/TwistWithCovarianceStamped"](
             header=hdr, twist=self.t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance))
 
-    def serialize(self, msg, topic: str) -> bytes:
-        return self.ts.serialize_cdr(msg, TOPICS[topic])
+    def jpeg(self, hdr, rgb: np.ndarray):
+        ok, data = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        return self.t["sensor_msgs/msg/CompressedImage"](header=hdr, format="rgb8; jpeg compressed bgr8",
+                                                         data=data.reshape(-1))
 
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
@@ -148,11 +161,12 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
     body_frame = CAMERA_FRAME if mounting.is_identity else BASE_FRAME
     twists = odometry.draw(truth, np.asarray(r.stamps_ns) / 1e9, np.random.default_rng([seed, 1]))
     twist_covariance = odometry.covariance().ravel()
-    counts = dict.fromkeys(TOPICS, 0)
+    topics = car.topics
+    counts = dict.fromkeys(topics, 0)
     with BagSink(out, m.ts) as sink:
 
         def write(topic: str, stamp: int, msg) -> None:
-            sink.write(topic, TOPICS[topic], stamp, m.serialize(msg, topic))
+            sink.write(topic, topics[topic], stamp, m.ts.serialize_cdr(msg, topics[topic]))
             counts[topic] += 1
 
         def write_gnss(stamp: int, pose: Pose) -> None:
@@ -175,7 +189,10 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             cam_hdr = m.header(stamp, CAMERA_FRAME)
             map_hdr = m.header(stamp, MAP_FRAME)
             write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))
-            write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
+            if car.compressed:
+                write("/camera/image_raw/compressed", stamp, m.jpeg(cam_hdr, dataset.image(round_name, frame)))
+            else:
+                write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
             if gnss_poses and gnss_poses[0][0] == stamp:
                 write_gnss(*gnss_poses.pop(0))
             write("/vehicle/twist", stamp, m.twist(m.header(stamp, body_frame), linear, angular, twist_covariance))

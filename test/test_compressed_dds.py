@@ -1,0 +1,64 @@
+"""JPEG images over real DDS, as image_transport's compressed publisher sends them: the segmenter with
+image_transport compressed segments each one under its stamp, and a JPEG that does not decode is dropped and
+counted while the node keeps running."""
+
+import cv2
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from node_process import NodeProcess, spin_until
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CompressedImage, Image
+
+from dels3d_ros.cli.processes import stop
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.nodes import conversions as conv
+
+
+def test_jpeg_images_are_segmented_under_their_stamps_and_a_corrupt_one_is_dropped_and_counted(tiny_dataset):
+    ds = Dataset.load(tiny_dataset)
+    name = ds.split("test")[0]
+    frames = ds.rounds[name].frames[:3]
+    rclpy.init()
+    node = rclpy.create_node("compressed_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    seg: dict[int, Image] = {}
+    diag: list[DiagnosticArray] = []
+    node.create_subscription(Image, "/dels3d/segmentation", lambda m: seg.setdefault(stamp_ns(m.header.stamp), m), 10)
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    pub = node.create_publisher(CompressedImage, "/camera/image_raw/compressed",
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    segmenter = NodeProcess("segmenter", {"image_transport": "compressed", "camera_reliability": "reliable",
+                                          "prior_timeout_s": 0.2})
+
+    def jpeg(k: int, stamp: int, corrupt: bool = False) -> CompressedImage:
+        ok, data = cv2.imencode(".jpg", ds.image(name, frames[k])[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+        sec, ns = divmod(stamp, 10**9)
+        return CompressedImage(header=conv.header(conv.Time(sec=sec, nanosec=ns), "camera_optical"), format="jpeg",
+                               data=data.tobytes()[: 200 if corrupt else None])
+
+    def dropped() -> int:
+        vals = [{kv.key: kv.value for kv in s.values} for arr in diag for s in arr.status
+                if s.name == "segmenter: segmenter"]
+        return int(vals[-1].get("dropped", 0)) if vals else 0
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 30), segmenter.output
+        pub.publish(jpeg(0, 10**9 - 1, corrupt=True))
+        stamps = [10**9 + k * 10**8 for k in range(len(frames))]
+        for k, stamp in enumerate(stamps):
+            pub.publish(jpeg(k, stamp))
+        assert spin_until(ex, lambda: set(stamps) <= set(seg), 30), (sorted(seg), segmenter.output)
+        assert spin_until(ex, lambda: dropped() == 1, 5), (dropped(), segmenter.output)
+        assert "does not decode" in segmenter.output
+        for k, stamp in enumerate(stamps):      # the image alone (no label map): still mostly right
+            ids = conv.msg_to_image(seg[stamp])
+            truth = cv2.resize(ds.labels(name, frames[k]), ids.shape[::-1], interpolation=cv2.INTER_NEAREST)
+            assert ((ids == truth) & (truth > 0)).sum() / (truth > 0).sum() > 0.5
+        assert 10**9 - 1 not in seg and segmenter.p.poll() is None
+    finally:
+        stop(segmenter.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
