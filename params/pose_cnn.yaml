@@ -7,3 +7,4 @@ pose_cnn:
     pairing_capacity: 30     # frames waiting for their image or label map
     camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)
     image_transport: raw     # raw: sensor_msgs/Image (rgb8, bgr8, mono8, bayer_*); compressed: JPEG/PNG on /camera/image_raw/compressed
+    rectify: true            # with /camera/camera_info's distortion (K, D -> P); false: images rectified already

@@ -42,3 +42,23 @@ def test_project_world_uses_the_camera_to_map_pose():
 def test_intrinsics_no_pinhole_camera_has_are_rejected(fx, w, cx, match):
     with pytest.raises(ValueError, match=match):
         PinholeCamera(fx, 480.0, cx, 250.0, w, 512)
+
+
+def test_a_lens_s_distortion_is_undone_by_its_rectification_and_bad_lenses_are_refused():
+    from dels3d_ros.core.distortion import Lens, remap
+
+    cam = PinholeCamera(300.0, 300.0, 151.5, 127.5, 304, 256)
+    y, x = np.mgrid[0:256, 0:304]
+    image = np.stack([x % 64 * 4, y % 32 * 8, (x + y) % 256], axis=2).astype(np.uint8)
+    lens = Lens("plumb_bob", (-0.25, 0.05, 0.001, -0.001, 0.0))
+    distorted = remap(image, lens.distort_maps(cam))
+    back = remap(distorted, lens.rectify_maps(cam, cam))
+    inner = (slice(40, -40), slice(40, -40))
+    error = np.abs(back[inner].astype(int) - image[inner]).mean()
+    assert error < 6                                                          # interpolated twice
+    assert np.abs(distorted[inner].astype(int) - image[inner]).mean() > 3 * error   # the lens does move pixels
+    assert not Lens("plumb_bob", (0.0,) * 5).distorted and not Lens("", ()).distorted
+    with pytest.raises(ValueError, match="not one of"):
+        Lens("kannala", (0.1, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="has 5 coefficients"):
+        Lens("plumb_bob", (0.1, 0.0))

@@ -294,7 +294,7 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
         batch = ([("image", m, ("pose_cnn", "segmenter")) for m in _image_mutations(image)]
                  + [("gnss", m, ("renderer_pose",)) for m in _pose_mutations(noisy[k], pose_hdr)]
                  + [("cnn", m, ("pose_gru",)) for m in _pose_mutations(noisy[k], pose_hdr)]
-                 + [("info", m, ("renderer_info",)) for m in bad_info]
+                 + [("info", m, ("renderer_info", "pose_cnn", "segmenter")) for m in bad_info]   # (they rectify)
                  + [("twist", twist_msg(conv.header(hdr.stamp, frame), v, w), ("renderer_info", "pose_gru"))
                     for frame, v, w in (("camera_optical", [float("nan"), 0, 0], [0, 0, 0]),
                                         ("camera_optical", [0, 0, 5.0], [0, float("inf"), 0]),

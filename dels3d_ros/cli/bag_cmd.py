@@ -26,7 +26,8 @@ def add_parser(sub) -> None:
 
 
 def add_car_arguments(p) -> None:
-    """--gnss-rate, --gnss-offset-ms, --camera-mount and --compressed: the drive as a car records it."""
+    """--gnss-rate, --gnss-offset-ms, --camera-mount, --distortion and --compressed: the drive as a car records
+    it."""
     p.add_argument("--gnss-rate", type=float, metavar="HZ",
                    help="GPS/IMU poses a second on their own clock, the frames' noisy poses interpolated to it "
                         "(default: one with every camera frame, with its stamp)")
@@ -36,6 +37,9 @@ def add_car_arguments(p) -> None:
     p.add_argument("--camera-mount", metavar="'X Y Z QX QY QZ QW'",
                    help="the camera optical frame's pose in base_link (m, unit quaternion): the GPS/IMU poses, the "
                         "odometry and the ground truth are base_link's (default: the camera's own)")
+    p.add_argument("--distortion", metavar="'K1 K2 P1 P2 K3'",
+                   help="the images distorted by this plumb_bob lens, camera_info's D (its P the ideal camera's K); "
+                        "the ground-truth labels stay in the rectified camera (default: none)")
     p.add_argument("--compressed", action="store_true",
                    help="JPEG images on /camera/image_raw/compressed (sensor_msgs/CompressedImage, as "
                         "image_transport's compressed publisher sends them) instead of rgb8 on /camera/image_raw")
@@ -44,6 +48,7 @@ def add_car_arguments(p) -> None:
 def car_recording(args: argparse.Namespace):
     """The CarRecording the arguments ask for; SystemExit naming a bad --camera-mount."""
     from ..core.datasets.bag_export import CarRecording, GnssClock
+    from ..core.distortion import Lens
     from ..core.mounting import IDENTITY, Mounting
 
     gnss = GnssClock(args.gnss_rate, args.gnss_offset_ms) if args.gnss_rate is not None else None
@@ -51,7 +56,11 @@ def car_recording(args: argparse.Namespace):
         mounting = Mounting.from_list([float(v) for v in (args.camera_mount or "").split()] or IDENTITY)
     except ValueError as e:
         raise SystemExit(f"error: --camera-mount {args.camera_mount!r}: {e}") from None
-    return CarRecording(gnss, mounting, args.compressed)
+    try:
+        lens = Lens("plumb_bob", tuple(float(v) for v in args.distortion.split())) if args.distortion else Lens()
+    except ValueError as e:
+        raise SystemExit(f"error: --distortion {args.distortion!r}: {e}") from None
+    return CarRecording(gnss, mounting, args.compressed, lens)
 
 
 def cmd_export(args: argparse.Namespace) -> int:

@@ -1,14 +1,17 @@
 """The camera image as a real driver sends it, for the nodes that read it (pose_cnn, segmenter): sensor_msgs/Image
 in rgb8, bgr8, mono8 or a Bayer pattern (demosaiced), or sensor_msgs/CompressedImage (JPEG/PNG) on
-`<topic>/compressed` (image_transport's name); every one becomes an RGB array. The small part of cv_bridge and
-image_transport this platform lacks, in one place."""
+`<topic>/compressed` (image_transport's name); every one becomes an RGB array, rectified with the last
+camera_info's lens. The small part of cv_bridge, image_transport and image_proc this platform lacks, in one
+place."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
-from sensor_msgs.msg import CompressedImage, Image
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
+from ..core.distortion import remap
 from . import conversions as conv
 from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError
@@ -24,21 +27,60 @@ CAMERA_IMAGE_PARAMS = (
     CAMERA_RELIABILITY,
     Param("image_transport", "raw", f"raw: sensor_msgs/Image on {IMAGE_TOPIC} ({', '.join(ENCODINGS)}); "
           f"compressed: sensor_msgs/CompressedImage (JPEG or PNG) on {IMAGE_TOPIC}/compressed"),
+    Param("rectify", True, "rectify the images with /camera/camera_info's distortion (K, D -> P) as image_proc "
+          "does; false: they are rectified already (image_rect)"),
 )
 
 
-def subscribe_camera_image(node, params: dict, callback):
-    """The camera image subscription the parameters ask for; StartupError naming a bad one."""
+class Rectifier:
+    """The last camera_info's rectification; its maps are computed once per camera."""
+
+    def __init__(self) -> None:
+        self._camera = None          # (raw camera, lens, rectified camera) of the maps
+        self._maps = None
+
+    def on_camera_info(self, msg: CameraInfo) -> None:
+        """Take a camera_info; ValueError (and the last one kept) when it is not a camera's."""
+        camera = (*conv.msg_to_lens(msg), conv.msg_to_camera(msg))
+        if camera != self._camera:
+            raw, lens, rectified = camera
+            self._maps = lens.rectify_maps(raw, rectified) if lens.distorted else None
+            self._camera = camera
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        """The image rectified (unchanged without a distorted camera_info); ValueError for another size."""
+        if self._maps is None:
+            return rgb
+        raw = self._camera[0]
+        if rgb.shape[:2] != (raw.height, raw.width):
+            raise ValueError(f"image {rgb.shape[1]}x{rgb.shape[0]}, but camera_info says {raw.width}x{raw.height}")
+        return remap(rgb, self._maps)
+
+
+def subscribe_camera_image(node, params: dict, callback, drop) -> Rectifier:
+    """The camera image subscription the parameters ask for, and camera_info's when they rectify (a bad one
+    goes to drop(why)); the Rectifier for the images. StartupError naming a bad parameter."""
     try:
         qos = camera_qos(str(params["camera_reliability"]))
     except ValueError as e:
         raise StartupError(str(e)) from None
     transport = params["image_transport"]
     if transport == "raw":
-        return node.create_subscription(Image, IMAGE_TOPIC, callback, qos)
-    if transport == "compressed":
-        return node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, qos)
-    raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
+        node.create_subscription(Image, IMAGE_TOPIC, callback, qos)
+    elif transport == "compressed":
+        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, qos)
+    else:
+        raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
+    rectifier = Rectifier()
+    if params["rectify"]:
+        def on_camera_info(msg: CameraInfo) -> None:
+            try:
+                rectifier.on_camera_info(msg)
+            except ValueError as e:
+                drop(f"camera_info dropped: {e}")
+        node.create_subscription(CameraInfo, "/camera/camera_info", on_camera_info,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    return rectifier
 
 
 def check_camera_image(msg: Image | CompressedImage) -> None:

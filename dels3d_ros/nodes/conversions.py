@@ -15,6 +15,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
 from ..core.camera import PinholeCamera
+from ..core.distortion import Lens
 from ..core.geometry import Pose
 from ..core.road_prior import RoadGrid
 from ..core.semantic_map import SemanticMap, Tile
@@ -171,8 +172,18 @@ def camera_to_msg(cam: PinholeCamera, hdr: Header) -> CameraInfo:
 
 
 def msg_to_camera(msg: CameraInfo) -> PinholeCamera:
-    """ValueError for intrinsics no pinhole camera has (field of view, principal point, size)."""
-    return PinholeCamera.from_matrix(np.asarray(msg.k), msg.width, msg.height)
+    """The camera the graph works in: the rectified one, P's intrinsics (K's when P is unset). ValueError for
+    intrinsics no pinhole camera has (field of view, principal point, size) or an unknown distortion model."""
+    msg_to_lens(msg)
+    p = np.asarray(msg.p, np.float64).reshape(3, 4) if len(msg.p) == 12 else np.zeros((3, 4))
+    k = p[:, :3] if p[0, 0] > 0 and p[1, 1] > 0 else np.asarray(msg.k)
+    return PinholeCamera.from_matrix(k, msg.width, msg.height)
+
+
+def msg_to_lens(msg: CameraInfo) -> tuple[PinholeCamera, Lens]:
+    """The raw camera: K's intrinsics and the lens (distortion_model, D); ValueError says what is wrong."""
+    return PinholeCamera.from_matrix(np.asarray(msg.k), msg.width, msg.height), \
+        Lens(msg.distortion_model, tuple(float(v) for v in msg.d))
 
 
 def point(v) -> Point:

@@ -64,7 +64,8 @@ class PoseCNNNode(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
-        subscribe_camera_image(self, p, lambda m: self.on_input("image", m))
+        self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
+                                              lambda why: self.stats.drop(self.get_logger(), why))
         self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"
                                f"{self.corrector.input_size[1]}")
@@ -83,7 +84,7 @@ class PoseCNNNode(ManagedNode):
     def on_pair(self, image_msg: Image, render: LabelMap) -> None:
         t0 = time.perf_counter()
         try:
-            image = camera_image_rgb(image_msg)
+            image = self.rectify(camera_image_rgb(image_msg))
             labels = conv.msg_to_image(render.labels)
             if labels.ndim != 2:
                 raise ValueError(f"label map encoding {render.labels.encoding!r} (expected mono8)")

@@ -64,7 +64,8 @@ class SegmenterNode(ManagedNode):
         self.stats.values["prior"] = "waiting for the first frame"
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
-        subscribe_camera_image(self, p, lambda m: self.on_input("image", m))
+        self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
+                                              lambda why: self.stats.drop(self.get_logger(), why))
         self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
         # runs only while images wait for their label map: an idle node costs nothing
         self.stale_timer = self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
@@ -93,7 +94,7 @@ class SegmenterNode(ManagedNode):
     def segment(self, image_msg: Image, render: LabelMap | None) -> None:
         t0 = time.perf_counter()
         try:
-            image = camera_image_rgb(image_msg)
+            image = self.rectify(camera_image_rgb(image_msg))
             labels = None if render is None else self.label_map(render, image.shape)
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"frame dropped: {e}")

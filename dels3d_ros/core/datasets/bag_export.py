@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from ..bags import BagSink
 from ..camera import PinholeCamera
+from ..distortion import Lens, remap
 from ..geometry import Pose
 from ..mounting import Mounting
 from ..noise import GpsImuNoise
@@ -67,6 +68,7 @@ class CarRecording:
     gnss: GnssClock | None = None
     mounting: Mounting = field(default_factory=Mounting)
     compressed: bool = False          # JPEG images on /camera/image_raw/compressed instead of rgb8
+    lens: Lens = field(default_factory=Lens)     # the images distorted by it, camera_info's D (P = K)
 
     @property
     def topics(self) -> dict[str, str]:
@@ -79,6 +81,8 @@ class CarRecording:
     def name(self) -> str:
         """A suffix naming it ('' for SynthTown's own)."""
         parts = ([self.gnss.name] if self.gnss else []) + (["jpeg"] if self.compressed else [])
+        if self.lens.distorted:
+            parts.append(self.lens.model + "_".join(f"{v:g}" for v in self.lens.d))
         if not self.mounting.is_identity:
             values = (*self.mounting.position, *self.mounting.rotation.as_quat())
             parts.append("mount" + "_".join(f"{v:.4g}" for v in values))
@@ -110,12 +114,13 @@ class _Messages:
         return self.t["sensor_msgs/msg/Image"](header=hdr, height=h, width=w, encoding=encoding, is_bigendian=0,
                                                step=w * channels, data=np.ascontiguousarray(array).reshape(-1))
 
-    def camera_info(self, hdr, cam: PinholeCamera):
+    def camera_info(self, hdr, cam: PinholeCamera, lens: Lens):
         p = np.zeros((3, 4))
         p[:, :3] = cam.matrix
         roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         return self.t["sensor_msgs/msg/CameraInfo"](
-            header=hdr, height=cam.height, width=cam.width, distortion_model="plumb_bob", d=np.zeros(5),
+            header=hdr, height=cam.height, width=cam.width, distortion_model=lens.model,
+            d=np.asarray(lens.d if lens.distorted else np.zeros(5), np.float64),
             k=cam.matrix.ravel(), r=np.eye(3).ravel(), p=p.ravel(), binning_x=0, binning_y=0, roi=roi)
 
     def pose(self, pose: Pose):
@@ -162,6 +167,7 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
     twists = odometry.draw(truth, np.asarray(r.stamps_ns) / 1e9, np.random.default_rng([seed, 1]))
     twist_covariance = odometry.covariance().ravel()
     topics = car.topics
+    lens_maps = car.lens.distort_maps(dataset.camera) if car.lens.distorted else None    # the ideal render, distorted
     counts = dict.fromkeys(topics, 0)
     with BagSink(out, m.ts) as sink:
 
@@ -188,11 +194,13 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
                 write_gnss(*gnss_poses.pop(0))
             cam_hdr = m.header(stamp, CAMERA_FRAME)
             map_hdr = m.header(stamp, MAP_FRAME)
-            write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera))
+            write("/camera/camera_info", stamp, m.camera_info(cam_hdr, dataset.camera, car.lens))
+            image = dataset.image(round_name, frame) if lens_maps is None else \
+                remap(dataset.image(round_name, frame), lens_maps)
             if car.compressed:
-                write("/camera/image_raw/compressed", stamp, m.jpeg(cam_hdr, dataset.image(round_name, frame)))
+                write("/camera/image_raw/compressed", stamp, m.jpeg(cam_hdr, image))
             else:
-                write("/camera/image_raw", stamp, m.image(cam_hdr, dataset.image(round_name, frame), "rgb8"))
+                write("/camera/image_raw", stamp, m.image(cam_hdr, image, "rgb8"))
             if gnss_poses and gnss_poses[0][0] == stamp:
                 write_gnss(*gnss_poses.pop(0))
             write("/vehicle/twist", stamp, m.twist(m.header(stamp, body_frame), linear, angular, twist_covariance))

@@ -1,14 +1,15 @@
-"""JPEG images over real DDS, as image_transport's compressed publisher sends them: the segmenter with
-image_transport compressed segments each one under its stamp, and a JPEG that does not decode is dropped and
-counted while the node keeps running."""
+"""Camera images over real DDS as a car's camera sends them: JPEG (image_transport's compressed publisher) into the
+segmenter with image_transport compressed, each segmented under its stamp, a JPEG that does not decode dropped
+and counted; and a distorted camera (camera_info's D) rectified before it is segmented, like its ideal twin."""
 
 import cv2
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
@@ -57,6 +58,53 @@ def test_jpeg_images_are_segmented_under_their_stamps_and_a_corrupt_one_is_dropp
             truth = cv2.resize(ds.labels(name, frames[k]), ids.shape[::-1], interpolation=cv2.INTER_NEAREST)
             assert ((ids == truth) & (truth > 0)).sum() / (truth > 0).sum() > 0.5
         assert 10**9 - 1 not in seg and segmenter.p.poll() is None
+    finally:
+        stop(segmenter.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+def test_a_distorted_camera_is_rectified_and_segmented_like_its_ideal_twin(tiny_dataset):
+    from dels3d_ros.core.distortion import Lens, remap
+
+    ds = Dataset.load(tiny_dataset)
+    name = ds.split("test")[0]
+    image = ds.image(name, ds.rounds[name].frames[2])
+    lens = Lens("plumb_bob", (-0.25, 0.0, 0.0, 0.0, 0.0))
+    distorted = remap(image, lens.distort_maps(ds.camera))
+    rclpy.init()
+    node = rclpy.create_node("distortion_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    seg: dict[int, Image] = {}
+    node.create_subscription(Image, "/dels3d/segmentation", lambda m: seg.setdefault(stamp_ns(m.header.stamp), m), 10)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    image_pub = node.create_publisher(Image, "/camera/image_raw", reliable)
+    info_pub = node.create_publisher(CameraInfo, "/camera/camera_info", reliable)
+    segmenter = NodeProcess("segmenter", {"camera_reliability": "reliable", "prior_timeout_s": 0.2})
+
+    def frame(stamp: int, pixels, d) -> np.ndarray:
+        """camera_info with D = d, then the image; the segmentation once it comes."""
+        hdr = conv.header(conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), "camera_optical")
+        info = conv.camera_to_msg(ds.camera, hdr)
+        info.d = list(d)
+        info_pub.publish(info)
+        spin_until(ex, lambda: False, 0.5)
+        image_pub.publish(conv.image_to_msg(pixels, "rgb8", hdr))
+        assert spin_until(ex, lambda: stamp in seg, 20), segmenter.output
+        return conv.msg_to_image(seg[stamp])
+    try:
+        assert spin_until(ex, lambda: image_pub.get_subscription_count() > 0
+                          and info_pub.get_subscription_count() > 0, 30), segmenter.output
+        twin = frame(10**9, image, [0.0] * 5)
+        rectified = frame(2 * 10**9, distorted, lens.d)
+        unrectified = frame(3 * 10**9, distorted, [0.0] * 5)      # the same pixels, the lens not said
+        h, w = twin.shape
+        inner = (slice(h // 6, -h // 6), slice(w // 6, -w // 6))     # the corners fall outside a barrel lens
+        agree = (rectified[inner] == twin[inner]).mean()
+        assert agree > 0.9 and agree > (unrectified[inner] == twin[inner]).mean() + 0.05, (
+            agree, (unrectified[inner] == twin[inner]).mean())
     finally:
         stop(segmenter.p)
         ex.shutdown()
