@@ -27,20 +27,23 @@ $(VENV)/.stamp-pip: $(VENV)/.stamp-apt requirements.txt constraints.txt
 	@touch $@
 
 # The ROS msgs wheels' cmake exports name the wheel build host's Python; repoint them to ours.
-MSG_SOURCES := $(wildcard dels3d_msgs/msg/*.msg dels3d_msgs/srv/*.srv) dels3d_msgs/CMakeLists.txt dels3d_msgs/package.xml
+MSG_PACKAGES := dels3d_msgs vendor/tf2_msgs
+MSG_SOURCES := $(foreach p,$(MSG_PACKAGES),$(wildcard $(p)/msg/*.msg $(p)/srv/*.srv) $(p)/CMakeLists.txt $(p)/package.xml)
 $(VENV)/.stamp-msgs: $(VENV)/.stamp-pip $(MSG_SOURCES)
 	@pyinc=$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["include"])'); \
 	npinc=$$($(PY) -c 'import numpy; print(numpy.get_include())'); \
 	{ grep -rlZ --include='*.cmake' /opt/python/cp311-cp311 $(VENV)/share || true; } | xargs -0 -r sed -i \
 	  -e "s#/opt/python/cp311-cp311/include/python3.11#$$pyinc#g" \
 	  -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$$npinc#g"
-	@echo "cmake: building dels3d_msgs into $(VENV) (log: build/dels3d_msgs.log)"
 	@mkdir -p build
-	@cmake -S dels3d_msgs -B build/dels3d_msgs -DCMAKE_INSTALL_PREFIX=$(CURDIR)/$(VENV) \
-	  -DPython3_EXECUTABLE=$(CURDIR)/$(PY) -DBUILD_TESTING=OFF > build/dels3d_msgs.log 2>&1 \
-	  || { cat build/dels3d_msgs.log; exit 1; }
-	@cmake --build build/dels3d_msgs -j2 >> build/dels3d_msgs.log 2>&1 || { tail -50 build/dels3d_msgs.log; exit 1; }
-	@cmake --install build/dels3d_msgs >> build/dels3d_msgs.log 2>&1
+	@for pkg in $(MSG_PACKAGES); do name=$$(basename $$pkg); \
+	  echo "cmake: building $$name into $(VENV) (log: build/$$name.log)"; \
+	  cmake -S $$pkg -B build/$$name -DCMAKE_INSTALL_PREFIX=$(CURDIR)/$(VENV) \
+	    -DPython3_EXECUTABLE=$(CURDIR)/$(PY) -DBUILD_TESTING=OFF > build/$$name.log 2>&1 \
+	    || { cat build/$$name.log; exit 1; }; \
+	  cmake --build build/$$name -j2 >> build/$$name.log 2>&1 || { tail -50 build/$$name.log; exit 1; }; \
+	  cmake --install build/$$name >> build/$$name.log 2>&1; \
+	done
 	@touch $@
 
 $(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg

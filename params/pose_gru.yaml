@@ -22,3 +22,6 @@ pose_gru:
     # correlated from frame to frame; 10 from offline runs of the outage on the train drives (round_00, round_01)
     outage_cnn_inflation: 4.0
     path_length: 500         # refined poses on /dels3d/path/refined (nav_msgs/Path, latched); 0: off
+    publish_tf: true                    # /tf: map -> odom (odom -> base_link on /tf) or map -> base_link
+    odom_frame: odom
+    camera_frame: camera_optical        # /tf_static: base_link -> camera_optical (camera_in_base_link)

@@ -9,6 +9,7 @@ from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 
 from dels3d_ros.cli.processes import stop
+from dels3d_ros.core.stamps import stamp_ns
 from dels3d_ros.nodes import conversions as conv
 
 
@@ -58,12 +59,15 @@ def test_stamps_going_backwards_restart_the_gru_each_counted_and_every_pose_is_a
         rclpy.try_shutdown()
 
 
-def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_and_the_camera_s_has_its_own_topic():
+def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and_on_tf():
     import numpy as np
     from scipy.spatial.transform import Rotation
+    from tf2_msgs.msg import TFMessage
 
     from dels3d_ros.core.geometry import Pose
     from dels3d_ros.core.mounting import Mounting
+    from dels3d_ros.nodes.qos import LATCHED
+    from dels3d_ros.nodes.tf_frames import transform_msg, transform_pose
 
     # the camera 1.6 m ahead of base_link and 1.4 m above, facing forward, pitched 3 deg down
     optical = Rotation.from_euler("y", 3, degrees=True) * Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
@@ -76,17 +80,38 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_and_the_camera_s
     for key, topic in (("base", "/dels3d/pose/refined"), ("camera", "/dels3d/pose/refined_camera")):
         node.create_subscription(PoseWithCovarianceStamped, topic, lambda m, k=key: got[k].setdefault(
             m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m), 100)
+    tf: dict[tuple[str, str], dict[int, Pose]] = {}
+    static: list = []
+
+    def keep_tf(msg):
+        for t in msg.transforms:
+            tf.setdefault((t.header.frame_id, t.child_frame_id), {})[stamp_ns(t.header.stamp)] = transform_pose(t)
+    node.create_subscription(TFMessage, "/tf", keep_tf, 100)
+    node.create_subscription(TFMessage, "/tf_static", lambda m: static.extend(m.transforms), LATCHED)
     pub = node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
+    tf_pub = node.create_publisher(TFMessage, "/tf", 100)
     gru = NodeProcess("pose_gru", {"camera_in_base_link": [float(v) for v in (1.6, 0.0, 1.4, *optical.as_quat())]})
     cov = np.diag([0.5, 0.5, 0.5, 1e-3, 1e-3, 1e-3])
-    try:
-        for k in range(80):
+
+    def odom_base(k: int) -> Pose:       # a wheel odometry that drifted 3 m and 2 deg from the map
+        return Pose.from_euler(0.0, 0.0, 0.05 * k + 0.035, [2.0 * k + 3.0, 0.1 * k, 0.0])
+
+    def drive(ks, with_odometry: bool) -> list[int]:
+        sent = []
+        for k in ks:
             camera = mounting.camera_pose(Pose.from_euler(0.0, 0.0, 0.05 * k, [2.0 * k, 0.1 * k, 0.0]))
             stamp = 10**9 + k * 10**8
-            pub.publish(conv.pose_with_covariance_to_msg(camera, cov, conv.header(
-                conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), "map")))
-            if spin_until(ex, lambda s=stamp: s in got["base"] and s in got["camera"], 0.3) and len(got["base"]) > 5:
+            time_msg = conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9)
+            if with_odometry:
+                tf_pub.publish(TFMessage(transforms=[transform_msg(odom_base(k), time_msg, "odom", "base_link")]))
+                spin_until(ex, lambda: False, 0.05)
+            pub.publish(conv.pose_with_covariance_to_msg(camera, cov, conv.header(time_msg, "map")))
+            sent.append(stamp)
+            if spin_until(ex, lambda s=stamp: s in got["base"] and s in got["camera"], 0.3) and len(sent) > 8:
                 break
+        return sent
+    try:
+        alone = drive(range(80), with_odometry=False)
         both = sorted(set(got["base"]) & set(got["camera"]))
         assert both, gru.output
         for s in both:
@@ -99,6 +124,24 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_and_the_camera_s
                                        mounting.base_covariance(conv.msg_to_pose(cam.pose), cam_cov), atol=1e-9)
             # base_link sits 1.6 m behind and 1.4 m below the camera, whatever the GRU made of the pose
             assert np.linalg.norm(conv.msg_to_pose(cam.pose).t - expected.t) == pytest.approx(np.hypot(1.6, 1.4))
+        # no odometry on /tf: the refined pose goes out as map -> base_link; the mounting on /tf_static
+        answered = [s for s in alone if s in got["base"]]
+        assert spin_until(ex, lambda: all(s in tf.get(("map", "base_link"), {}) for s in answered), 5), list(tf)
+        for s in answered:
+            np.testing.assert_allclose(tf["map", "base_link"][s].t, conv.msg_to_pose(got["base"][s].pose.pose).t,
+                                       atol=1e-6)
+        assert spin_until(ex, lambda: bool(static), 5)
+        (mount,) = static
+        assert (mount.header.frame_id, mount.child_frame_id) == ("base_link", "camera_optical")
+        np.testing.assert_allclose(transform_pose(mount).t, [1.6, 0.0, 1.4])
+        # odom -> base_link on /tf: the refined pose goes out as map -> odom, map -> odom -> base_link = refined
+        with_odometry = drive(range(100, 180), with_odometry=True)
+        answered = [s for s in with_odometry if s in got["base"]]
+        assert spin_until(ex, lambda: any(s in tf.get(("map", "odom"), {}) for s in answered), 5), list(tf)
+        for s in (s for s in answered if s in tf.get(("map", "odom"), {})):
+            k = (s - 10**9) // 10**8
+            composed = tf["map", "odom"][s] @ odom_base(k)
+            np.testing.assert_allclose(composed.t, conv.msg_to_pose(got["base"][s].pose.pose).t, atol=1e-6)
     finally:
         stop(gru.p)
         ex.shutdown()

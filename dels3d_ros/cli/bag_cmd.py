@@ -25,15 +25,24 @@ def add_parser(sub) -> None:
     e.set_defaults(func=cmd_export)
 
 
+# issue 22's car: GNSS/INS at 50 Hz, 13 ms off the camera; the camera 1.6 m ahead of base_link and 1.4 m above,
+# facing forward and pitched 3 deg down; radial distortion k1 = -0.25; JPEG images
+CAR = {"gnss_rate": 50.0, "gnss_offset_ms": 13.0, "camera_mount": "1.6 0 1.4 0.512917 -0.512917 0.486740 -0.486740",
+       "distortion": "-0.25 0 0 0 0", "compressed": True}
+
+
 def add_car_arguments(p) -> None:
     """--gnss-rate, --gnss-offset-ms, --camera-mount, --distortion and --compressed: the drive as a car records
     it."""
+    p.add_argument("--car", action="store_true",
+                   help="as issue 22's car records it: these options' values unless given: "
+                        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in CAR.items() if v is not True)
+                        + ", --compressed")
     p.add_argument("--gnss-rate", type=float, metavar="HZ",
                    help="GPS/IMU poses a second on their own clock, the frames' noisy poses interpolated to it "
                         "(default: one with every camera frame, with its stamp)")
-    p.add_argument("--gnss-offset-ms", type=float, default=0.0, metavar="MS",
-                   help="with --gnss-rate: the GPS/IMU clock's stamps this far after the camera's (default "
-                        "%(default)s)")
+    p.add_argument("--gnss-offset-ms", type=float, metavar="MS",
+                   help="with --gnss-rate: the GPS/IMU clock's stamps this far after the camera's (default 0)")
     p.add_argument("--camera-mount", metavar="'X Y Z QX QY QZ QW'",
                    help="the camera optical frame's pose in base_link (m, unit quaternion): the GPS/IMU poses, the "
                         "odometry and the ground truth are base_link's (default: the camera's own)")
@@ -51,7 +60,11 @@ def car_recording(args: argparse.Namespace):
     from ..core.distortion import Lens
     from ..core.mounting import IDENTITY, Mounting
 
-    gnss = GnssClock(args.gnss_rate, args.gnss_offset_ms) if args.gnss_rate is not None else None
+    if args.car:
+        for key, value in CAR.items():
+            if getattr(args, key) in (None, False):
+                setattr(args, key, value)
+    gnss = GnssClock(args.gnss_rate, args.gnss_offset_ms or 0.0) if args.gnss_rate is not None else None
     try:
         mounting = Mounting.from_list([float(v) for v in (args.camera_mount or "").split()] or IDENTITY)
     except ValueError as e:

@@ -25,6 +25,7 @@ from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, OdometryInput, mounting_of
 from .qos import LATCHED
 from .runner import Param, StartupError, declare_params, run_node
+from .tf_frames import TF_PARAMS, TfPublisher
 
 PARAMS = (
     Param("weights", "", "pose GRU weights (.safetensors); empty: the ones the package ships"),
@@ -39,6 +40,7 @@ PARAMS = (
     Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
           (0.0, 100.0)),
     *VEHICLE_PARAMS,
+    *TF_PARAMS,
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
@@ -81,6 +83,8 @@ class PoseGRUNode(ManagedNode):
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
         self.camera_pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", 100)
         self.mounting = mounting_of(p)
+        self.tf = TfPublisher(self, p, self.mounting, str(p["map_frame"]),
+                              lambda why: self.stats.drop(self.get_logger(), why)) if p["publish_tf"] else None
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
@@ -125,9 +129,12 @@ class PoseGRUNode(ManagedNode):
                                    throttle_duration_sec=5.0)
         hdr = conv.header(msg.header.stamp, self.map_frame)
         self.camera_pub.publish(conv.pose_with_covariance_to_msg(refined, cov, hdr))
-        out = conv.pose_with_covariance_to_msg(self.mounting.base_pose(refined),
-                                               self.mounting.base_covariance(refined, cov), hdr)
+        base = self.mounting.base_pose(refined)
+        out = conv.pose_with_covariance_to_msg(base, self.mounting.base_covariance(refined, cov), hdr)
         self.pub.publish(out)
+        if self.tf is not None:
+            self.tf.publish(hdr.stamp, base)
+            self.stats.values["tf"] = self.tf.mode
         self.stats.count("published")
         if self.path is not None:
             if reset:
