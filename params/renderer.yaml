@@ -16,5 +16,5 @@ renderer:
     gnss_max_gap_s: 0.5        # GPS/IMU poses further apart are not interpolated between
     gnss_max_extrapolation_s: 0.1   # past the last GPS/IMU pose at constant velocity; further: the outage path
     base_frame: base_link      # the vehicle's frame: /gnss_imu/pose is its pose in map
-    camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # camera optical frame in base_link: x y z qx qy qz qw
-    odometry_frame: camera_optical   # /vehicle/twist's frame: base_frame or the camera's (SynthTown's bags)
+    camera_frame: camera_optical
+    camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # x y z qx qy qz qw; identity: from /tf_static

@@ -1,7 +1,8 @@
 """A car's GPS/IMU over real DDS: a tiny drive exported as a car records it (base_link's poses at twice and at
 half the camera's rate, stamped off the camera's; the camera mounted ahead of and above base_link), replayed into
-map_server and the renderer. Every camera frame gets its coarse label map with the image's stamp, rendered at the
-GPS/IMU pose slerped to that stamp and moved to the camera."""
+map_server and the renderer, the mounting on the bag's /tf_static as robot_state_publisher gives it. Every camera
+frame gets its coarse label map with the image's stamp, rendered at the GPS/IMU pose slerped to that stamp and
+moved to the camera."""
 
 import numpy as np
 import pytest
@@ -38,7 +39,7 @@ def graph(tiny_dataset):
     ex.add_node(node)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     # SynthTown's slow camera: a pose may be 1.5 s from the next one
-    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0, "camera_in_base_link": MOUNT})
+    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0})     # the mounting: /tf_static
     yield Dataset.load(tiny_dataset), node, ex, renderer
     for proc in (renderer, server):
         stop(proc.p)
@@ -79,7 +80,7 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
     node.maps.clear()
     play = NodeProcess("bag_replay", {"bag_path": str(bag), "rate": 4.0, "wait_for_subscribers": 1,
                                       "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
-                                      "topics": '["/camera/camera_info", "/gnss_imu/pose"]'})
+                                      "topics": '["/tf_static", "/camera/camera_info", "/gnss_imu/pose"]'})
     try:
         assert spin_until(ex, lambda: play.p.poll() is not None, 120), play.output
         assert play.p.returncode == 0, play.output + renderer.output

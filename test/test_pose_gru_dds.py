@@ -67,7 +67,7 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and
     from dels3d_ros.core.geometry import Pose
     from dels3d_ros.core.mounting import Mounting
     from dels3d_ros.nodes.qos import LATCHED
-    from dels3d_ros.nodes.tf_frames import transform_msg, transform_pose
+    transform_msg, transform_pose = conv.transform_msg, conv.transform_pose
 
     # the camera 1.6 m ahead of base_link and 1.4 m above, facing forward, pitched 3 deg down
     optical = Rotation.from_euler("y", 3, degrees=True) * Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
@@ -142,6 +142,15 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and
             k = (s - 10**9) // 10**8
             composed = tf["map", "odom"][s] @ odom_base(k)
             np.testing.assert_allclose(composed.t, conv.msg_to_pose(got["base"][s].pose.pose).t, atol=1e-6)
+        # a /tf_static mounting that contradicts the parameter is refused, counted, and the parameter's kept
+        other = node.create_publisher(TFMessage, "/tf_static", LATCHED)
+        other.publish(TFMessage(transforms=[transform_msg(Pose.from_euler(0, 0, 0, [0.5, 0, 1.0]), conv.Time(),
+                                                          "base_link", "camera_optical")]))
+        assert gru.wait_for("contradicts camera_in_base_link", 10), gru.output
+        later = drive(range(200, 280), with_odometry=False)
+        s = next(s for s in later if s in got["base"])
+        cam = conv.msg_to_pose(got["camera"][s].pose.pose)
+        assert np.linalg.norm(cam.t - conv.msg_to_pose(got["base"][s].pose.pose).t) == pytest.approx(np.hypot(1.6, 1.4))
     finally:
         stop(gru.p)
         ex.shutdown()

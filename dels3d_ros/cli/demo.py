@@ -20,11 +20,10 @@ from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
 IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
-VEHICLE_NODES = ("renderer", "pose_gru")         # camera_in_base_link: where the car's camera sits
 # who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
 DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/image_raw/compressed": IMAGE_NODES,
                  "/camera/camera_info": ("renderer",), "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"),
-                 "/ground_truth/pose": ("recorder",)}
+                 "/ground_truth/pose": ("recorder",), "/tf_static": ("renderer", "pose_gru")}
 
 
 def add_parser(sub) -> None:
@@ -84,8 +83,8 @@ def own_domain() -> None:
 
 def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=None):
     """The stack file's graph reading `dataset`'s map, taking the images reliably (a replay or a drive player
-    publishes them, reliable), with the CarRecording `car`'s camera mounting if given, plus a recorder of the
-    demo's topics when asked."""
+    publishes them, reliable; JPEG ones when the CarRecording `car` has them; the mounting comes on the drive's
+    /tf_static), plus a recorder of the demo's topics when asked."""
     from ..core.drive_report import RECORDED_TOPICS
     from .stack_cmd import NodeSpec, StackConfig
 
@@ -97,10 +96,6 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
             spec.parameters.setdefault("camera_reliability", "reliable")
             if car is not None and car.compressed:
                 spec.parameters["image_transport"] = "compressed"
-        if spec.name in VEHICLE_NODES and car is not None and not car.mounting.is_identity:
-            m = car.mounting
-            spec.parameters.update(camera_in_base_link=[*map(float, m.position), *map(float, m.rotation.as_quat())],
-                                   odometry_frame="base_link")     # as the export writes the car's odometry
     if recording is not None:
         config.nodes.append(NodeSpec("recorder", None, {"output": str(recording), "topics": RECORDED_TOPICS}))
     return config

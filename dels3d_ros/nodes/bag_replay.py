@@ -66,7 +66,9 @@ class BagReplay(GuardedNode):
             raise StartupError(f"bag_replay: parameter initial_pose_from={self.initial_pose_from!r}: the bag has no "
                                f"{pose_type} topic of that name ({sorted(self.source.topics)})")
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
-        self.pubs = {t: self.create_publisher(message_class(self.source.topics[t]), remap.get(t, t), qos)
+        # /tf_static is latched, as tf2's static broadcaster publishes it: a node that starts later still gets it
+        self.pubs = {t: self.create_publisher(message_class(self.source.topics[t]), remap.get(t, t),
+                                              LATCHED if t == "/tf_static" else qos)
                      for t in self.topics}
         self.clock_pub = self.create_publisher(Clock, "/clock", 10) if publish_clock else None
         self.diag = Diagnostics(self)       # published from the play loop: run() does not spin

@@ -9,7 +9,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, TileInfo
 from dels3d_msgs.msg import RoadGrid as RoadGridMsg
-from geometry_msgs.msg import Point, PoseWithCovarianceStamped
+from geometry_msgs.msg import Point, PoseWithCovarianceStamped, TransformStamped
 from geometry_msgs.msg import Pose as PoseMsg
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 from std_msgs.msg import Header
@@ -146,12 +146,12 @@ def msg_to_pose(msg: PoseMsg) -> Pose:
 MAX_SPEED_M_PER_S, MAX_RATE_RAD_PER_S = 150.0, 20.0      # beyond any road vehicle's: a corrupt message
 
 
-def msg_to_twist(msg, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
-    """(linear m/s, angular rad/s) of a TwistWithCovarianceStamped in frame_id; ValueError for another frame
-    (there is no tf2 here to move it), NaN/inf or a speed no vehicle has."""
-    if msg.header.frame_id != frame_id:
-        raise ValueError(f"twist in frame {msg.header.frame_id!r}, not the odometry frame {frame_id!r} "
-                         "(odometry_frame: base_frame or the camera's)")
+def msg_to_twist(msg, frames: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(linear m/s, angular rad/s) of a TwistWithCovarianceStamped in one of `frames`; ValueError for another
+    frame (there is no tf2 here to move it), NaN/inf or a speed no vehicle has."""
+    if msg.header.frame_id not in frames:
+        raise ValueError(f"twist in frame {msg.header.frame_id!r}, not in {' or '.join(frames)} (base_frame, "
+                         "camera_frame)")
     t = msg.twist.twist
     linear = np.array([t.linear.x, t.linear.y, t.linear.z])
     angular = np.array([t.angular.x, t.angular.y, t.angular.z])
@@ -220,3 +220,19 @@ def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: H
     return MapInfo(header=hdr, map_path=map_path, classes=classes, tile_size=float(smap.tile_size),
                    point_spacing=float(smap.point_spacing), has_road_grid=smap.road_grid is not None, tiles=tiles,
                    min=point(lo), max=point(hi), num_points=smap.num_points, num_points_published=num_published)
+
+
+def transform_msg(pose: Pose, stamp, parent: str, child: str) -> TransformStamped:
+    """A pose of `child` in `parent` as a TransformStamped."""
+    t = TransformStamped()
+    t.header.stamp, t.header.frame_id, t.child_frame_id = stamp, parent, child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = map(float, pose.t)
+    r = t.transform.rotation
+    r.x, r.y, r.z, r.w = map(float, pose.q)
+    return t
+
+
+def transform_pose(t: TransformStamped) -> Pose:
+    """A TransformStamped's pose of its child in its parent; ValueError for NaN or a non-unit quaternion."""
+    tr, r = t.transform.translation, t.transform.rotation
+    return Pose(np.array([r.x, r.y, r.z, r.w]), np.array([tr.x, tr.y, tr.z]))

@@ -22,7 +22,7 @@ from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .odometry_input import VEHICLE_PARAMS, OdometryInput, mounting_of
+from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
 from .qos import LATCHED
 from .runner import Param, StartupError, declare_params, run_node
 from .tf_frames import TF_PARAMS, TfPublisher
@@ -82,21 +82,23 @@ class PoseGRUNode(ManagedNode):
         # the vehicle's pose for planners (base_link, REP-105), the camera's for the renderer's refined label map
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
         self.camera_pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", 100)
-        self.mounting = mounting_of(p)
-        self.tf = TfPublisher(self, p, self.mounting, str(p["map_frame"]),
-                              lambda why: self.stats.drop(self.get_logger(), why)) if p["publish_tf"] else None
+        self.mount = MountingSource(self, p, self._drop)
+        self.tf = TfPublisher(self, p, self.mount, str(p["map_frame"]), self._drop) if p["publish_tf"] else None
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
         self.tracker = outage_tracker(p)
-        self.odometry_input = OdometryInput(p)
+        self.odometry_input = OdometryInput(p, self.mount)
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.get_logger().info(f"pose GRU from {path}")
+
+    def _drop(self, why: str) -> None:
+        self.stats.drop(self.get_logger(), why)
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:
@@ -129,8 +131,9 @@ class PoseGRUNode(ManagedNode):
                                    throttle_duration_sec=5.0)
         hdr = conv.header(msg.header.stamp, self.map_frame)
         self.camera_pub.publish(conv.pose_with_covariance_to_msg(refined, cov, hdr))
-        base = self.mounting.base_pose(refined)
-        out = conv.pose_with_covariance_to_msg(base, self.mounting.base_covariance(refined, cov), hdr)
+        mounting = self.mount.mounting
+        base = mounting.base_pose(refined)
+        out = conv.pose_with_covariance_to_msg(base, mounting.base_covariance(refined, cov), hdr)
         self.pub.publish(out)
         if self.tf is not None:
             self.tf.publish(hdr.stamp, base)

@@ -41,7 +41,7 @@ from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
-from .odometry_input import VEHICLE_PARAMS, OdometryInput, mounting_of
+from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
 from .qos import LATCHED
 from .runner import declare, declare_params, run_node
 
@@ -93,8 +93,8 @@ class Renderer(ManagedNode):
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
 
     def configure(self) -> None:
-        self.odometry_input = OdometryInput(self.vehicle_params)
-        self.mounting = mounting_of(self.vehicle_params)       # /gnss_imu/pose is base_link's
+        self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
+        self.odometry_input = OdometryInput(self.vehicle_params, self.mount)
         self.coarse_source = CoarsePoseSource(self.outage_policy)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self.gnss_track = PoseTrack(self.gnss_limits)
@@ -230,7 +230,7 @@ class Renderer(ManagedNode):
                 if got.extrapolated_s > 0:
                     group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
                     self._went_on_without = max(self._went_on_without, stamp)
-                self._render_coarse(stamp, self.mounting.camera_pose(got.pose))
+                self._render_coarse(stamp, self.mount.mounting.camera_pose(got.pose))   # base_link's
             else:
                 self._went_on_without = max(self._went_on_without, stamp)
                 self._cover_with_prediction(stamp)

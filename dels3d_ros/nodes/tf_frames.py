@@ -6,59 +6,43 @@ as map -> base_link; the camera's mounting goes on /tf_static as base_link -> ca
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import TransformStamped
 from tf2_msgs.msg import TFMessage
 
 from ..core.geometry import Pose
-from ..core.mounting import Mounting
 from ..core.pose_track import PoseTrack, TrackLimits
 from ..core.stamps import stamp_ns
+from . import conversions as conv
+from .odometry_input import MountingSource
 from .qos import LATCHED
 from .runner import Param
 
 TF_PARAMS = (
     Param("publish_tf", True, "publish the refined pose on /tf (map -> odom when odom -> base_link comes on /tf, "
-          "else map -> base_link) and the camera's mounting on /tf_static (base_link -> camera_frame)"),
+          "else map -> base_link) and a camera_in_base_link parameter on /tf_static (base_link -> camera_frame)"),
     Param("odom_frame", "odom", "the odometry frame of odom -> base_link on /tf (REP-105)"),
-    Param("camera_frame", "camera_optical", "the camera optical frame: the child of base_link on /tf_static"),
 )
-
-
-def transform_msg(pose: Pose, stamp, parent: str, child: str) -> TransformStamped:
-    """A pose of `child` in `parent` as a TransformStamped."""
-    t = TransformStamped()
-    t.header.stamp, t.header.frame_id, t.child_frame_id = stamp, parent, child
-    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = map(float, pose.t)
-    r = t.transform.rotation
-    r.x, r.y, r.z, r.w = map(float, pose.q)
-    return t
-
-
-def transform_pose(t: TransformStamped) -> Pose:
-    """A TransformStamped's pose of its child in its parent; ValueError for NaN or a non-unit quaternion."""
-    tr, r = t.transform.translation, t.transform.rotation
-    return Pose(np.array([r.x, r.y, r.z, r.w]), np.array([tr.x, tr.y, tr.z]))
 
 
 class TfPublisher:
     """pose_gru's /tf and /tf_static; `mode` says which transform the refined pose went out as."""
 
-    def __init__(self, node, params: dict, mounting: Mounting, map_frame: str, drop) -> None:
+    def __init__(self, node, params: dict, mount: MountingSource, map_frame: str, drop) -> None:
         self.drop = drop              # drop(why): a bad odom -> base_link transform
         self.map_frame, self.base_frame, self.odom_frame = map_frame, params["base_frame"], params["odom_frame"]
         self.odom = PoseTrack(TrackLimits(max_gap_s=1.0, max_extrapolation_s=0.2))    # odom -> base_link
         self.mode = ""
         node.create_subscription(TFMessage, "/tf", self.on_tf, 100)
         self.pub = node.create_publisher(TFMessage, "/tf", 100)
-        self.static_pub = node.create_publisher(TFMessage, "/tf_static", LATCHED)
-        self.static_pub.publish(TFMessage(transforms=[transform_msg(mounting.pose, node.get_clock().now().to_msg(),
-                                                                    self.base_frame, params["camera_frame"])]))
+        if mount.from_parameter:      # else robot_state_publisher (or nobody: SynthTown's identity) has it
+            self.static_pub = node.create_publisher(TFMessage, "/tf_static", LATCHED)
+            self.static_pub.publish(TFMessage(transforms=[conv.transform_msg(
+                mount.mounting.pose, node.get_clock().now().to_msg(), self.base_frame, params["camera_frame"])]))
 
     def on_tf(self, msg: TFMessage) -> None:
         for t in msg.transforms:
             if t.header.frame_id == self.odom_frame and t.child_frame_id == self.base_frame:
                 try:
-                    self.odom.add(stamp_ns(t.header.stamp), transform_pose(t), np.zeros((6, 6)))
+                    self.odom.add(stamp_ns(t.header.stamp), conv.transform_pose(t), np.zeros((6, 6)))
                 except ValueError as e:
                     self.drop(f"/tf {self.odom_frame} -> {self.base_frame} dropped: {e}")
 
@@ -66,8 +50,8 @@ class TfPublisher:
         """base_link's refined pose at `stamp` as map -> odom (odom -> base_link known then) or map -> base_link."""
         odom_base = self.odom.at(stamp_ns(stamp))
         if odom_base is not None:
-            t = transform_msg(base @ odom_base.pose.inverse(), stamp, self.map_frame, self.odom_frame)
+            t = conv.transform_msg(base @ odom_base.pose.inverse(), stamp, self.map_frame, self.odom_frame)
         else:
-            t = transform_msg(base, stamp, self.map_frame, self.base_frame)
+            t = conv.transform_msg(base, stamp, self.map_frame, self.base_frame)
         self.mode = f"{t.header.frame_id} -> {t.child_frame_id}"
         self.pub.publish(TFMessage(transforms=[t]))

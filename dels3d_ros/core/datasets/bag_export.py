@@ -31,6 +31,7 @@ TOPICS = {
     "/ground_truth/labels": "sensor_msgs/msg/Image",
 }
 COMPRESSED = {"/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage"}   # image_transport's JPEG
+TF_STATIC = {"/tf_static": "tf2_msgs/msg/TFMessage"}      # the mounting, as robot_state_publisher gives it
 JPEG_QUALITY = 90
 CAMERA_FRAME = "camera_optical"
 BASE_FRAME = "base_link"
@@ -73,9 +74,9 @@ class CarRecording:
     @property
     def topics(self) -> dict[str, str]:
         """The export's topics and types."""
-        if not self.compressed:
-            return dict(TOPICS)
-        return {**{t: m for t, m in TOPICS.items() if t != "/camera/image_raw"}, **COMPRESSED}
+        topics = dict(TOPICS) if not self.compressed else \
+            {**{t: m for t, m in TOPICS.items() if t != "/camera/image_raw"}, **COMPRESSED}
+        return topics if self.mounting.is_identity else {**topics, **TF_STATIC}
 
     @property
     def name(self) -> str:
@@ -135,6 +136,14 @@ class _Messages:
         return self.t["geometry_msgs/msg/TwistWithCovarianceStamped"](
             header=hdr, twist=self.t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance))
 
+    def mounting(self, hdr, mounting: Mounting):
+        """TFMessage with base_link -> camera_optical."""
+        v, q = self.t["geometry_msgs/msg/Vector3"], self.t["geometry_msgs/msg/Quaternion"]
+        transform = self.t["geometry_msgs/msg/Transform"](translation=v(*map(float, mounting.position)),
+                                                          rotation=q(*map(float, mounting.rotation.as_quat())))
+        return self.t["tf2_msgs/msg/TFMessage"](transforms=[self.t["geometry_msgs/msg/TransformStamped"](
+            header=hdr, child_frame_id=CAMERA_FRAME, transform=transform)])
+
     def jpeg(self, hdr, rgb: np.ndarray):
         ok, data = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         return self.t["sensor_msgs/msg/CompressedImage"](header=hdr, format="rgb8; jpeg compressed bgr8",
@@ -187,6 +196,8 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
             at = gnss.stamps(r.stamps_ns[0], r.stamps_ns[-1])
             on_clock = resample(list(r.stamps_ns), noisy, at, TrackLimits(float("inf"), 1.0 / gnss.rate_hz))
             gnss_poses = list(zip(at, on_clock, strict=True))
+        if not mounting.is_identity:       # first, before any frame: the graph needs it for the first one
+            write("/tf_static", r.stamps_ns[0], m.mounting(m.header(r.stamps_ns[0], BASE_FRAME), mounting))
         rows = list(zip(r.frames, r.stamps_ns, truth, twists, strict=True))
         for frame, stamp, gt, (linear, angular) in tqdm(rows, desc=f"bag {round_name}", unit="frame",
                                                         disable=None if show_progress else True):
