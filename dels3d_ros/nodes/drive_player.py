@@ -11,9 +11,9 @@ from pathlib import Path
 
 from ..core.bags import BagSource
 
-# the image first: latency starts there
-INPUTS = ["/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info", "/gnss_imu/pose",
-          "/vehicle/twist"]
+# the image first: latency starts there (after the mounting, which only the first frame carries)
+INPUTS = ["/tf_static", "/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info",
+          "/gnss_imu/pose", "/vehicle/twist"]
 
 
 def cdr_stamp_ns(data: bytes) -> int:
@@ -74,12 +74,14 @@ class DrivePlayer:
         from rclpy.signals import SignalHandlerOptions
 
         from .bag_replay import message_class
+        from .qos import LATCHED
 
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)    # Ctrl-C / SIGTERM stay the command's
         self.node = rclpy.create_node(name)
         qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         types = {t: m for f in frames[:1] for t, m in f["types"].items()}      # every frame's: the bag's
-        self.pubs = {t: self.node.create_publisher(message_class(m), t, qos) for t, m in types.items()}
+        self.pubs = {t: self.node.create_publisher(message_class(m), t, LATCHED if t == "/tf_static" else qos)
+                     for t, m in types.items()}
         self.arrived: dict[str, dict[int, float]] = {t: {} for t in outputs}
         self.data: dict[str, dict[int, bytes]] = {t: {} for t in outputs}
         self.keep_data = keep_data
