@@ -34,6 +34,8 @@ def add_parser(bsub) -> None:
                                      "node (which node takes the cores).")
     add_drive_arguments(st, bags=False)
     add_car_arguments(st)
+    st.add_argument("--image-size", metavar="WxH", help="publish the drive's rgb8 images resized to this (a "
+                    "5 MP camera: 2592x1944) with camera_info to match (default: as exported, 608x512)")
     st.add_argument("--frames", type=int, default=100, help="frames per rate step")
     st.add_argument("--rates", type=float, nargs="+", default=[5.0, 8.0, 10.0, 12.0, 15.0, 20.0],
                     help="frames/s to try, rising")
@@ -157,6 +159,33 @@ def _stack_file(config, folder: Path) -> Path:
     return path
 
 
+def resized(frames: list[dict], size: str) -> list[dict]:
+    """The frames with their rgb8 images resized to WxH and camera_info scaled to match (a larger camera)."""
+    import cv2
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from ..nodes import conversions as conv
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"error: --image-size {size!r}: expected WxH, e.g. 2592x1944") from None
+
+    def one(topic: str, data: bytes) -> bytes:
+        if topic == "/camera/image_raw":
+            msg = deserialize_message(data, Image)
+            image = cv2.resize(conv.msg_to_image(msg), (w, h), interpolation=cv2.INTER_LINEAR)
+            return serialize_message(conv.image_to_msg(image, msg.encoding, msg.header))
+        if topic == "/camera/camera_info":
+            msg = deserialize_message(data, CameraInfo)
+            return serialize_message(conv.camera_to_msg(conv.msg_to_camera(msg).scaled(w, h), msg.header))
+        if topic == "/camera/image_raw/compressed":
+            raise SystemExit("error: --image-size takes raw images (not --compressed)")
+        return data
+    return [{**f, "msgs": [(t, one(t, d)) for t, d in f["msgs"]]} for f in frames]
+
+
 def cmd_bench_stack(args: argparse.Namespace) -> int:
     from ..nodes.drive_player import load_frames
     from .demo import own_domain, prepare_drive, stack_for
@@ -166,6 +195,8 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     _, _, bag = prepare_drive(args.dataset, car=car)
     own_domain()
     frames = load_frames(bag, args.frames)
+    if args.image_size:
+        frames = resized(frames, args.image_size)
     config = stack_for(args.params, args.dataset, car=car)
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
         progress("separate processes ...")

@@ -59,15 +59,16 @@ def prepare_drive(dataset: Path, bags: Path = Path("data/bags"), round_name: str
     """The dataset (SynthTown small generated when missing), a round (default: its first test round) and that
     round's drive bag (exported once into `bags`, as the CarRecording `car` records it if given)."""
     from ..core.bags import BagSource
-    from ..core.datasets.bag_export import export_round
+    from ..core.datasets.bag_export import CarRecording, export_round
     from ..core.datasets.format import Dataset
 
     ds = Dataset.load(ensure_dataset("small", out=dataset))
     test_round = round_name or ds.split("test")[0]
     if test_round not in ds.rounds:
         raise SystemExit(f"error: {dataset} has no round {test_round!r} (it has {', '.join(ds.rounds)})")
-    bag = Path(bags) / "-".join([Path(dataset).name, test_round, *([car.name] if car and car.name else [])])
-    if not (bag / "metadata.yaml").is_file() or "/vehicle/twist" not in BagSource(bag).topics:   # or older
+    car = car or CarRecording()
+    bag = Path(bags) / "-".join([Path(dataset).name, test_round, *([car.name] if car.name else [])])
+    if not (bag / "metadata.yaml").is_file() or set(BagSource(bag).topics) != set(car.topics):   # or older
         print(f"exporting {test_round} to {bag} ...", flush=True)
         shutil.rmtree(bag, ignore_errors=True)
         bag.parent.mkdir(parents=True, exist_ok=True)
