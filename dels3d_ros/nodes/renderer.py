@@ -1,8 +1,9 @@
-"""renderer: label maps from the semantic map at the coarse GPS/IMU pose (moved onto the road first)
-and at the refined pose, stamped with the camera image they belong to. Tiles come from map_server's
-differential service as the vehicle moves; a render never waits for a tile request, and a render
-made while tiles in view are still missing says so (LabelMap.tiles_missing). `/dels3d/render/ready`
-(latched Bool) turns true once the tiles around the first pose (or an /initialpose) are loaded."""
+"""renderer: label maps from the semantic map at the coarse GPS/IMU pose (read at each camera frame's
+stamp, moved to the camera and onto the road) and at the refined pose, stamped with the camera image they
+belong to. Tiles come from map_server's differential service as the vehicle moves; a render never waits for
+a tile request, and a render made while tiles in view are still missing says so (LabelMap.tiles_missing).
+`/dels3d/render/ready` (latched Bool) turns true once the tiles around the first pose (or an /initialpose)
+are loaded."""
 
 from __future__ import annotations
 
