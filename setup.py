@@ -20,7 +20,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
-    package_data={PACKAGE + ".nodes": ["fastdds.xml", "fastdds_large_images.xml"], PACKAGE: ["weights/*.safetensors", "weights/*.json"]},
+    package_data={PACKAGE + ".nodes": ["fastdds.xml", "fastdds_large_images.xml"],
+                  PACKAGE: ["weights/*.safetensors", "weights/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
