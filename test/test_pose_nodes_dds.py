@@ -99,17 +99,21 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     # camera_info, and tiles around the start (again until the renderer says ready: a pose sent before its
     # subscription matched is lost)
 
+    sent: list[int] = []
+
     def ready():
-        node.send(ds, noisy[0], r.stamps_ns[0] - 10 * 10**9)     # (camera time goes forward from here)
+        sent.append(r.stamps_ns[0] - 10 * 10**9 + len(sent) * 10**6)     # camera time goes forward from here
+        node.send(ds, noisy[0], sent[-1])
         return spin_until(ex, lambda: node.ready, 2.0)
     assert spin_until(ex, ready, 60), procs[1].output
-    # warm-up: a frame before the drive, again until its refined pose and segmentation come (every DDS link
-    # has matched)
-    warmup = r.stamps_ns[0] - 5 * 10**9
+    # warm-up: frames before the drive, each under a stamp of its own (the pose CNN answers a stamp once), until
+    # one's refined pose and segmentation come (every DDS link has matched)
+    warmups: list[int] = []
 
     def warmed_up():
-        node.frame(ds, name, 0, noisy[0], warmup)
-        return spin_until(ex, lambda: warmup in node.refined and warmup in node.seg, 1.0)
+        warmups.append(r.stamps_ns[0] - 5 * 10**9 + len(warmups) * 10**8)
+        node.frame(ds, name, 0, noisy[0], warmups[-1])
+        return spin_until(ex, lambda: any(w in node.refined and w in node.seg for w in warmups), 1.0)
     assert spin_until(ex, warmed_up, 30), [p.output[-1500:] for p in procs[2:]]
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
@@ -299,7 +303,7 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
                     for frame, v, w in (("camera_optical", [float("nan"), 0, 0], [0, 0, 0]),
                                         ("camera_optical", [0, 0, 5.0], [0, float("inf"), 0]),
                                         ("camera_optical", [0, 0, 1e4], [0, 0, 0]),
-                                        ("base_link", [5.0, 0, 0], [0, 0, 0.1]))]
+                                        ("utm", [5.0, 0, 0], [0, 0, 0.1]))]      # neither base_link nor the camera
                  + [(topic, m, (who,)) for topic, who in (("coarse", "pose_cnn"), ("refined", "segmenter"))
                     for m in bad_maps])
         for _ in range(3):                                               # 31 frames x 3 x 35: 3255 mutants

@@ -212,7 +212,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     from ..core.metrics import nees, pose_errors
     from ..nodes import conversions as conv
     from ..nodes.drive_player import load_frames
-    from ..nodes.odometry_input import OdometryInput
+    from ..nodes.odometry_input import MountingSource, OdometryInput
     from ..nodes.pose_gru import with_defaults
     from .demo import prepare_drive, stack_for
     from .stack_cmd import merged_params
@@ -230,7 +230,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         if spec.name == "pose_gru" and args.cnn_inflation is not None:
             spec.parameters["outage_cnn_inflation"] = args.cnn_inflation
     gru = with_defaults(merged_params(next(n for n in config.nodes if n.name == "pose_gru")))
-    odometry = OdometryInput(gru)
+    odometry = OdometryInput(gru, MountingSource(None, gru))
     print(f"playing {len(frames)} frames, no GPS/IMU for {args.outage_s:g} s in the middle"
           f"{' (offline)' if args.offline else ''} ...", file=sys.stderr, flush=True)
     if args.offline:

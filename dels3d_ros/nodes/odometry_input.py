@@ -28,9 +28,10 @@ SAME_MOUNTING_M, SAME_MOUNTING_RAD = 0.01, 0.002      # a /tf_static mounting th
 
 class MountingSource:
     """Where the camera sits: the parameter's mounting, or the latest /tf_static one when the parameter is unset.
-    A /tf_static mounting that contradicts a set parameter goes to drop(why)."""
+    A /tf_static mounting that contradicts a set parameter goes to drop(why). Without a node (an offline
+    evaluation), the parameter's alone."""
 
-    def __init__(self, node, params: dict, drop) -> None:
+    def __init__(self, node, params: dict, drop=None) -> None:
         try:
             self.mounting = Mounting.from_list(params["camera_in_base_link"])
         except ValueError as e:
@@ -38,7 +39,8 @@ class MountingSource:
         self.from_parameter = not self.mounting.is_identity
         self.frames = (params["base_frame"], params["camera_frame"])
         self.drop = drop
-        node.create_subscription(TFMessage, "/tf_static", self.on_tf_static, LATCHED)
+        if node is not None:
+            node.create_subscription(TFMessage, "/tf_static", self.on_tf_static, LATCHED)
 
     def on_tf_static(self, msg: TFMessage) -> None:
         for t in msg.transforms:

@@ -106,6 +106,8 @@ def spin_guarded(executor: Executor, node: Node) -> None:
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
         except Exception as e:
+            if not rclpy.ok():      # the context went down during spin_once (SIGINT): that is the shutdown
+                break
             report_internal_error(node, e)
 
 
