@@ -78,7 +78,7 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
     gnss = [m.log_time_ns for m in BagSource(bag).messages(["/gnss_imu/pose"])]
     assert not set(frames) & set(gnss) and abs(len(gnss) / len(frames) - ratio) < 0.15    # its own clock
     node.maps.clear()
-    play = NodeProcess("bag_replay", {"bag_path": str(bag), "rate": 4.0, "wait_for_subscribers": 1,
+    play = NodeProcess("bag_replay", {"bag_path": str(bag), "rate": 8.0, "wait_for_subscribers": 1,
                                       "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
                                       "topics": '["/tf_static", "/camera/camera_info", "/gnss_imu/pose"]'})
     try:

@@ -130,10 +130,11 @@ def test_a_camera_pose_s_covariance_moved_to_base_link_is_what_its_samples_give(
     cov = np.diag([0.04, 0.09, 0.01, 1e-4, 4e-4, 9e-4])
     rng = np.random.default_rng(0)
     base = mounting.base_pose(camera)
-    errors = []
-    for d in rng.multivariate_normal(np.zeros(6), cov, 20000):      # map-axis perturbations of the camera pose
-        moved = Pose.from_rotation(Rotation.from_rotvec(d[3:]) * camera.rotation, camera.t + d[:3])
-        b = mounting.base_pose(moved)
-        errors.append([*(b.t - base.t), *(b.rotation * base.rotation.inv()).as_rotvec()])
-    np.testing.assert_allclose(np.cov(np.array(errors).T), mounting.base_covariance(camera, cov), atol=2e-3)
+    d = rng.multivariate_normal(np.zeros(6), cov, 20000)          # map-axis perturbations of the camera pose
+    rotations = Rotation.from_rotvec(d[:, 3:]) * camera.rotation
+    # base_link = camera o mounting^-1: R_b = R_c R_m^T, t_b = t_c - R_b p_m
+    base_rotations = rotations * mounting.rotation.inv()
+    base_t = camera.t + d[:, :3] - base_rotations.apply(mounting.position)
+    errors = np.hstack([base_t - base.t, (base_rotations * base.rotation.inv()).as_rotvec()])
+    np.testing.assert_allclose(np.cov(errors.T), mounting.base_covariance(camera, cov), atol=2e-3)
     assert not np.allclose(mounting.base_covariance(camera, cov), cov, atol=1e-3)     # the lever arm shows
