@@ -82,7 +82,9 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
         {"name": "recorder", "params": "params/recorder.yaml",
          "parameters": {"output": str(tmp_path / "exists"), "topics": ["/x"]}}]}))
     (tmp_path / "exists").mkdir()                       # the recorder cannot start: its output exists
-    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "10"],
+    # 20 s: on a machine 1.7x slower than usual, each failing start of the recorder took seconds and a 10 s
+    # stack had restarted it only twice
+    proc = subprocess.Popen([*DELS3D, "stack", "--params", str(path), "--duration", "20"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
@@ -111,7 +113,7 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
     # the recorder fails at once every time: 1, 2, 4 s apart, not every 0.2 s
     delays = [line.split(" in ")[1].split(" s")[0] for line in out.splitlines()
               if line.startswith("[stack] restarting recorder")]
-    assert delays[:3] == ["1", "2", "4"] and len(delays) <= 5, out
+    assert delays[:3] == ["1", "2", "4"] and len(delays) <= 6, out
 
 
 def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
