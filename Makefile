@@ -21,9 +21,11 @@ $(VENV)/.stamp-apt: Makefile
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	@touch $@
 
+# --no-compile: byte-compiling every module of torch, open3d, pandas, ... took 70 of pip's 175 s here; Python
+# compiles what is imported, once, on first use.
 $(VENV)/.stamp-pip: $(VENV)/.stamp-apt requirements.txt constraints.txt
 	@echo "pip: installing requirements.txt pinned by constraints.txt into $(VENV)"
-	@$(PY) -m pip install -q -c constraints.txt -r requirements.txt 2>&1 | { grep -v 'is ignored: it is neither' || true; }
+	@$(PY) -m pip install -q --no-compile -c constraints.txt -r requirements.txt 2>&1 | { grep -v 'is ignored: it is neither' || true; }
 	@touch $@
 
 # The ROS msgs wheels' cmake exports name the wheel build host's Python; repoint them to ours.

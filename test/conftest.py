@@ -34,23 +34,40 @@ def small_map(tmp_path_factory):
     return path
 
 
+@contextlib.contextmanager
+def made_once(tmp_path_factory, name: str):
+    """A path under the test run's temporary root that every pytest-xdist worker shares, held under a file lock
+    while it is made: the first worker makes what is there, the others wait for it and reuse it."""
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp()
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        root = root.parent                    # the run's root, above each worker's own basetemp
+    path = root / "shared" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(path) + ".lock"):
+        yield path
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
-    """SynthTown `tiny`, seed 0, generated once per test session (about 7 s)."""
+    """SynthTown `tiny`, seed 0, generated once per test run (about 20 s) and shared by the workers."""
     from dels3d_ros.cli.synth_cmd import ensure_dataset
 
-    return ensure_dataset("tiny", 0, tmp_path_factory.mktemp("synth") / "tiny", quiet=True)
+    with made_once(tmp_path_factory, "tiny") as path:
+        return ensure_dataset("tiny", 0, path, quiet=True)
 
 
 @pytest.fixture(scope="session")
 def drive_bag(tiny_dataset, tmp_path_factory):
-    """The tiny dataset's test round exported as a rosbag2/MCAP drive bag."""
+    """The tiny dataset's test round exported as a rosbag2/MCAP drive bag, once per test run."""
     import subprocess
 
-    out = tmp_path_factory.mktemp("bags") / "drive"
-    subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out", str(out)],
-                   check=True, capture_output=True, timeout=300)
-    return out
+    with made_once(tmp_path_factory, "drive") as out:
+        if not (out / "metadata.yaml").is_file():
+            subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bag", "export", str(tiny_dataset), "--out",
+                            str(out)], check=True, capture_output=True, timeout=300)
+        return out
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -1,6 +1,7 @@
 import json
 
 import pytest
+from cli_in_process import dels3d
 from node_process import run_cli
 
 
@@ -29,8 +30,8 @@ def test_bench_render_scale_prints_one_json_object_with_a_row_per_map_size():
 
 def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset):
     def row(seed, method="noisy"):
-        res = run("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed),
-                  "--method", method, "--no-render", "--json")
+        res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--simulations", "3", "--seed", str(seed),
+                     "--method", method, "--no-render", "--json")
         assert res.returncode == 0, res.stderr
         return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -55,8 +56,8 @@ PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_d
 
 
 def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset):
-    res = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--no-render",
-              "--simulations", "2", "--threads", "1", "--json")
+    res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--no-render",
+                 "--simulations", "2", "--threads", "1", "--json")
     assert res.returncode == 0, res.stderr
     row = json.loads(res.stdout.strip().splitlines()[-1])
     got = {key: row[key] for key in PINNED_CNN_RNN_IT2_ON_TINY}
@@ -65,8 +66,8 @@ def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset):
 
 def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and_says_how(tiny_dataset, tmp_path):
     def outage(*extra):
-        res = run("eval", "outage", "--offline", "--dataset", str(tiny_dataset), "--bags", str(tmp_path),
-                  "--outage-s", "8", "--json", *extra)
+        res = dels3d("eval", "outage", "--offline", "--dataset", str(tiny_dataset), "--bags", str(tmp_path),
+                     "--outage-s", "8", "--json", *extra)
         assert res.returncode == 0, res.stderr
         return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -82,9 +83,9 @@ def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and
 
 
 def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
-    ok = run("map", "info", str(small_map))
+    ok = dels3d("map", "info", str(small_map))
     assert ok.returncode == 0 and "road grid" in ok.stdout
-    bad = run("map", "info", str(tmp_path / "missing"))
+    bad = dels3d("map", "info", str(tmp_path / "missing"))
     assert bad.returncode == 2 and "does not exist" in bad.stderr
 
 

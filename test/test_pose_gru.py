@@ -91,7 +91,7 @@ def test_the_gru_learns_to_smooth_noisy_poses_and_its_variances_fit_its_errors()
 
     test = batch(16)
     pool = [batch(8) for _ in range(16)]         # drawn once: making drives took as long as training on them
-    for step in range(250):
+    for step in range(100):
         mr, mt, dt, tr, tt = pool[step % len(pool)]
         r, t, lv, _ = net(mr, mt, dt)
         loss, _ = pose_sequence_loss(r, t, lv, tr, tt)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 from node_process import run_cli
 
+from dels3d_ros.cli.eval_restarts import lost_once_matched
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,6 +27,18 @@ def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the
     assert out["restarts"]["segmenter"]["frames_lost_seg"] > 0, out["restarts"]
     rec = out["recording"]
     # what the recorder counted is what it wrote; it may lack the first poses of a restarted pose_gru (they
-    # reached the player before the recorder had matched the new publisher: volatile topics, as ROS defaults)
+    # reached the player before the recorder had matched the new publisher: volatile topics, as ROS defaults),
+    # nothing once it has
     assert rec["matches"] and rec["refined_received_by_player"] > 20, rec
-    assert rec["refined_missing"] <= 0.1 * rec["refined_received_by_player"], rec
+    assert rec["refined_lost_once_matched"] == 0 and rec["refined_missing"] < rec["refined_received_by_player"] / 2, rec
+
+
+def test_a_pose_missing_from_the_recording_counts_as_lost_only_once_the_recorder_had_the_publisher():
+    sent = list(range(10))
+    restart_at = [5]                          # pose_gru killed before sent[5]: stamps 5, 6 precede the re-match
+    received = set(range(10)) - {4}           # the player missed 4 (the old pose_gru died with it)
+    recorded = {0, 1, 3, 7, 8, 9}
+    assert lost_once_matched(sent, received, recorded, restart_at) == [2]
+    assert lost_once_matched(sent, received, recorded | {2}, restart_at) == []
+    assert lost_once_matched(sent, received, (recorded | {2}) - {8}, restart_at) == [8]
+    assert lost_once_matched(sent, received, recorded | {2}, []) == [5, 6]

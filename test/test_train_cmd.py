@@ -1,8 +1,7 @@
 import json
-import subprocess
-import sys
 
 import pytest
+from cli_in_process import dels3d
 
 torch = pytest.importorskip("torch")
 
@@ -11,9 +10,8 @@ from dels3d_ros.core.weights import WeightsError, load_weights  # noqa: E402
 
 
 def train(dataset, out, steps):
-    return subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "train", "pose-cnn", str(dataset), "--out", str(out),
-                           "--steps", str(steps), "--batch-size", "2", "--size", "96x80", "--validate-every", "2",
-                           "--threads", "2", "--quiet"], capture_output=True, text=True, timeout=600)
+    return dels3d("train", "pose-cnn", str(dataset), "--out", str(out), "--steps", str(steps), "--batch-size", "2",
+                  "--size", "96x80", "--validate-every", "2", "--threads", "2", "--quiet")
 
 
 def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, tmp_path):
@@ -36,23 +34,19 @@ def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, 
         load_weights(net, tmp_path / "nope.safetensors")
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "dels3d_ros.cli", *args], capture_output=True, text=True, timeout=600)
-
-
 def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_dataset, tmp_path):
     weights = tmp_path / "weights"
     small = ["--steps", "3", "--validate-every", "3", "--threads", "2", "--quiet"]
     cnn = ["--batch-size", "2", "--size", "96x80"]
     for variant, stem in (("semantic", "pose_cnn"), ("no-semantic", "pose_cnn_no_semantic"), ("posenet", "posenet")):
-        res = run("train", "pose-cnn", str(tiny_dataset), "--variant", variant, "--out", str(tmp_path / stem),
+        res = dels3d("train", "pose-cnn", str(tiny_dataset), "--variant", variant, "--out", str(tmp_path / stem),
                   *cnn, *small)
         assert res.returncode == 0, res.stderr
         weights.mkdir(exist_ok=True)
         for ext in (".safetensors", ".json"):
             (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
     for variant, stem in (("cnn", "pose_gru"), ("no-cnn", "pose_gru_no_cnn")):
-        res = run("train", "pose-gru", str(tiny_dataset), "--variant", variant, "--pose-cnn",
+        res = dels3d("train", "pose-gru", str(tiny_dataset), "--variant", variant, "--pose-cnn",
                   str(weights / "pose_cnn.safetensors"), "--out", str(tmp_path / stem), "--simulations", "1",
                   "--length", "10", "--batch-size", "2", *small)
         assert res.returncode == 0, res.stderr
@@ -60,7 +54,7 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
         assert side["variant"] == variant and side["train_drives"] == 3 and side["validation_drives"] == 6
         for ext in (".safetensors", ".json"):
             (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
-    res = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "all", "--weights", str(weights),
+    res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "all", "--weights", str(weights),
               "--simulations", "2", "--render-every", "8", "--threads", "2")
     assert res.returncode == 0, res.stderr
     assert "Table 1 on" in res.stdout
@@ -75,7 +69,7 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
                 "render_pixel_accuracy"} <= set(row)
     assert {"nees_translation", "nees_rotation"} <= set(rows["cnn_rnn"]) and "nees_rotation" in rows["cnn_w_semantic"]
     assert rows["posenet"]["median_translation_m_sd"] == 0.0          # the image alone: no noise to vary with
-    missing = run("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn", "--weights",
+    missing = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn", "--weights",
                   str(tmp_path / "none"), "--simulations", "1", "--no-render")
     assert missing.returncode == 2 and "make train" in missing.stderr
 
@@ -94,7 +88,7 @@ def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_pri
     for model, prior, stem in runs:
         extra = ["--prior", prior, "--init", str(weights / "segnet.safetensors"), "--weights", str(weights),
                  "--simulations", "1"] if prior else []
-        res = run("train", model, str(tiny_dataset), "--out", str(tmp_path / stem), *small, *extra)
+        res = dels3d("train", model, str(tiny_dataset), "--out", str(tmp_path / stem), *small, *extra)
         assert res.returncode == 0, res.stderr
         side = json.loads((tmp_path / stem / f"{stem}.json").read_text())
         assert side["model"] == model and side["input_size"] == [96, 80]
@@ -104,7 +98,7 @@ def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_pri
     side = json.loads((weights / "segnet_pose_rnn.json").read_text())
     assert side["initialised_from"].endswith("segnet.safetensors") and "prior_gain" in side["fresh_tensors"]
     assert side["frames_source"].startswith("cnn_rnn_it2 ")
-    res = run("eval", "seg", "--dataset", str(tiny_dataset), "--weights", str(weights), "--simulations", "2",
+    res = dels3d("eval", "seg", "--dataset", str(tiny_dataset), "--weights", str(weights), "--simulations", "2",
               "--every", "4", "--threads", "2")
     assert res.returncode == 0, res.stderr
     assert "Table 2 on" in res.stdout and "segcnn_gt_pose: skipped" in res.stderr
@@ -116,6 +110,6 @@ def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_pri
         assert 0 <= row["miou"] <= 100 and "building" in row["per_class"]
     assert rows["segcnn_pose_rnn"]["simulations"] == 2 and rows["segcnn_wo_pose"]["simulations"] == 1
     assert rows["render_pose_rnn"]["ms_per_frame"] is None and rows["lraspp"]["ms_per_frame"] > 0
-    missing = run("train", "segnet", str(tiny_dataset), "--prior", "gt", "--init", str(tmp_path / "none"),
+    missing = dels3d("train", "segnet", str(tiny_dataset), "--prior", "gt", "--init", str(tmp_path / "none"),
                   "--out", str(tmp_path / "gt"), *small)
     assert missing.returncode == 2 and "--prior none" in missing.stderr

@@ -17,6 +17,7 @@ from .bench_stack import OUTPUTS
 from .demo import add_drive_arguments
 
 RECORDED = [OUTPUTS["pose"], "/dels3d/pose/cnn"]
+REFINED_PUBLISHER = "pose_gru"
 
 
 def add_parser(esub) -> None:
@@ -93,11 +94,11 @@ def kill_and_recover(stack, loop: Loop, player, name: str, n: int, timeout_s: fl
             between = [s for s, _ in loop.sent[k0:start]]
             lost = [s for s in between if not complete(player, s)]
             first_ok = next((t for s, t in loop.sent[k0:] if complete(player, s)), None)
-            return {"recovered": True, "frames_lost": len(lost),
+            return {"recovered": True, "sent_before_kill": k0, "frames_lost": len(lost),
                     "frames_lost_pose": sum(s not in player.arrived[OUTPUTS["pose"]] for s in between),
                     "frames_lost_seg": sum(s not in player.arrived[OUTPUTS["seg"]] for s in between),
                     "recovery_s": round((first_ok or time.monotonic()) - t_kill, 2)}
-    return {"recovered": False, "frames_lost": None, "recovery_s": None}
+    return {"recovered": False, "sent_before_kill": k0, "frames_lost": None, "recovery_s": None}
 
 
 def recorder_counts(lines) -> dict[str, int]:
@@ -109,9 +110,24 @@ def recorder_counts(lines) -> dict[str, int]:
     return {}
 
 
-def recording_check(path: Path, said: dict[str, int], received_by_player: set[int]) -> dict:
-    """The recording read back (CRCs checked): its counts against the recorder's, and the refined poses of the
-    player's that it lacks."""
+def lost_once_matched(sent: list[int], received: set[int], recorded: set[int], restarts: list[int]) -> list[int]:
+    """Stamps the player received and the recording lacks although the recorder already had the publisher: after
+    the first recorded stamp since the last restart of the publisher (sent[k] for k >= a restart's index)."""
+    lost, matched, cuts = [], False, set(restarts)
+    for k, stamp in enumerate(sent):
+        if k in cuts:
+            matched = False      # a new publisher: the recorder matches it some discovery time later
+        if stamp in recorded:
+            matched = True
+        elif matched and stamp in received:
+            lost.append(stamp)
+    return lost
+
+
+def recording_check(path: Path, said: dict[str, int], received_by_player: set[int], sent: list[int],
+                    restarts: list[int]) -> dict:
+    """The recording read back (CRCs checked): its counts against the recorder's, the refined poses of the
+    player's that it lacks, and those it lacks although its subscription had matched the publisher."""
     from ..core.bags import BagSource
     from ..nodes.drive_player import cdr_stamp_ns
 
@@ -123,7 +139,8 @@ def recording_check(path: Path, said: dict[str, int], received_by_player: set[in
             refined.add(cdr_stamp_ns(m.data))
     return {"counts": counts, "recorder_said": said, "matches": counts == said and bool(said),
             "refined_received_by_player": len(received_by_player),
-            "refined_missing": len(received_by_player - refined)}
+            "refined_missing": len(received_by_player - refined),
+            "refined_lost_once_matched": len(lost_once_matched(sent, received_by_player, refined, restarts))}
 
 
 def cmd_eval_restarts(args: argparse.Namespace) -> int:
@@ -177,7 +194,9 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
         finally:
             player.close()
             stack.stop()      # the recorder first (started last): it closes the recording
-        check = recording_check(rec, recorder_counts(stack.output["recorder"]), refined)
+        check = recording_check(rec, recorder_counts(stack.output["recorder"]), refined,
+                                [stamp for stamp, _ in loop.sent],
+                                [r["sent_before_kill"] for n, r in results.items() if n == REFINED_PUBLISHER])
     out = {"eval": "restarts", "rate": args.rate, "frames_sent": len(loop.sent), "restarts": results,
            "frames_lost_total": sum(r["frames_lost"] or 0 for r in results.values()),
            "all_recovered": all(r["recovered"] for r in results.values()), "recording": check, **machine_info()}
@@ -186,6 +205,6 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
             print(f"{name:12s} killed: {r['frames_lost']} frames lost, recovered in {r['recovery_s']} s")
         print(f"recording: {check}")
     print(json.dumps(out))
-    # refined poses the player got and the recorder did not are reported, not failed: the recorder cannot have
-    # received what a restarted publisher sent before their subscription matched
-    return 0 if out["all_recovered"] and check["matches"] else 1
+    # refined poses the player got and the recorder did not are reported, not failed, until the recorder has
+    # matched the restarted publisher: it cannot have received what was sent before (volatile, as ROS defaults)
+    return 0 if out["all_recovered"] and check["matches"] and not check["refined_lost_once_matched"] else 1
