@@ -8,3 +8,4 @@ pose_cnn:
     camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)
     image_transport: raw     # raw: sensor_msgs/Image (rgb8, bgr8, mono8, bayer_*); compressed: JPEG/PNG on /camera/image_raw/compressed
     rectify: true            # with /camera/camera_info's distortion (K, D -> P); false: images rectified already
+    camera_info_wait_s: 0.5  # at configure: a camera_info of an aspect the weights were not trained for is refused

@@ -15,6 +15,8 @@ renderer:
     gnss_wait_s: 0.4           # a camera frame waits this long (wall) for a GPS/IMU pose after it, then extrapolates
     gnss_max_gap_s: 0.5        # GPS/IMU poses further apart are not interpolated between
     gnss_max_extrapolation_s: 0.1   # past the last GPS/IMU pose at constant velocity; further: the outage path
+    gnss_gate: 22.458          # chi-square(6) 0.999: a GPS/IMU pose further from the tracked one is refused; 0: none
+    gnss_lost_after_s: 3.0     # refused this long: the tracked pose is lost, relocalize from GPS/IMU
     base_frame: base_link      # the vehicle's frame: /gnss_imu/pose is its pose in map
     camera_frame: camera_optical
     camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # x y z qx qy qz qw; identity: from /tf_static

@@ -14,7 +14,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 
 from dels3d_ros.cli.processes import start_node
+from dels3d_ros.core.noise import GpsImuNoise
 from dels3d_ros.nodes import conversions as conv
+
+GPS_IMU_COVARIANCE = GpsImuNoise().covariance().ravel().tolist()
 
 
 def spin_until(ex, cond, timeout):
@@ -110,4 +113,5 @@ class PosePlayer(Node):
         m = PoseWithCovarianceStamped()
         m.header = conv.header(hdr.stamp, "map")
         m.pose.pose = pose if not hasattr(pose, "q") else conv.pose_to_msg(pose)
+        m.pose.covariance = GPS_IMU_COVARIANCE      # the noise's, as a GNSS/INS driver says its own
         self.pose_pub.publish(m)

@@ -5,7 +5,7 @@ and counted; and a distorted camera (camera_info's D) rectified before it is seg
 import cv2
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -107,6 +107,58 @@ def test_a_distorted_camera_is_rectified_and_segmented_like_its_ideal_twin(tiny_
             agree, (unrectified[inner] == twin[inner]).mean())
     finally:
         stop(segmenter.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+def test_a_camera_of_another_aspect_is_refused_at_configure_and_else_at_its_first_frame_not_frame_by_frame(
+        tiny_dataset):
+    ds = Dataset.load(tiny_dataset)
+    four_three = ds.camera.scaled(640, 480)                 # the weights: 608x512 cameras (152x128, 304x256)
+    rclpy.init()
+    node = rclpy.create_node("aspect_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    diag: list[DiagnosticArray] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    seg: list[Image] = []
+    node.create_subscription(Image, "/dels3d/segmentation", seg.append, 10)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    info_pub = node.create_publisher(CameraInfo, "/camera/camera_info", reliable)
+    image_pub = node.create_publisher(Image, "/camera/image_raw", reliable)
+    hdr = conv.header(conv.Time(sec=1, nanosec=0), "camera_optical")
+    driver = node.create_timer(0.05, lambda: info_pub.publish(conv.camera_to_msg(four_three, hdr)))
+    procs = []
+    try:
+        # a camera driver already publishing: the pose CNN refuses it at configure and says how to train for it
+        pose_cnn = NodeProcess("pose_cnn", {"camera_info_wait_s": 5.0})
+        procs.append(pose_cnn)
+        assert spin_until(ex, lambda: pose_cnn.p.poll() is not None, 60), pose_cnn.output
+        assert pose_cnn.p.returncode == 2, pose_cnn.output
+        assert "camera 640x480 (aspect 1.333)" in pose_cnn.output and "(aspect 1.188)" in pose_cnn.output
+        assert "dels3d train pose-cnn DATASET --size 152x114" in pose_cnn.output
+        # a camera that starts after the node: refused at its first frame, once, then each frame counted
+        driver.cancel()
+        segmenter = NodeProcess("segmenter", {"camera_reliability": "reliable", "camera_info_wait_s": 0.2,
+                                              "prior_timeout_s": 0.1})
+        procs.append(segmenter)
+        assert spin_until(ex, lambda: image_pub.get_subscription_count() > 0, 60), segmenter.output
+        pixels = np.zeros((480, 640, 3), np.uint8)
+        for k in range(3):
+            image_pub.publish(conv.image_to_msg(pixels, "rgb8", conv.header(conv.Time(sec=2 + k), "camera_optical")))
+
+        def status():
+            found = [s for arr in diag for s in arr.status if s.name == "segmenter: segmenter"]
+            return found[-1] if found else None
+        assert spin_until(ex, lambda: status() is not None and {kv.key: kv.value for kv in status().values}
+                          .get("refused_camera") == "3", 20), (status(), segmenter.output)
+        assert ord(status().level) == ord(DiagnosticStatus.ERROR) and "camera refused" in status().message
+        assert segmenter.output.count("camera refused") == 1 and "frame dropped" not in segmenter.output
+        assert not seg and segmenter.p.poll() is None
+    finally:
+        for proc in procs:
+            stop(proc.p)
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown()

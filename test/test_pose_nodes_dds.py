@@ -14,7 +14,7 @@ from std_msgs.msg import Bool
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.geometry import rotation_error, translation_error
+from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
 from dels3d_ros.core.noise import GpsImuNoise
 from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
@@ -131,6 +131,9 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     before, cnn, refined = errors(noisy), errors(got["cnn"]), errors(got["refined"])
     assert cnn[0] < before[0] and cnn[1] < before[1], (before, cnn)
     assert refined[0] < before[0] and refined[1] < before[1], (before, refined)
+    # the GPS/IMU noise (up to 7.5 m, 15 deg) is believed: no frame refused by the renderer's gate
+    gate = diagnostics(node, "gnss_gate", "renderer")
+    assert int(gate.get("refused", 0)) == 0 and "relocalizations" not in gate, gate
     # the refined trajectory for viewers: a nav_msgs/Path ending with the drive's refined poses
     assert spin_until(ex, lambda: node.path is not None and len(node.path.poses) >= len(r.frames), 5)
     tail = node.path.poses[-len(r.frames):]
@@ -229,6 +232,50 @@ def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_s
     # GPS/IMU back: the stale condition clears
     assert spin_until(ex, lambda: gnss_levels() and gnss_levels()[-1][0] == 0, 3), gnss_levels()[-3:]
     assert int(diagnostics(node, "gnss", "renderer").get("predicted", 0)) >= len(outage)
+
+
+def test_a_gnss_jump_is_refused_and_a_lasting_disagreement_relocalizes_the_graph_from_gnss(graph):
+    ds, node, ex, procs = graph
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    rng = np.random.default_rng(4)
+    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    stamps = [s + 2000 * 10**9 for s in r.stamps_ns]           # a drive of its own
+    twists = OdometryNoise().draw(r.poses, np.asarray(r.stamps_ns) / 1e9, rng)
+    jump, moved = range(8, 11), range(18, len(r.frames))        # frames 0.7 s apart: a 2.1 s jump; then for good
+    away = np.array([30.0, 0.0, 0.0])
+    sent = [Pose(p.q, p.t + away) if k in jump or k in moved else p for k, p in enumerate(noisy)]
+
+    def gate_levels():
+        return [(ord(s.level), s.message) for arr in node.diag for s in arr.status if s.name == "renderer: gnss_gate"]
+    for k in range(len(r.frames)):
+        node.frame(ds, name, k, sent[k], stamps[k], twists[k])
+        assert spin_until(ex, lambda s=stamps[k]: s in node.refined and s in node.out, 10.0), (
+            k, procs[1].output[-3000:])
+        if k == jump[-1]:
+            assert spin_until(ex, lambda: any(lv[0] == 1 and "refused" in lv[1] for lv in gate_levels()), 3), \
+                gate_levels()[-3:]
+
+    def refined(k):
+        return conv.msg_to_pose(node.refined[stamps[k]].pose.pose)
+
+    def rendered_at_gnss(k):      # the coarse label map drawn at the GPS/IMU pose (before the road prior)
+        return translation_error(conv.msg_to_pose(node.out[stamps[k]].input_pose), sent[k]) < 0.01
+    errors = [round(translation_error(refined(k), r.poses[k]), 1) for k in range(len(r.frames))]
+    # the jump: refused, the label maps drawn at the prediction, the graph does not follow it (the map holds it,
+    # to within what tiny's frames 7 m apart allow), and within 2 s of its end it tracks as before
+    assert not any(rendered_at_gnss(k) for k in jump) and all(rendered_at_gnss(k) for k in range(3, jump[0]))
+    assert max(errors[k] for k in jump) < 15.0, errors
+    assert max(errors[k] for k in range(jump[-1] + 4, moved[0])) < 10.0, errors
+    # a disagreement that lasts gnss_lost_after_s (3 s = 5 frames): the graph says it is lost and relocalizes from
+    # the GPS/IMU (here the wrong one: which of the two is lost, it cannot know; the camera may then disagree again)
+    def gate():
+        return diagnostics(node, "gnss_gate", "renderer")
+    assert spin_until(ex, lambda: int(gate().get("relocalizations", 0)) >= 1, 3), gate()
+    assert any(lv[0] == 1 and "lost" in lv[1] for lv in gate_levels()), gate_levels()[-5:]
+    assert "relocalizing from GPS/IMU" in procs[1].output
+    believed = [rendered_at_gnss(k) for k in moved]
+    assert not any(believed[:4]) and believed[5], believed       # refused for 3 s, then believed
 
 
 def _image_mutations(image_msg):

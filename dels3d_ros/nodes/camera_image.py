@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -29,7 +30,11 @@ CAMERA_IMAGE_PARAMS = (
           f"compressed: sensor_msgs/CompressedImage (JPEG or PNG) on {IMAGE_TOPIC}/compressed"),
     Param("rectify", True, "rectify the images with /camera/camera_info's distortion (K, D -> P) as image_proc "
           "does; false: they are rectified already (image_rect)"),
+    Param("camera_info_wait_s", 0.5, "at configure, how long to wait for /camera/camera_info to check the "
+          "camera's aspect against the weights' (a camera not yet publishing is checked at its first frame), s",
+          (0.0, 30.0)),
 )
+ASPECT_TOLERANCE = 0.02     # relative: 608x512 and 1216x1026 are one camera, 4:3 is another
 
 
 class Rectifier:
@@ -81,6 +86,49 @@ def subscribe_camera_image(node, params: dict, callback, drop) -> Rectifier:
         node.create_subscription(CameraInfo, "/camera/camera_info", on_camera_info,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     return rectifier
+
+
+def aspect_mismatch(camera: tuple[int, int], trained: tuple[int, int], weights: str, train: str) -> str | None:
+    """None when a camera of this size (width, height) fits weights trained at `trained`; else why not and the
+    command (`train`, e.g. "dels3d train pose-cnn DATASET") that trains for it."""
+    have, want = camera[0] / camera[1], trained[0] / trained[1]
+    if abs(have - want) <= ASPECT_TOLERANCE * want:
+        return None
+    height = 2 * round(trained[0] / have / 2)
+    return (f"camera {camera[0]}x{camera[1]} (aspect {have:.3f}) does not fit {weights}, trained at "
+            f"{trained[0]}x{trained[1]} (aspect {want:.3f}): train for this camera with `{train} --size "
+            f"{trained[0]}x{height}` (a dataset of its aspect) and set the renderer's output sizes to that aspect")
+
+
+class CameraAspectGuard:
+    """A camera whose aspect the weights were not trained for is refused as a whole: at configure when its
+    camera_info is already there (StartupError), else at its first frame (one ERROR, then every frame counted)."""
+
+    def __init__(self, node, params: dict, trained: tuple[int, int], weights: str, train: str, stats) -> None:
+        from rclpy.wait_for_message import wait_for_message
+
+        self.trained, self.weights, self.train, self.stats, self.node = trained, weights, train, stats, node
+        self.refused: str | None = None
+        wait_s = float(params["camera_info_wait_s"])
+        if wait_s > 0:
+            got, info = wait_for_message(CameraInfo, node, "/camera/camera_info", time_to_wait=wait_s,
+                                         qos_profile=QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            if got and info.width and info.height:
+                why = aspect_mismatch((info.width, info.height), trained, weights, train)
+                if why:
+                    raise StartupError(why)
+
+    def refuses(self, width: int, height: int) -> bool:
+        """True for a frame of a refused camera (counted; said once, and kept as the node's ERROR)."""
+        if self.refused is None:
+            why = aspect_mismatch((width, height), self.trained, self.weights, self.train)
+            if why is None:
+                return False
+            self.refused = why
+            self.node.get_logger().error(f"camera refused: {why}")
+            self.stats.set_condition(DiagnosticStatus.ERROR, f"camera refused: {why}")
+        self.stats.count("refused_camera")
+        return True
 
 
 def check_camera_image(msg: Image | CompressedImage) -> None:

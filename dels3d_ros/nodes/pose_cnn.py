@@ -19,7 +19,13 @@ from ..core.semantic_map import SemanticMap
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
-from .camera_image import CAMERA_IMAGE_PARAMS, camera_image_rgb, check_frame_input, subscribe_camera_image
+from .camera_image import (
+    CAMERA_IMAGE_PARAMS,
+    CameraAspectGuard,
+    camera_image_rgb,
+    check_frame_input,
+    subscribe_camera_image,
+)
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
 from .runner import Param, StartupError, declare_params, run_node
@@ -63,6 +69,8 @@ class PoseCNNNode(ManagedNode):
         self.covariance = ResidualCovariance.for_passes(self.iterations)
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
+        self.aspect = CameraAspectGuard(self, p, self.corrector.input_size, path, "dels3d train pose-cnn DATASET",
+                                        self.stats)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
         self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
                                               lambda why: self.stats.drop(self.get_logger(), why))
@@ -84,7 +92,10 @@ class PoseCNNNode(ManagedNode):
     def on_pair(self, image_msg: Image, render: LabelMap) -> None:
         t0 = time.perf_counter()
         try:
-            image = self.rectify(camera_image_rgb(image_msg))
+            image = camera_image_rgb(image_msg)
+            if self.aspect.refuses(image.shape[1], image.shape[0]):
+                return
+            image = self.rectify(image)
             labels = conv.msg_to_image(render.labels)
             if labels.ndim != 2:
                 raise ValueError(f"label map encoding {render.labels.encoding!r} (expected mono8)")

@@ -25,6 +25,7 @@ from std_msgs.msg import Bool
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
+from ..core.gnss_gate import CHI2_6DOF_999, GnssGate, GnssGatePolicy
 from ..core.outage import CoarsePoseSource, OutagePolicy
 from ..core.pose_track import PoseTrack, TrackLimits
 from ..core.render import (
@@ -91,12 +92,22 @@ class Renderer(ManagedNode):
             float(declare(self, "gnss_max_extrapolation_s", 0.1, "a frame at most this long (s) past the last "
                                                                  "GPS/IMU pose gets it extrapolated at constant "
                                                                  "velocity; further, the outage path")))
+        # a GPS/IMU pose far from the tracked pose is a GNSS fault, until it lasts: then the track is lost
+        self.gate_policy = GnssGatePolicy(
+            float(declare(self, "gnss_gate", CHI2_6DOF_999, "a GPS/IMU pose whose squared Mahalanobis distance "
+                                                            "from the tracked pose predicted to its frame exceeds "
+                                                            "this (chi-square, 6 dof) is refused and the prediction "
+                                                            "rendered; 0: every one believed")),
+            float(declare(self, "gnss_lost_after_s", 3.0, "refused this long (camera time, s), the tracked pose is "
+                                                          "taken as lost: the graph relocalizes from GPS/IMU")))
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
 
     def configure(self) -> None:
         self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
         self.odometry_input = OdometryInput(self.vehicle_params, self.mount)
         self.coarse_source = CoarsePoseSource(self.outage_policy)
+        self.gnss_gate = GnssGate(self.gate_policy)
+        self._track_covariance: np.ndarray | None = None      # the last refined camera pose's (None: unknown)
         self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
         self.gnss_track = PoseTrack(self.gnss_limits)
         self._went_on_without = -1        # the newest frame rendered without a GPS/IMU pose after it
@@ -105,7 +116,8 @@ class Renderer(ManagedNode):
             self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
 
         self.diag = Diagnostics(self)
-        self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss")}
+        self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss",
+                                                     "gnss_gate")}
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
@@ -202,6 +214,7 @@ class Renderer(ManagedNode):
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
         with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
+            self._track_covariance = conv.msg_to_covariance(msg.pose.covariance)
         self.on_pose(msg, "render_refined", False)
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
@@ -231,7 +244,11 @@ class Renderer(ManagedNode):
                 if got.extrapolated_s > 0:
                     group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
                     self._went_on_without = max(self._went_on_without, stamp)
-                self._render_coarse(stamp, self.mount.mounting.camera_pose(got.pose))   # base_link's
+                camera = self.mount.mounting.camera_pose(got.pose)                      # base_link's
+                if self._believe_gnss(stamp, camera, got.covariance):
+                    self._render_coarse(stamp, camera)
+                else:
+                    self._cover_with_prediction(stamp)
             else:
                 self._went_on_without = max(self._went_on_without, stamp)
                 self._cover_with_prediction(stamp)
@@ -239,6 +256,39 @@ class Renderer(ManagedNode):
             self._gnss_timer.reset()
         elif not self._awaiting_gnss and not self._gnss_timer.is_canceled():
             self._gnss_timer.cancel()
+
+    def _believe_gnss(self, stamp: int, camera: Pose, covariance: np.ndarray) -> bool:
+        """The gate's verdict on the frame's GPS/IMU pose (camera frame; the base_link covariance stands in for
+        the camera's: a metre's lever arm adds centimetres), said in /diagnostics and logged once per burst."""
+        group, gate, t = self.stats["gnss_gate"], self.gnss_gate, stamp * 1e-9
+        track = None
+        if self.coarse_source.refined and self._track_covariance is not None:
+            predicted = self.coarse_source.predict(t)
+            if predicted is not None:
+                track = (self.coarse_source.refined[-1][0], predicted, self._track_covariance)
+        verdict = gate.check(t, camera, covariance, track)
+        group.values.update(last_d2=round(gate.last_d2, 2), last_distance_m=round(gate.last_distance_m, 2))
+        if verdict == "refuse":
+            group.count("refused")
+            if group.condition is None:
+                self.get_logger().warning(f"GPS/IMU pose refused: {gate.last_distance_m:.1f} m from the tracked "
+                                          f"pose (d^2 {gate.last_d2:.0f} > {gate.policy.gate:.1f}): rendering at "
+                                          "the prediction")
+            group.set_condition(DiagnosticStatus.WARN, f"GPS/IMU refused for {gate.refused_for_s(t):.1f} s: "
+                                                       f"{gate.last_distance_m:.1f} m from the tracked pose")
+            return False
+        if verdict == "relocalize":
+            group.count("relocalizations")
+            self.get_logger().warning(f"lost: GPS/IMU has disagreed with the tracked pose for "
+                                      f"{gate.policy.lost_after_s:.1f} s ({gate.last_distance_m:.1f} m): "
+                                      "relocalizing from GPS/IMU")
+            group.set_condition(DiagnosticStatus.WARN, f"lost at {t:.1f} s: relocalized from GPS/IMU "
+                                                       f"({gate.last_distance_m:.1f} m away)")
+            self.diag.publish()        # now, not at the next period: the condition may clear before it
+        elif group.condition is not None and gate.last_d2 <= gate.policy.gate:
+            group.clear_condition()
+            self.get_logger().info("GPS/IMU agrees with the tracked pose again")
+        return True
 
     def _cover_with_prediction(self, stamp: int) -> None:
         """No GPS/IMU pose for the frame: the refined pose predicted to it (dead-reckoned over /vehicle/twist

@@ -20,7 +20,13 @@ from ..core.pairing import ExactStampPairer
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
-from .camera_image import CAMERA_IMAGE_PARAMS, camera_image_rgb, check_frame_input, subscribe_camera_image
+from .camera_image import (
+    CAMERA_IMAGE_PARAMS,
+    CameraAspectGuard,
+    camera_image_rgb,
+    check_frame_input,
+    subscribe_camera_image,
+)
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
 from .runner import Param, StartupError, declare_params, run_node
@@ -62,6 +68,7 @@ class SegmenterNode(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("segmenter")
         self.stats.values["prior"] = "waiting for the first frame"
+        self.aspect = CameraAspectGuard(self, p, self.size, paths[0], "dels3d train segnet DATASET", self.stats)
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
         self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
@@ -94,7 +101,10 @@ class SegmenterNode(ManagedNode):
     def segment(self, image_msg: Image, render: LabelMap | None) -> None:
         t0 = time.perf_counter()
         try:
-            image = self.rectify(camera_image_rgb(image_msg))
+            image = camera_image_rgb(image_msg)
+            if self.aspect.refuses(image.shape[1], image.shape[0]):
+                return
+            image = self.rectify(image)
             labels = None if render is None else self.label_map(render, image.shape)
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"frame dropped: {e}")
