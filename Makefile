@@ -21,11 +21,13 @@ $(VENV)/.stamp-apt: Makefile
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	@touch $@
 
-# --no-compile: byte-compiling every module of torch, open3d, pandas, ... took 70 of pip's 175 s here; Python
-# compiles what is imported, once, on first use.
+# Byte-compiled on both cores after the install: pip compiles on one (70 of its 175 s here). The .pyc files must
+# be there: with PYTHONDONTWRITEBYTECODE (set on these machines) every process would compile torch again
+# (7 s an import instead of 2). -qq: a few third-party files are Python 2 (test data), which pip skips too.
 $(VENV)/.stamp-pip: $(VENV)/.stamp-apt requirements.txt constraints.txt
 	@echo "pip: installing requirements.txt pinned by constraints.txt into $(VENV)"
 	@$(PY) -m pip install -q --no-compile -c constraints.txt -r requirements.txt 2>&1 | { grep -v 'is ignored: it is neither' || true; }
+	@$(PY) -m compileall -qq -j 2 "$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" || true
 	@touch $@
 
 # The ROS msgs wheels' cmake exports name the wheel build host's Python; repoint them to ours.
@@ -50,6 +52,7 @@ $(VENV)/.stamp-msgs: $(VENV)/.stamp-pip $(MSG_SOURCES)
 
 $(VENV)/.stamp-package: $(VENV)/.stamp-msgs setup.py setup.cfg
 	@$(PY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | { grep -v 'is ignored: it is neither' || true; }
+	@$(PY) -m compileall -qq -j 2 dels3d_ros test     # each node process would compile them (0.4 s a start)
 	@touch $@
 
 # Where `ros2 run dels3d_ros <exe>` looks: the ament index marker and <prefix>/lib/dels3d_ros/<exe>.

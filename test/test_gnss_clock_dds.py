@@ -95,6 +95,7 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
         assert abs(np.dot([got.orientation.x, got.orientation.y, got.orientation.z, got.orientation.w], q)) \
             == pytest.approx(1.0, abs=1e-9)
     assert set(node.maps) == set(frames)                 # one label map a frame, none for a GPS/IMU stamp
+    assert "camera mounting: /tf_static" in renderer.output and "camera mounting: none" not in renderer.output
     gnss_diag = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
                  if s.name == "renderer: gnss"]
     assert "predicted" not in gnss_diag[-1] and "dropped" not in gnss_diag[-1], gnss_diag[-1]

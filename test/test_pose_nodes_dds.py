@@ -134,6 +134,8 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     # the GPS/IMU noise (up to 7.5 m, 15 deg) is believed: no frame refused by the renderer's gate
     gate = diagnostics(node, "gnss_gate", "renderer")
     assert int(gate.get("refused", 0)) == 0 and "relocalizations" not in gate, gate
+    # nothing says where the camera sits: said once (SynthTown's camera poses need none)
+    assert procs[1].output.count("camera mounting: none: camera_in_base_link unset") == 1
     # the refined trajectory for viewers: a nav_msgs/Path ending with the drive's refined poses
     assert spin_until(ex, lambda: node.path is not None and len(node.path.poses) >= len(r.frames), 5)
     tail = node.path.poses[-len(r.frames):]

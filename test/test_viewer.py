@@ -10,16 +10,18 @@ import numpy as np
 import pytest
 import rclpy
 from dels3d_msgs.msg import LabelMap
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image
+from tf2_msgs.msg import TFMessage
 from websockets.sync.client import connect
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.nodes import conversions as conv
+from dels3d_ros.nodes.qos import LATCHED
 
 
 @pytest.fixture
@@ -44,6 +46,11 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
     node = rclpy.create_node("viewer_test")
     pose_pub = node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 10)
     map_pub = node.create_publisher(LabelMap, "/dels3d/render/coarse", 10)
+    # the mounting, latched as robot_state_publisher sends it: Foxglove's 3D panel draws the frames from it
+    tf_pub = node.create_publisher(TFMessage, "/tf_static", LATCHED)
+    mount = TransformStamped(header=conv.header(conv.Time(sec=0), "base_link"), child_frame_id="camera_optical")
+    mount.transform.translation.x = 1.6
+    tf_pub.publish(TFMessage(transforms=[mount]))
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     try:
@@ -58,7 +65,8 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
             # the viewer advertises a topic once it has subscribed to it
             assert spin_until(ex, lambda: pose_pub.get_subscription_count() > 0
                               and map_pub.get_subscription_count() > 0, 20), viewer.output
-            channels = _advertised(ws, ["/dels3d/pose/refined", "/dels3d/render/coarse/color"])
+            channels = _advertised(ws, ["/dels3d/pose/refined", "/dels3d/render/coarse/color", "/tf_static"])
+            assert channels["/tf_static"]["schemaName"] == "tf2_msgs/msg/TFMessage", channels["/tf_static"]
             assert channels["/dels3d/pose/refined"]["encoding"] == "cdr", channels
             assert channels["/dels3d/pose/refined"]["schemaName"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
             assert "float64[36] covariance" in channels["/dels3d/pose/refined"]["schema"]

@@ -37,6 +37,7 @@ class MountingSource:
         except ValueError as e:
             raise StartupError(f"parameter camera_in_base_link: {e}") from None
         self.from_parameter = not self.mounting.is_identity
+        self.from_tf_static = False
         self.frames = (params["base_frame"], params["camera_frame"])
         self.drop = drop
         if node is not None:
@@ -52,12 +53,23 @@ class MountingSource:
                 return self.drop(f"/tf_static {' -> '.join(self.frames)} dropped: {e}")
             given = Mounting(pose.t, pose.rotation)
             if not self.from_parameter:
-                self.mounting = given
+                self.mounting, self.from_tf_static = given, True
             elif (np.linalg.norm(given.position - self.mounting.position) > SAME_MOUNTING_M
                   or (given.rotation * self.mounting.rotation.inv()).magnitude() > SAME_MOUNTING_RAD):
                 self.drop(f"/tf_static {' -> '.join(self.frames)} at {np.round(given.position, 3).tolist()} "
                           f"contradicts camera_in_base_link {np.round(self.mounting.position, 3).tolist()}: "
                           "the parameter's is kept")
+
+
+    @property
+    def source(self) -> str:
+        """Where the mounting in use came from, for /diagnostics and the logs."""
+        if self.from_parameter:
+            return "camera_in_base_link"
+        if self.from_tf_static:
+            return "/tf_static"
+        return (f"none: camera_in_base_link unset and no /tf_static {' -> '.join(self.frames)}; the GPS/IMU "
+                "poses are taken as the camera's")
 
 
 class OdometryInput:

@@ -245,6 +245,7 @@ class Renderer(ManagedNode):
                     group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
                     self._went_on_without = max(self._went_on_without, stamp)
                 camera = self.mount.mounting.camera_pose(got.pose)                      # base_link's
+                self._say_mounting()
                 if self._believe_gnss(stamp, camera, got.covariance):
                     self._render_coarse(stamp, camera)
                 else:
@@ -256,6 +257,13 @@ class Renderer(ManagedNode):
             self._gnss_timer.reset()
         elif not self._awaiting_gnss and not self._gnss_timer.is_canceled():
             self._gnss_timer.cancel()
+
+    def _say_mounting(self) -> None:
+        """The mounting's source in /diagnostics, logged when it changes (a bag without one gives nonsense)."""
+        source = self.mount.source
+        if self.stats["inputs"].values.get("mounting") != source:
+            self.stats["inputs"].values["mounting"] = source
+            self.get_logger().info(f"camera mounting: {source}")
 
     def _believe_gnss(self, stamp: int, camera: Pose, covariance: np.ndarray) -> bool:
         """The gate's verdict on the frame's GPS/IMU pose (camera frame; the base_link covariance stands in for

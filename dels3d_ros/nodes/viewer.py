@@ -22,7 +22,7 @@ LABEL_MAP = "dels3d_msgs/msg/LabelMap"
 IMAGE = "sensor_msgs/msg/Image"
 DEFAULT_TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose", "/dels3d/pose/cnn",
                   "/dels3d/pose/refined", "/dels3d/path/refined", "/dels3d/render/coarse", "/dels3d/render/refined",
-                  "/dels3d/segmentation/color", "/dels3d/map/points", "/diagnostics"]
+                  "/dels3d/segmentation/color", "/dels3d/map/points", "/diagnostics", "/tf", "/tf_static"]
 
 PARAMS = (
     Param("host", "127.0.0.1", "address the WebSocket server listens on (0.0.0.0: every interface)"),
