@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RoadGrid.msg"
   "msg/LabelMap.msg"
   "srv/GetTiles.srv"
+  "srv/SetPose.srv"
   DEPENDENCIES std_msgs geometry_msgs sensor_msgs
 )
 

@@ -151,6 +151,31 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and
         s = next(s for s in later if s in got["base"])
         cam = conv.msg_to_pose(got["camera"][s].pose.pose)
         assert np.linalg.norm(cam.t - conv.msg_to_pose(got["base"][s].pose.pose).t) == pytest.approx(np.hypot(1.6, 1.4))
+        # set_pose (base_link's pose, as a user gives it): the refined pose is it, in both frames, and the GRU
+        # starts again there; a pose in another frame is refused with the reason
+        from dels3d_msgs.srv import SetPose
+
+        client = node.create_client(SetPose, "/dels3d/set_pose")
+        assert client.wait_for_service(timeout_sec=10)
+
+        def set_pose(pose: Pose, frame: str, sec: int):
+            request = SetPose.Request(pose=conv.pose_with_covariance_to_msg(pose, cov, conv.header(conv.Time(sec=sec),
+                                                                                                     frame)))
+            future = client.call_async(request)
+            assert spin_until(ex, future.done, 10)
+            return future.result()
+        there = Pose.from_euler(0.0, 0.0, 1.0, [500.0, -20.0, 0.5])
+        refused = set_pose(there, "utm", 50)
+        assert not refused.success and "frame 'utm', not the map's 'map'" in refused.message, refused
+        answer = set_pose(there, "map", 50)
+        assert answer.success, answer.message
+        assert spin_until(ex, lambda: 50 * 10**9 in got["base"] and 50 * 10**9 in got["camera"], 5)
+        base = got["base"][50 * 10**9].pose
+        np.testing.assert_allclose(conv.msg_to_pose(base.pose).t, there.t, atol=1e-9)
+        np.testing.assert_allclose(np.array(base.covariance).reshape(6, 6), cov, atol=1e-9)
+        np.testing.assert_allclose(conv.msg_to_pose(got["camera"][50 * 10**9].pose.pose).t,
+                                   mounting.camera_pose(there).t, atol=1e-9)
+        assert gru.wait_for("set_pose: tracking from [500.0, -20.0, 0.5]", 5), gru.output
     finally:
         stop(gru.p)
         ex.shutdown()

@@ -70,6 +70,14 @@ def twist_msg(hdr, linear, angular) -> TwistWithCovarianceStamped:
     return m
 
 
+def noisy_test_round(ds, seed: int):
+    """The test round: its name, the round, the random stream (seed), and its poses with GPS/IMU noise drawn from it."""
+    name = ds.split("test")[0]
+    r = ds.rounds[name]
+    rng = np.random.default_rng(seed)
+    return name, r, rng, [GpsImuNoise().perturb(p, rng) for p in r.poses]
+
+
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):
     rclpy.init()
@@ -90,10 +98,7 @@ def graph(tiny_dataset):
 
 def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise(graph):
     ds, node, ex, procs = graph
-    name = ds.split("test")[0]
-    r = ds.rounds[name]
-    rng = np.random.default_rng(0)
-    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    name, r, rng, noisy = noisy_test_round(ds, 0)
     assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 1        # pose_gru and this node
                       and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
     # camera_info, and tiles around the start (again until the renderer says ready: a pose sent before its
@@ -200,10 +205,7 @@ def test_bad_frames_and_poses_are_dropped_counted_and_the_nodes_keep_running(gra
 def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_stale_and_it_locks_on_again(
         graph):
     ds, node, ex, procs = graph
-    name = ds.split("test")[0]
-    r = ds.rounds[name]
-    rng = np.random.default_rng(1)
-    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    name, r, rng, noisy = noisy_test_round(ds, 1)
     offset = 1000 * 10**9                       # a drive of its own: the GRU starts again
     stamps = [s + offset for s in r.stamps_ns]
     outage = range(10, 20)                      # frames 0.7 s apart: each one past the 0.5 s timeout
@@ -238,10 +240,7 @@ def test_through_a_gnss_outage_every_frame_gets_a_refined_pose_diagnostics_say_s
 
 def test_a_gnss_jump_is_refused_and_a_lasting_disagreement_relocalizes_the_graph_from_gnss(graph):
     ds, node, ex, procs = graph
-    name = ds.split("test")[0]
-    r = ds.rounds[name]
-    rng = np.random.default_rng(4)
-    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    name, r, rng, noisy = noisy_test_round(ds, 4)
     stamps = [s + 2000 * 10**9 for s in r.stamps_ns]           # a drive of its own
     twists = OdometryNoise().draw(r.poses, np.asarray(r.stamps_ns) / 1e9, rng)
     jump, moved = range(8, 11), range(18, len(r.frames))        # frames 0.7 s apart: a 2.1 s jump; then for good
@@ -312,10 +311,7 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
     from sensor_msgs.msg import CameraInfo
 
     ds, node, ex, procs = graph
-    name = ds.split("test")[0]
-    r = ds.rounds[name]
-    rng = np.random.default_rng(2)
-    noisy = [GpsImuNoise().perturb(p, rng) for p in r.poses]
+    name, r, rng, noisy = noisy_test_round(ds, 2)
     stamps = [s + 2000 * 10**9 for s in r.stamps_ns]
     pubs = {"info": node.info_pub, "gnss": node.pose_pub, "image": node.image_pub,
             "cnn": node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100),

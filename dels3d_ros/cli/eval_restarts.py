@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+from .bag_cmd import add_car_arguments, car_recording
 from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS
 from .demo import add_drive_arguments
@@ -30,6 +31,7 @@ def add_parser(esub) -> None:
                                     "whether the recording holds every message the recorder counted. JSON on the "
                                     "last line.")
     add_drive_arguments(r)
+    add_car_arguments(r)
     r.add_argument("--rate", type=float, default=5.0, help="frames/s (default %(default)s)")
     r.add_argument("--nodes", nargs="+", help="the nodes to kill, in order (default: every node of the stack)")
     r.add_argument("--recovered-after", type=int, default=5,
@@ -151,10 +153,11 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
     from .demo import own_domain, prepare_drive, stack_for
     from .stack_cmd import NodeSpec, ProcessStack
 
-    _, _, bag = prepare_drive(args.dataset, args.bags)
+    car = car_recording(args)
+    _, _, bag = prepare_drive(args.dataset, args.bags, car=car)
     own_domain()
     frames = load_frames(bag)
-    config = stack_for(args.params, args.dataset)
+    config = stack_for(args.params, args.dataset, car=car)
     config.restart = True
     victims = args.nodes or [s.name for s in config.nodes]
     unknown = set(victims) - {s.name for s in config.nodes}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag_cmd import add_car_arguments, car_recording
 from .bench_common import machine_info, progress
 from .bench_stack import OUTPUTS, NodeMeter, latencies
 from .demo import add_drive_arguments
@@ -27,6 +28,7 @@ def add_parser(sub) -> None:
     p.add_argument("--minutes", type=float, default=10.0, help="how long to play (default %(default)s)")
     p.add_argument("--rate", type=float, default=10.0, help="frames/s (default %(default)s)")
     add_drive_arguments(p)
+    add_car_arguments(p)
     p.add_argument("--json", action="store_true", help="only the JSON line on stdout")
     p.set_defaults(func=cmd_soak)
 
@@ -97,11 +99,12 @@ def cmd_soak(args: argparse.Namespace) -> int:
     from .demo import own_domain, prepare_drive, stack_for
     from .stack_cmd import ProcessStack
 
-    _, _, bag = prepare_drive(args.dataset, args.bags)
+    car = car_recording(args)
+    _, _, bag = prepare_drive(args.dataset, args.bags, car=car)
     own_domain()
     frames = load_frames(bag)
     with tempfile.TemporaryDirectory(prefix="dels3d-soak-") as tmp:
-        stack = ProcessStack(stack_for(args.params, args.dataset), Path(tmp), echo=False)
+        stack = ProcessStack(stack_for(args.params, args.dataset, car=car), Path(tmp), echo=False)
         try:
             progress(f"soak: {len(frames)} frames in a loop at {args.rate:g} frames/s for {args.minutes:g} min ...")
             run = soak(stack, frames, args.rate, args.minutes * 60.0)

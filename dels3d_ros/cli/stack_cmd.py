@@ -99,6 +99,7 @@ RESTART_MAX_DELAY_S = 30.0
 RESTART_RESET_S = 60.0     # a node that ran this long before dying starts again at once (1 s)
 LIFECYCLE_STOP_S = 2.0     # on stop, how long the lifecycle nodes have to deactivate and shut down
 RESTART_PENDING = " (had died; restart pending)"
+RESTARTING = " (had died; restarted, not yet up)"
 
 
 class ProcessStack:
@@ -223,6 +224,10 @@ class ProcessStack:
             self.ended.update(stop_all(dict(reversed(self.procs.items())), self.timeouts))
             for name in self._restart_at:       # died before the stop (said then), its restart was pending
                 self.ended[name] += RESTART_PENDING
+            for name, how in self.ended.items():   # a restart the stop caught starting (or failing to, again)
+                if (name not in self._restart_at and self._restarts.get(name) and not how.startswith("exit 0")
+                        and t0 - self._started[name] < RESTART_RESET_S):
+                    self.ended[name] += RESTARTING
             for reader in self._readers:
                 reader.join(5.0)          # the nodes' last words are in self.output
         self.stop_s = time.monotonic() - t0
@@ -234,9 +239,10 @@ class ProcessStack:
     @property
     def stopped_cleanly(self) -> bool:
         """Every child ended with code 0 or on the first signal, SIGINT (one still starting has no handler yet);
-        one that died before and was to be restarted does not count (restart: true expects deaths)."""
-        return all(how.startswith("exit 0") or how == "SIGINT after SIGINT" or how.endswith(RESTART_PENDING)
-                   for how in self.ended.values())
+        one that died before and was to be restarted, or was being restarted, does not count (restart: true
+        expects deaths; a restart caught starting by the stop may fail its start as the last one did)."""
+        return all(how.startswith("exit 0") or how == "SIGINT after SIGINT"
+                   or how.endswith((RESTART_PENDING, RESTARTING)) for how in self.ended.values())
 
     def _shut_down_lifecycle(self) -> None:
         from ..nodes.lifecycle_client import DEACTIVATE, SHUTDOWN, TransitionFailed

@@ -62,6 +62,14 @@ class Mounting:
         jacobian[:3, 3:] = skew(camera.t - self.base_pose(camera).t)
         return jacobian @ covariance @ jacobian.T
 
+    def camera_covariance(self, base: Pose, covariance: np.ndarray) -> np.ndarray:
+        """base_link's pose covariance as the camera's: base_covariance undone (J^-1 = [[I, -[v]x], [0, I]])."""
+        if self.is_identity:
+            return covariance
+        jacobian = np.eye(6)
+        jacobian[:3, 3:] = -skew(self.camera_pose(base).t - base.t)
+        return jacobian @ covariance @ jacobian.T
+
     def camera_twist(self, linear: np.ndarray, angular: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """base_link's twist (in its own frame) as the camera's (in the camera's frame): a rigid body's,
         w_c = R^T w, v_c = R^T (v + w x p)."""

@@ -11,9 +11,11 @@ import time
 from collections import deque
 
 import numpy as np
+from dels3d_msgs.srv import SetPose
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
 
+from ..core.geometry import Pose
 from ..core.inference import PoseSmoother, StreamPolicy
 from ..core.odometry import OdometryNoise
 from ..core.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutagePolicy, OutageTracker
@@ -95,6 +97,8 @@ class PoseGRUNode(ManagedNode):
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
+        self.last_stamp = None      # the last CNN pose's, for a set_pose stamped 0
+        self.create_service(SetPose, "/dels3d/set_pose", self.on_set_pose)
         self.get_logger().info(f"pose GRU from {path}")
 
     def _drop(self, why: str) -> None:
@@ -117,6 +121,7 @@ class PoseGRUNode(ManagedNode):
             self.stats.drop(self.get_logger(), f"pose dropped: {e}")
             return
         stamp_s = stamp_ns(msg.header.stamp) * 1e-9
+        self.last_stamp = msg.header.stamp
         refined, cov, reset = self.smoother.update(stamp_s, pose)
         in_outage = self.gnss.in_outage(stamp_s)
         refined, cov = self.tracker.step(stamp_s, (refined, cov), (pose, measured_cov),
@@ -129,22 +134,51 @@ class PoseGRUNode(ManagedNode):
             self.stats.count("resets")
             self.get_logger().info("GRU state reset (time gap, stamp going back, or jump)",
                                    throttle_duration_sec=5.0)
-        hdr = conv.header(msg.header.stamp, self.map_frame)
-        self.camera_pub.publish(conv.pose_with_covariance_to_msg(refined, cov, hdr))
+        self._publish(conv.header(msg.header.stamp, self.map_frame), refined, cov, reset)
+        self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+    def _publish(self, hdr, camera: Pose, cov: np.ndarray, new_trajectory: bool) -> None:
+        """The refined pose: the camera's, and base_link's (covariance moved) on its topic, /tf and the path."""
+        self.camera_pub.publish(conv.pose_with_covariance_to_msg(camera, cov, hdr))
         mounting = self.mount.mounting
-        base = mounting.base_pose(refined)
-        out = conv.pose_with_covariance_to_msg(base, mounting.base_covariance(refined, cov), hdr)
+        base = mounting.base_pose(camera)
+        out = conv.pose_with_covariance_to_msg(base, mounting.base_covariance(camera, cov), hdr)
         self.pub.publish(out)
         if self.tf is not None:
             self.tf.publish(hdr.stamp, base)
             self.stats.values["tf"] = self.tf.mode
         self.stats.count("published")
         if self.path is not None:
-            if reset:
+            if new_trajectory:
                 self.path.clear()       # a restarted GRU starts a new trajectory
             self.path.append(PoseStamped(header=out.header, pose=out.pose.pose))
             self.path_pub.publish(Path(header=out.header, poses=list(self.path)))
-        self.stats.processed((time.perf_counter() - t0) * 1e3)
+
+    def on_set_pose(self, request: SetPose.Request, response: SetPose.Response) -> SetPose.Response:
+        """The tracked pose set by hand: the GRU and the outage tracker start again from it, and it goes out as
+        the refined pose (so the renderer predicts the next frames from it)."""
+        msg = request.pose
+        try:
+            if msg.header.frame_id not in (self.map_frame, ""):
+                raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
+            base = conv.msg_to_pose(msg.pose.pose)
+            base_cov = conv.msg_to_covariance(msg.pose.covariance)
+        except ValueError as e:
+            response.success, response.message = False, f"set_pose refused: {e}"
+            self.stats.drop(self.get_logger(), response.message)
+            return response
+        stamp = msg.header.stamp if stamp_ns(msg.header.stamp) or self.last_stamp is None else self.last_stamp
+        mounting = self.mount.mounting
+        camera = mounting.camera_pose(base)
+        cov = np.zeros((6, 6)) if base_cov is None else mounting.camera_covariance(base, base_cov)
+        self.smoother.reset()
+        self.tracker.filter.stop()
+        self.tracker.last = (stamp_ns(stamp) * 1e-9, camera, cov)
+        self._publish(conv.header(stamp, self.map_frame), camera, cov, True)
+        self.stats.count("set_pose")
+        self.get_logger().info(f"set_pose: tracking from {np.round(base.t, 2).tolist()} (the GRU starts again)")
+        response.success, response.message = True, ""
+        return response
 
 
 NODE = PoseGRUNode   # for `dels3d stack --single-process`
