@@ -110,13 +110,16 @@ class PoseGRUNode(ManagedNode):
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"odometry dropped: {e}")
 
+    def _read_pose(self, msg: PoseWithCovarianceStamped) -> tuple[Pose, np.ndarray | None]:
+        """The pose in the map's frame and its covariance (None: unknown); ValueError says why not."""
+        if msg.header.frame_id not in (self.map_frame, ""):
+            raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
+        return conv.msg_to_pose(msg.pose.pose), conv.msg_to_covariance(msg.pose.covariance)
+
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         t0 = time.perf_counter()
         try:
-            if msg.header.frame_id not in (self.map_frame, ""):
-                raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
-            pose = conv.msg_to_pose(msg.pose.pose)
-            measured_cov = conv.msg_to_covariance(msg.pose.covariance)
+            pose, measured_cov = self._read_pose(msg)
         except ValueError as e:
             self.stats.drop(self.get_logger(), f"pose dropped: {e}")
             return
@@ -159,10 +162,7 @@ class PoseGRUNode(ManagedNode):
         the refined pose (so the renderer predicts the next frames from it)."""
         msg = request.pose
         try:
-            if msg.header.frame_id not in (self.map_frame, ""):
-                raise ValueError(f"frame {msg.header.frame_id!r}, not the map's {self.map_frame!r}")
-            base = conv.msg_to_pose(msg.pose.pose)
-            base_cov = conv.msg_to_covariance(msg.pose.covariance)
+            base, base_cov = self._read_pose(msg)
         except ValueError as e:
             response.success, response.message = False, f"set_pose refused: {e}"
             self.stats.drop(self.get_logger(), response.message)
