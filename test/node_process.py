@@ -28,6 +28,17 @@ def spin_until(ex, cond, timeout):
     return cond()
 
 
+def spin_while_coming(ex, cond, progress, quiet_s: float, limit_s: float = 120.0):
+    """Spin until cond() holds, for as long as progress() keeps changing within quiet_s (a loaded machine is
+    slow, which is not a failure; silence is); cond()'s last value."""
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline and not cond():
+        seen = progress()
+        if not spin_until(ex, lambda seen=seen: cond() or progress() != seen, quiet_s):
+            break                     # nothing came for quiet_s
+    return cond()
+
+
 def wait_until(cond, timeout):
     """Poll cond() until it holds or timeout seconds pass; cond()'s last value."""
     deadline = time.monotonic() + timeout

@@ -9,7 +9,7 @@ import pytest
 import rclpy
 from dels3d_msgs.msg import LabelMap
 from diagnostic_msgs.msg import DiagnosticArray
-from node_process import NodeProcess, spin_until
+from node_process import NodeProcess, spin_until, spin_while_coming
 from rclpy.executors import SingleThreadedExecutor
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -84,8 +84,9 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
     try:
         assert spin_until(ex, lambda: play.p.poll() is not None, 120), play.output
         assert play.p.returncode == 0, play.output + renderer.output
-        assert spin_until(ex, lambda: set(node.maps) >= set(frames), 10), (len(node.maps), len(frames),
-                                                                          renderer.output)
+        # a loaded renderer is still drawing the replay's last frames: wait while they come, not a fixed time
+        assert spin_while_coming(ex, lambda: set(node.maps) >= set(frames), lambda: len(node.maps), 5.0), (
+            len(node.maps), len(frames), renderer.output)
     finally:
         stop(play.p)
     for stamp in frames:
