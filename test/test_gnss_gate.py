@@ -35,21 +35,23 @@ def test_noise_is_believed_a_jump_refused_and_a_lasting_disagreement_relocalizes
     assert gate.check(2.2, at(52.0), GNSS_COV, (2.15, at(52.0), TRACK_COV)) == "accept"
 
 
-def test_without_a_recent_track_or_a_covariance_every_pose_is_believed_and_so_is_the_first_after_an_outage():
-    gate = GnssGate()
-    assert gate.check(5.0, at(100.0), GNSS_COV, (4.9, at(0.0), TRACK_COV)) == "accept"    # the first: no silence known
-    assert gate.check(5.0, at(100.0), GNSS_COV, None) == "accept"
-    assert gate.check(5.0, at(100.0), GNSS_COV, (3.0, at(0.0), TRACK_COV)) == "accept"     # 2 s old
-    assert gate.check(5.0, at(100.0), np.zeros((6, 6)), (4.9, at(0.0), TRACK_COV)) == "accept"
-    assert GnssGate(GnssGatePolicy(gate=0.0)).check(5.0, at(100.0), GNSS_COV, (4.9, at(0.0), TRACK_COV)) == "accept"
-    assert gate.check(5.0, at(100.0), GNSS_COV, (4.9, at(0.0), TRACK_COV)) == "refuse"
-    assert gate.check(8.0, at(130.0), GNSS_COV, (7.9, at(30.0), TRACK_COV)) == "accept"     # after 3 s without one
+def test_without_a_recent_track_or_a_covariance_every_pose_is_believed_and_so_is_all_after_an_outage():
+    gate = GnssGate()                                        # lost_after_s 3: re-acquired for 3 s after a silence
+    far, track = at(100.0), (lambda t: (t - 0.1, at(0.0), TRACK_COV))
+    assert {gate.check(t, far, GNSS_COV, track(t)) for t in (5.0, 5.5, 6.0, 6.5, 7.0, 7.5)} == {"accept"}
+    assert gate.check(8.0, far, GNSS_COV, None) == "accept"
+    assert gate.check(8.5, far, GNSS_COV, (7.0, at(0.0), TRACK_COV)) == "accept"               # 1.5 s old
+    assert gate.check(9.0, far, np.zeros((6, 6)), track(9.0)) == "accept"
+    assert GnssGate(GnssGatePolicy(gate=0.0)).check(9.0, far, GNSS_COV, track(9.0)) == "accept"
+    assert gate.check(9.5, far, GNSS_COV, track(9.5)) == "refuse"
+    assert gate.check(11.0, far, GNSS_COV, track(11.0)) == "accept"       # 1.5 s without one: an outage ended
 
 
 def test_time_going_back_starts_the_gate_again():
     gate = GnssGate(GnssGatePolicy(lost_after_s=0.5))
-    verdicts = [gate.check(t, at(100.0), GNSS_COV, (t - 0.1, at(0.0), TRACK_COV)) for t in (10.0, 10.3, 10.6, 10.9)]
-    assert verdicts == ["accept", "refuse", "refuse", "relocalize"] and gate.relocalized_at_s == 10.9
+    verdicts = [gate.check(t, at(100.0), GNSS_COV, (t - 0.1, at(0.0), TRACK_COV))
+                for t in (10.0, 10.3, 10.6, 10.9, 11.2)]
+    assert verdicts == ["accept", "accept", "refuse", "refuse", "relocalize"] and gate.relocalized_at_s == 11.2
     # a replay looped: the old relocalization and a track from the future do not apply
-    assert gate.check(1.0, at(100.0), GNSS_COV, (10.9, at(0.0), TRACK_COV)) == "accept"
-    assert gate.check(1.1, at(100.0), GNSS_COV, (1.0, at(0.0), TRACK_COV)) == "refuse"
+    assert gate.check(1.0, at(100.0), GNSS_COV, (11.2, at(0.0), TRACK_COV)) == "accept"
+    assert gate.check(1.6, at(100.0), GNSS_COV, (1.5, at(0.0), TRACK_COV)) == "refuse"

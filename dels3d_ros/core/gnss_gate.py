@@ -19,9 +19,10 @@ CHI2_6DOF_999 = 22.458      # chi-square quantile, 6 degrees of freedom, 0.999
 class GnssGatePolicy:
     gate: float = CHI2_6DOF_999     # 0: every GPS/IMU pose is believed
     lost_after_s: float = 3.0       # refused this long (camera time): the track is lost, relocalize from GPS/IMU
-    max_track_age_s: float = 1.0    # a tracked pose older than this predicts nothing worth gating with, and the
-    #                                 first GPS/IMU pose after a silence this long (an outage) is believed: the
-    #                                 track through an outage is the uncertain one
+    max_track_age_s: float = 1.0    # a tracked pose older than this predicts nothing worth gating with, and
+    #                                 after a silence this long (an outage) the GPS/IMU is believed for lost_after_s:
+    #                                 the track through an outage is the uncertain one, and the GRU takes frames to
+    #                                 come back to the GPS/IMU
     # how fast the prediction's error may grow (sigma per axis per second of prediction): constant velocity
     # through a corner turns 30-45 deg/s wrong; a GNSS jump of tens of metres stays far outside it
     prediction_m_per_s: float = 2.0
@@ -43,6 +44,7 @@ class GnssGate:
     refused_since_s: float | None = None
     relocalized_at_s: float = -np.inf
     last_checked_s: float = -np.inf
+    believe_until_s: float = -np.inf
     last_d2: float = 0.0
     last_distance_m: float = 0.0
 
@@ -51,9 +53,11 @@ class GnssGate:
         """track: (stamp of the tracked pose the prediction comes from, the prediction, its covariance)."""
         if stamp_s < max(self.relocalized_at_s, self.last_checked_s):
             self.refused_since_s, self.relocalized_at_s = None, -np.inf       # time went back: a new drive
-            self.last_checked_s = -np.inf
-        after_silence = stamp_s - self.last_checked_s > self.policy.max_track_age_s
+            self.last_checked_s = self.believe_until_s = -np.inf
+        if stamp_s - self.last_checked_s > self.policy.max_track_age_s:
+            self.believe_until_s = stamp_s + self.policy.lost_after_s    # an outage ended: re-acquire
         self.last_checked_s = stamp_s
+        after_silence = stamp_s < self.believe_until_s
         usable = (track is not None and self.policy.gate > 0 and not after_silence
                   and track[0] > self.relocalized_at_s
                   and 0 <= stamp_s - track[0] <= self.policy.max_track_age_s and np.any(gnss_cov))
