@@ -57,8 +57,8 @@ class GnssGate:
         if stamp_s - self.last_checked_s > self.policy.max_track_age_s:
             self.believe_until_s = stamp_s + self.policy.lost_after_s    # an outage ended: re-acquire
         self.last_checked_s = stamp_s
-        after_silence = stamp_s < self.believe_until_s
-        usable = (track is not None and self.policy.gate > 0 and not after_silence
+        reacquiring = stamp_s < self.believe_until_s
+        usable = (track is not None and self.policy.gate > 0 and not reacquiring
                   and track[0] > self.relocalized_at_s
                   and 0 <= stamp_s - track[0] <= self.policy.max_track_age_s and np.any(gnss_cov))
         if not usable:
