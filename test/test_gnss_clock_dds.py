@@ -86,7 +86,8 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
         assert play.p.returncode == 0, play.output + renderer.output
         # a loaded renderer is still drawing the replay's last frames: wait while they come, not a fixed time
         assert spin_while_coming(ex, lambda: set(node.maps) >= set(frames), lambda: len(node.maps), 5.0), (
-            len(node.maps), len(frames), renderer.output)
+            f"{len(node.maps)} of {len(frames)}; missing {[i for i, s in enumerate(frames) if s not in node.maps]}"
+            f"\n{last_diagnostics(node.diag)}\n{play.output}\n{renderer.output}")
     finally:
         stop(play.p)
     for stamp in frames:
@@ -97,6 +98,10 @@ def test_every_frame_is_rendered_at_its_stamp_from_gnss_on_its_own_clock(graph, 
             == pytest.approx(1.0, abs=1e-9)
     assert set(node.maps) == set(frames)                 # one label map a frame, none for a GPS/IMU stamp
     assert "camera mounting: /tf_static" in renderer.output and "camera mounting: none" not in renderer.output
-    gnss_diag = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                 if s.name == "renderer: gnss"]
-    assert "predicted" not in gnss_diag[-1] and "dropped" not in gnss_diag[-1], gnss_diag[-1]
+    gnss_diag = last_diagnostics(node.diag)["renderer: gnss"]
+    assert "predicted" not in gnss_diag and "dropped" not in gnss_diag, gnss_diag
+
+
+def last_diagnostics(arrays: list[DiagnosticArray]) -> dict[str, dict[str, str]]:
+    """Each status name's last values."""
+    return {s.name: {kv.key: kv.value for kv in s.values} for arr in arrays for s in arr.status}

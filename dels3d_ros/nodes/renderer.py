@@ -315,8 +315,13 @@ class Renderer(ManagedNode):
             group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
                                 f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
         predicted = source.predict(stamp * 1e-9)
-        if predicted is None:
-            return group.count("frames_without_prediction")
+        if predicted is None:      # the frame goes without a coarse label map: say so, it is a lost frame
+            group.count("frames_without_prediction")
+            latest = self.gnss_track.latest_ns
+            return self.get_logger().warning(
+                f"frame {stamp * 1e-9:.3f} s has no coarse pose: the GPS/IMU's last is "
+                f"{'none' if latest is None else f'{(latest - stamp) * 1e-9:+.3f} s from it'} after waiting "
+                f"{self.gnss_wait_s} s, and no refined pose to predict from", throttle_duration_sec=5.0)
         group.count("predicted")
         self._render_coarse(stamp, predicted)
 
