@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ..core.evaluation import POSE_METHODS, SEG_METHODS
+from .bag_cmd import add_car_arguments, car_recording
 
 
 def add_parser(sub) -> None:
@@ -59,6 +60,7 @@ def add_parser(sub) -> None:
     po.add_argument("--simulations", type=int, default=10)
     po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
     po.add_argument("--json", action="store_true")
+    add_car_arguments(po)
     po.set_defaults(func=cmd_eval_pose)
 
     se = esub.add_parser("seg", help="segmentation scores of a segmenter on the test rounds (Table 2)",
@@ -167,6 +169,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_pose(args: argparse.Namespace) -> int:
+    from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.evaluation import PoseMethods, RenderAccuracy, evaluate_poses
     from ..core.models.kalman import ConstantVelocityKalman
@@ -188,7 +191,9 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     smap = SemanticMap.load(ds.map_path)
     tuning = {"accel_sigma": args.accel_sigma, "angular_accel_sigma": args.angular_accel_sigma}
     kalman = ConstantVelocityKalman(**{k: v for k, v in tuning.items() if v is not None})
-    methods = PoseMethods(ds, smap, args.weights, args.threads, kalman)
+    view = CarView(car_recording(args), ds.camera)
+    methods = PoseMethods(ds, smap, args.weights, args.threads, kalman,
+                          image_view=None if view.identity else view.image)
     wanted = list(POSE_METHODS) if args.method == "all" else [args.method]
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
     rows = []
@@ -199,7 +204,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
                 print(f"{method}: skipped, no weights {missing[0]} (make them with `make train`)", file=sys.stderr)
                 continue
             try:
-                summary = evaluate_poses(rounds, methods(method), args.simulations, args.seed, render=render)
+                summary = evaluate_poses(rounds, methods(method), args.simulations, args.seed, render=render,
+                                         view=view)
             except WeightsError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
@@ -213,6 +219,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
             render.release()
     common = {"eval": "pose", "dataset": str(args.dataset), "split": args.split,
               "frames": sum(len(r.poses) for r in rounds), "simulations": args.simulations, "seed": args.seed}
+    if not view.identity:          # base_link's errors, from the car's GPS/IMU clock, lens and JPEG
+        common["car"] = view.car.name
     if render is not None:
         common["render"] = {"size": list(size), "every": args.render_every,
                             "denominator": "ground-truth pixels of static classes a map can hold (sky left out); "
@@ -246,7 +254,9 @@ def _pose_table(rows: list[dict], common: dict) -> str:
     CNN-RNN 1.005 m / 0.719 deg / 73 %)."""
     head = f"{'method':20s} {'trans. (m)':>17s} {'rot. (deg)':>17s} {'pixel acc.':>15s} {'NEES t / r':>13s}"
     lines = [f"Table 1 on {common['dataset']} ({common['split']}: {common['frames']} frames, "
-             f"{common['simulations']} simulations from seed {common['seed']}; mean +- S.D.)", head, "-" * len(head)]
+             f"{common['simulations']} simulations from seed {common['seed']}; mean +- S.D.)"
+             + (f"\nas car {common['car']} records it: base_link's errors" if "car" in common else ""),
+             head, "-" * len(head)]
     for r in rows:
         acc = (f"{100 * r['render_pixel_accuracy']:6.1f} +- {100 * r['render_pixel_accuracy_sd']:4.1f}"
                if "render_pixel_accuracy" in r else "")

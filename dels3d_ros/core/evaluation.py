@@ -105,25 +105,36 @@ class RenderAccuracy:
 
 def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, list[Pose]], list],
                    simulations: int = 10, seed: int = 0, noise: GpsImuNoise | None = None,
-                   render: Callable[[Sequence[Pose]], float] | None = None) -> dict[str, float]:
+                   render: Callable[[Sequence[Pose]], float] | None = None, view=None) -> dict[str, float]:
     """The paper's protocol (Sec. 5): GPS/IMU noise simulated around every frame's ground truth (simulation k
     seeded seed + k), estimate(round, noisy poses) -> poses, or (pose, 6 x 6 covariance) pairs whose NEES is
     then scored too; median errors per simulation (and the render pixel accuracy at the estimates), then
-    mean and S.D. over the simulations."""
-    noise = noise or GpsImuNoise()
-    truth = [p for r in rounds for p in r.poses]
+    mean and S.D. over the simulations. With a car's `view` (datasets.car_view.CarView) the noise is drawn
+    around base_link's truth, the estimator gets the camera poses read off the car's GPS/IMU clock, and the
+    errors are base_link's."""
+    from .datasets.car_view import CarView
+
+    noise, view = noise or GpsImuNoise(), view or CarView()
+    truth = [p for r in rounds for p in view.truth(r)]
     runs = []
     for k in range(simulations):
         rng = np.random.default_rng(seed + k)
-        estimates = [p for r in rounds for p in estimate(r, [noise.perturb(q, rng) for q in r.poses])]
+        estimates = [p for r in rounds for p in estimate(r, view.coarse(r, [noise.perturb(q, rng)
+                                                                           for q in view.truth(r)]))]
         covariances = None
         if estimates and isinstance(estimates[0], tuple):
             estimates, covariances = zip(*estimates, strict=True)
+        accuracy = render(estimates) if render is not None else None      # the camera's poses
+        if covariances is None:
+            estimates = [view.reported(p) for p in estimates]
+        else:
+            estimates, covariances = zip(*(view.reported(p, c) for p, c in zip(estimates, covariances,
+                                                                               strict=True)), strict=True)
         run = pose_errors(estimates, truth)
         if covariances is not None:
             run.update(nees(estimates, covariances, truth))
-        if render is not None:
-            run["render_pixel_accuracy"] = render(estimates)
+        if accuracy is not None:
+            run["render_pixel_accuracy"] = accuracy
         runs.append(run)
     return mean_and_sd(runs)
 
@@ -142,10 +153,12 @@ class PoseMethods:
     use from the weights in weights_dir. The pose CNN's poses are computed once per drive and noise draw and
     shared by the rows built on them (cnn_kf, cnn_rnn)."""
 
-    def __init__(self, dataset, smap, weights_dir, threads: int = 0, kalman=None, cnn_kalman=None) -> None:
+    def __init__(self, dataset, smap, weights_dir, threads: int = 0, kalman=None, cnn_kalman=None,
+                 image_view: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         from .models.kalman import ConstantVelocityKalman
 
         self.dataset, self.smap, self.weights_dir, self.threads = dataset, smap, weights_dir, threads
+        self.image_view = image_view        # an image as the nodes see it (a car's lens, JPEG; None: as stored)
         self.kalman = kalman or ConstantVelocityKalman()
         # the CNN's errors are centimetres to a metre, not GPS/IMU's metres: the filter is told so
         self.cnn_kalman = cnn_kalman or ConstantVelocityKalman(position_sigma=0.5, rotation_sigma=np.deg2rad(0.5))
@@ -186,7 +199,8 @@ class PoseMethods:
         if key not in self._cnn_poses:
             corrector = self._model(method, PoseCorrector)
             grid = self.smap.road_grid if method == "cnn_w_semantic" else None
-            self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations)(r, noisy)
+            self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations,
+                                                    image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]
 
     def _gru(self, method: str, r: RoundInfo, measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
@@ -223,6 +237,10 @@ class PoseMethods:
         cov = ResidualCovariance.for_passes(passes)
         return [(p, cov.update(s, p)[0]) for s, p in zip(np.asarray(r.stamps_ns) / 1e9, poses, strict=True)]
 
+    def image(self, round_name: str, frame: int) -> np.ndarray:
+        image = self.dataset.image(round_name, frame)
+        return image if self.image_view is None else self.image_view(image)
+
     def _posenet(self, r: RoundInfo) -> list[Pose]:
         """The image alone: the same poses in every simulation (no GPS/IMU input)."""
         from .inference import PoseRegressor
@@ -230,7 +248,7 @@ class PoseMethods:
         key = ("posenet", r.name)
         if key not in self._cnn_poses:
             model = self._model("posenet", PoseRegressor)
-            images = [self.dataset.image(r.name, f) for f in r.frames]
+            images = [self.image(r.name, f) for f in r.frames]
             self._cnn_poses[key] = [p for k in range(0, len(images), 32) for p in model.predict(images[k:k + 32])]
         return self._cnn_poses[key]
 

@@ -192,8 +192,9 @@ class RenderAndCorrect:
     training's estimator: estimate(round, coarse poses) -> poses)."""
 
     def __init__(self, dataset, corrector: PoseCorrector, renderer, grid=None, iterations: int = 1,
-                 lod_pixels: float = 8.0, batch: int = 32) -> None:
+                 lod_pixels: float = 8.0, batch: int = 32, image_view=None) -> None:
         self.dataset, self.corrector, self.renderer, self.grid = dataset, corrector, renderer, grid
+        self.image_view = image_view or (lambda image: image)      # as the node sees it (a car's lens, JPEG)
         self.iterations, self.lod_pixels, self.batch = iterations, lod_pixels, batch
         self.camera = dataset.camera.scaled(*corrector.input_size)
         self._images: dict[str, list[np.ndarray]] = {}
@@ -203,7 +204,7 @@ class RenderAndCorrect:
         if round_name not in self._images:
             size = self.corrector.input_size
             self._images[round_name] = [
-                cv2.resize(self.dataset.image(round_name, f), size, interpolation=cv2.INTER_AREA)
+                cv2.resize(self.image_view(self.dataset.image(round_name, f)), size, interpolation=cv2.INTER_AREA)
                 for f in self.dataset.rounds[round_name].frames]
         return self._images[round_name]
 

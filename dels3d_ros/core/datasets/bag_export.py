@@ -60,6 +60,13 @@ class GnssClock:
         k = np.arange(-1, int((last_ns - first_ns - origin) // period) + 2)       # stamp is off by ~100 ns)
         return [first_ns + int(round(origin + i * period)) for i in k]
 
+    def record(self, stamps_ns: list[int], poses: list[Pose]) -> list[tuple[int, Pose]]:
+        """Poses drawn at stamps_ns (the camera's frames), as this clock records them: interpolated to its
+        stamps, extrapolated a period past the first and last frame."""
+        at = self.stamps(stamps_ns[0], stamps_ns[-1])
+        return list(zip(at, resample(stamps_ns, poses, at, TrackLimits(float("inf"), 1.0 / self.rate_hz)),
+                        strict=True))
+
 
 @dataclass(frozen=True)
 class CarRecording:
@@ -145,9 +152,16 @@ class _Messages:
             header=hdr, child_frame_id=CAMERA_FRAME, transform=transform)])
 
     def jpeg(self, hdr, rgb: np.ndarray):
-        ok, data = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         return self.t["sensor_msgs/msg/CompressedImage"](header=hdr, format="rgb8; jpeg compressed bgr8",
-                                                         data=data.reshape(-1))
+                                                         data=jpeg(rgb))
+
+
+def jpeg(rgb: np.ndarray) -> np.ndarray:
+    """An RGB image as a car's image_transport compresses it (JPEG bytes, bgr8 inside)."""
+    ok, data = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise ValueError(f"an image of shape {rgb.shape} could not be JPEG-encoded")
+    return data.reshape(-1)
 
 
 def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
@@ -190,12 +204,8 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
                 header=m.header(stamp, MAP_FRAME), pose=pwc))
 
         noisy = [noise.perturb(gt, rng) for gt in truth]
-        if gnss is None:
-            gnss_poses = list(zip(r.stamps_ns, noisy, strict=True))
-        else:
-            at = gnss.stamps(r.stamps_ns[0], r.stamps_ns[-1])
-            on_clock = resample(list(r.stamps_ns), noisy, at, TrackLimits(float("inf"), 1.0 / gnss.rate_hz))
-            gnss_poses = list(zip(at, on_clock, strict=True))
+        gnss_poses = list(zip(r.stamps_ns, noisy, strict=True)) if gnss is None else \
+            gnss.record(list(r.stamps_ns), noisy)
         if not mounting.is_identity:       # first, before any frame: the graph needs it for the first one
             write("/tf_static", r.stamps_ns[0], m.mounting(m.header(r.stamps_ns[0], BASE_FRAME), mounting))
         rows = list(zip(r.frames, r.stamps_ns, truth, twists, strict=True))
