@@ -51,6 +51,25 @@ def test_map_folder_round_trips_exactly(tmp_path):
     assert np.array_equal(loaded.road_grid.mask, smap.road_grid.mask)
 
 
+def test_a_utm_sized_cloud_is_stored_relative_to_an_origin_and_keeps_its_millimetres(tmp_path):
+    local, labels = random_cloud()
+    utm = local.astype(np.float64) + [448_013.2371, 4_423_007.8913, 31.4159]    # easting, northing, height
+    smap = SemanticMap.from_points(utm, labels, 40.0, camera_positions=utm[:1])
+    assert np.any(smap.origin) and np.all(smap.origin[:2] % 40.0 == 0) and smap.origin[2] == 0
+    smap.save(tmp_path / "m")
+    loaded = SemanticMap.load(tmp_path / "m")
+    assert np.array_equal(loaded.origin, smap.origin)
+    back = np.concatenate([t.xyz.astype(np.float64) for t in loaded.tiles.values()]) + loaded.origin
+
+    def by_position(xyz):
+        return xyz[np.lexsort(np.round(xyz * 100).T)]
+    assert np.abs(by_position(back) - by_position(utm)).max() < 1e-3
+    # what float32 alone would have kept: tens of centimetres off at a northing of 4.4e6 m
+    assert np.abs(utm.astype(np.float32).astype(np.float64) - utm).max() > 0.05
+    # a SynthTown-sized map keeps the map frame where it is
+    assert not np.any(SemanticMap.from_points(local, labels, 40.0).origin)
+
+
 def test_point_spacing_is_measured_on_the_surfaces_and_recorded():
     spacing = 0.05
     g = np.arange(0.0, 20.0, spacing)
@@ -184,6 +203,8 @@ def test_missing_map_folder(tmp_path):
     (lambda d: d.update(version=99), "field version"),
     (lambda d: d.update(point_spacing=-1.0), "field point_spacing"),
     (lambda d: d["classes"][2].pop("road"), r"classes\[2\]"),
+    (lambda d: d.update(origin=[1.0, 2.0]), "field origin: expected"),
+    (lambda d: d.update(origin=["east", 0, 0]), "field origin: expected"),
 ])
 def test_invalid_map_yaml_names_the_field(saved, edit, match):
     edit_yaml(saved, edit)

@@ -8,5 +8,6 @@ bool has_road_grid       # true when /dels3d/map/road_grid is published for this
 TileInfo[] tiles
 geometry_msgs/Point min  # bounds of all points
 geometry_msgs/Point max
+geometry_msgs/Point origin   # the map frame's origin in the frame it was surveyed in (UTM/ENU), m; 0: the same
 uint64 num_points        # points in the full map
 uint64 num_points_published   # points in the downsampled viewer cloud

@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..core.semantic_map import MapFormatError, SemanticMap
 from ..core.synth.simple_world import SimpleWorld
 
@@ -106,6 +108,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     grid = smap.road_grid
     print(f"{args.map}: {smap.num_points} points, {len(smap.tiles)} tiles of {smap.tile_size} m, "
           f"bounds {lo.round(2).tolist()} .. {hi.round(2).tolist()}")
+    if np.any(smap.origin):
+        print(f"origin: {smap.origin.tolist()} (the map frame's origin in the survey's UTM/ENU frame; points and "
+              "poses are relative to it)")
     if grid is not None:
         print(f"road grid: {grid.mask.shape[1]}x{grid.mask.shape[0]} cells of {grid.resolution} m, "
               f"{int(grid.mask.sum())} road cells")

@@ -135,6 +135,9 @@ class SemanticMap:
     road_grid: RoadGrid | None = None
     frame_id: str = "map"
     point_spacing: float = 0.0     # metres, the sample spacing on the surfaces (estimate_point_spacing); 0 = unknown
+    # the map frame's origin in the frame it was surveyed in (UTM/ENU), m: points, tiles and poses are the map
+    # frame's, numbers small enough for float32 to hold millimetres
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def default_splat_range(self) -> tuple[float, float]:
@@ -143,13 +146,20 @@ class SemanticMap:
     @classmethod
     def from_points(cls, xyz: np.ndarray, labels: np.ndarray, tile_size: float = 50.0,
                     classes: ClassTable = DEFAULT_TABLE, camera_positions: np.ndarray | None = None,
-                    road_resolution: float = 0.05) -> SemanticMap:
-        """Tile a labelled cloud, build its road grid and (given camera centres) its splat sizes."""
+                    road_resolution: float = 0.05, origin: np.ndarray | None = None) -> SemanticMap:
+        """Tile a labelled cloud, build its road grid and (given camera centres) its splat sizes. Points and
+        camera centres are in the survey's frame (float64 for UTM-sized ones) and are stored relative to
+        `origin` (default: choose_origin's)."""
         check_points(xyz, labels, classes, "points")
+        origin = choose_origin(xyz, tile_size) if origin is None else np.asarray(origin, np.float64)
+        if np.any(origin):
+            xyz = np.asarray(xyz, np.float64) - origin
+            camera_positions = None if camera_positions is None else np.asarray(camera_positions) - origin
         sizes = splat_sizes(xyz, labels, camera_positions) if camera_positions is not None else {}
         grid = RoadGrid.build(xyz, labels, classes, road_resolution)
         tiles = split_into_tiles(xyz, labels, tile_size)
-        return cls(tiles, float(tile_size), classes, sizes, grid, point_spacing=estimate_point_spacing(tiles.values()))
+        return cls(tiles, float(tile_size), classes, sizes, grid, point_spacing=estimate_point_spacing(tiles.values()),
+                   origin=origin)
 
     @property
     def num_points(self) -> int:
@@ -199,6 +209,7 @@ class SemanticMap:
             "splat_sizes": {int(k): round(float(v), 6) for k, v in sorted(self.splat_sizes.items())},
             "road_grid": "road_grid.npz" if self.road_grid is not None else None,
             "point_order": "lod",
+            "origin": [float(v) for v in self.origin],
             "tiles": index,
         }
         (path / "map.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -248,7 +259,8 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 _KEYS = {"format", "version", "frame_id", "tile_size", "point_spacing", "classes", "splat_sizes", "road_grid",
-         "point_order", "tiles"}
+         "point_order", "origin", "tiles"}
+FLOAT32_MM = 8192.0     # metres from the origin where float32's step reaches 1 mm (2^13 * 2^-23)
 _TILE_KEYS = {"id", "file", "points", "bounds"}
 
 
@@ -358,7 +370,20 @@ def _load_map(path: Path) -> SemanticMap:
         spacing = estimate_point_spacing(tiles.values())
         log.warning("%s has no point_spacing (written before the field existed, or imported): estimated %.4f m "
                     "from the points", meta, spacing)
-    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing)
+    origin = np.asarray(doc.get("origin", [0.0, 0.0, 0.0]), dtype=object)
+    if origin.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+                                       for v in origin):
+        raise MapFormatError(f"{where}: field origin: expected [x, y, z], 3 finite metres, got {doc['origin']!r:.80}")
+    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing, origin.astype(np.float64))
+
+
+def choose_origin(xyz: np.ndarray, tile_size: float) -> np.ndarray:
+    """Where a cloud's map frame starts: none (zeros) when float32 holds every point to the millimetre, else
+    its XY centre on the tile grid (z 0), so UTM-sized coordinates are stored as small ones."""
+    if not len(xyz) or np.abs(xyz).max() <= FLOAT32_MM:
+        return np.zeros(3)
+    lo, hi = np.asarray(xyz, np.float64).min(axis=0), np.asarray(xyz, np.float64).max(axis=0)
+    return np.array([*(np.round((lo[:2] + hi[:2]) / 2 / tile_size) * tile_size), 0.0])
 
 
 def differential_tiles(smap: SemanticMap, center_xy, radius: float,

@@ -219,7 +219,8 @@ def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: H
     lo, hi = smap.bounds()
     return MapInfo(header=hdr, map_path=map_path, classes=classes, tile_size=float(smap.tile_size),
                    point_spacing=float(smap.point_spacing), has_road_grid=smap.road_grid is not None, tiles=tiles,
-                   min=point(lo), max=point(hi), num_points=smap.num_points, num_points_published=num_published)
+                   min=point(lo), max=point(hi), num_points=smap.num_points, num_points_published=num_published,
+                   origin=point(smap.origin))
 
 
 def transform_msg(pose: Pose, stamp, parent: str, child: str) -> TransformStamped:

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..labels import APOLLOSCAPE_TO_NAME, KITTI360_TO_NAME, id_mapping
-from ..semantic_map import SemanticMap, voxel_downsample
+from ..semantic_map import SemanticMap, choose_origin, voxel_downsample
 from .format import DatasetError, RoundInfo, prepare_round, write_meta
 
 
@@ -56,7 +56,9 @@ def _need(path: Path, what: str) -> Path:
 def _write_dataset(out: Path, name: str, camera: PinholeCamera, frames: list[tuple[int, int, Pose, Path, Path | None]],
                    xyz: np.ndarray, labels: np.ndarray, label_lut: np.ndarray, opts: ImportOptions,
                    source: dict) -> dict:
-    """Copy images, remap label PNGs, build the map: the shared tail of every importer."""
+    """Copy images, remap label PNGs, build the map: the shared tail of every importer. UTM-sized coordinates
+    go into a map frame at the map's origin, the poses with them."""
+    origin = choose_origin(xyz, opts.tile_size)
     prepare_round(out, name)
     info = RoundInfo(name, opts.split)
     ext = frames[0][3].suffix.lower().lstrip(".")
@@ -70,13 +72,15 @@ def _write_dataset(out: Path, name: str, camera: PinholeCamera, frames: list[tup
             cv2.imwrite(str(out / "rounds" / name / "labels" / f"{frame:06d}.png"), label_lut[np.clip(ids, 0, 255)])
         info.frames.append(frame)
         info.stamps_ns.append(stamp)
-        info.poses.append(pose)
-    xyz, mapped = xyz, label_lut[np.clip(labels, 0, 255)]
+        info.poses.append(Pose(pose.q, pose.t - origin))
+    mapped = label_lut[np.clip(labels, 0, 255)]
     keep = mapped > 0
     xyz, mapped = voxel_downsample(xyz[keep], mapped[keep], opts.map_voxel)
-    smap = SemanticMap.from_points(xyz, mapped, opts.tile_size, camera_positions=np.array([p.t for p in info.poses]))
+    smap = SemanticMap.from_points(xyz, mapped, opts.tile_size, camera_positions=np.array([p.t for _, _, p, _, _ in
+                                                                                          frames]), origin=origin)
     smap.save(out / "map")
-    summary = {"source": source, "image_format": ext, "map": {"points": smap.num_points, "tiles": len(smap.tiles)}}
+    summary = {"source": source, "image_format": ext, "map": {"points": smap.num_points, "tiles": len(smap.tiles),
+                                                                 "origin": [float(v) for v in origin]}}
     write_meta(out, camera, [info], summary)
     return summary
 
@@ -125,7 +129,7 @@ def read_kitti360_windows(files: list[Path]) -> tuple[np.ndarray, np.ndarray]:
     xyz, sem = np.concatenate(xyz), np.concatenate(sem)
     _, first = np.unique(np.round(xyz * 1000).astype(np.int64), axis=0, return_index=True)   # 1 mm grid
     first.sort()
-    return xyz[first].astype(np.float32), np.clip(sem[first], 0, 255).astype(np.uint8)
+    return xyz[first], np.clip(sem[first], 0, 255).astype(np.uint8)      # float64: a survey's coordinates
 
 
 def _kitti_stamps(path: Path, frames: list[int]) -> list[int]:
@@ -182,7 +186,7 @@ def read_pcd_with_labels(path: Path) -> tuple[np.ndarray, np.ndarray]:
     cloud = o3d.t.io.read_point_cloud(str(path))
     if "positions" not in cloud.point or "label" not in cloud.point:
         raise DatasetError(f"{path}: PCD needs fields x y z and label")
-    return (cloud.point["positions"].numpy().astype(np.float32),
+    return (cloud.point["positions"].numpy().astype(np.float64),
             np.clip(cloud.point["label"].numpy().ravel(), 0, 255).astype(np.uint8))
 
 
