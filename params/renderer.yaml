@@ -10,6 +10,7 @@ renderer:
     tile_answer_points: 1000000   # points per tile answer, nearest tiles first; the rest is asked for at once
     splat_range: [0.0, 0.0]    # m, Eq. 2 sizes are mapped into this range; [0, 0]: from the map's point spacing
     lod_pixels: 8.0            # cells where a 5 cm splat is under 8 px draw a thinned subsample (0 = all)
+    camera_reliability: best_effort   # camera_info from a driver; reliable for a reliable publisher (bag_replay)
     gnss_timeout_s: 0.5        # camera time without a GPS/IMU pose before the refined pose, predicted, stands in
     gnss_error_after_s: 5.0    # an outage this long is an ERROR in /diagnostics (WARN before)
     gnss_wait_s: 0.4           # a camera frame waits this long (wall) for a GPS/IMU pose after it, then extrapolates

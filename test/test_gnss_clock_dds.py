@@ -39,7 +39,8 @@ def graph(tiny_dataset):
     ex.add_node(node)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     # SynthTown's slow camera: a pose may be 1.5 s from the next one
-    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0})     # the mounting: /tf_static
+    # the mounting: /tf_static; the replay's camera_info reliably (a best-effort reader lost the first frames)
+    renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0, "camera_reliability": "reliable"})
     yield Dataset.load(tiny_dataset), node, ex, renderer
     for proc in (renderer, server):
         stop(proc.p)

@@ -7,7 +7,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
-from node_process import NodeProcess, PosePlayer, spin_until
+from node_process import NodeProcess, PosePlayer, spin_until, spin_while_coming
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool
@@ -35,7 +35,7 @@ class Drive(PosePlayer):
 
     def __init__(self):
         super().__init__()
-        self.image_pub = self.create_publisher(Image, "/camera/image_raw", 10)
+        self.image_pub = self.create_publisher(Image, "/camera/image_raw", 100)
         self.cnn: dict[int, PoseWithCovarianceStamped] = {}
         self.refined: dict[int, PoseWithCovarianceStamped] = {}
         self.seg: dict[int, Image] = {}
@@ -83,8 +83,11 @@ def graph(tiny_dataset):
     rclpy.init()
     procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
              NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
-             NodeProcess("pose_cnn", {"threads": 1}), NodeProcess("pose_gru", {}),
-             NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S})]
+             # the images as a replay sends them, reliably: every one of the fuzz test's mutants must arrive
+             # (best effort lost 3 to 7 of 1023 under load)
+             NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable"}), NodeProcess("pose_gru", {}),
+             NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S,
+                                       "camera_reliability": "reliable"})]
     node = Drive()
     ex = SingleThreadedExecutor()
     ex.add_node(node)
@@ -359,8 +362,11 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
                 ex.spin_once(timeout_sec=0.002)
         spin_until(ex, lambda s=stamps[k]: s in node.refined and s in node.seg, 5.0)
     assert all(p.p.poll() is None for p in procs), [p.output[-1500:] for p in procs]
+    # a loaded node is still working through its queue: wait while its counts move, not a fixed time
+    counted = lambda: all(dropped()[k] - before[k] >= sent[k] for k in sent) and all(    # noqa: E731
+        s in node.refined and s in node.seg for s in stamps)
+    spin_while_coming(ex, counted, lambda: (sum(dropped().values()), len(node.refined), len(node.seg)), 5.0)
     missing = [k for k, s in enumerate(stamps) if s not in node.refined or s not in node.seg]
     assert not missing, (missing, dropped())
-    assert spin_until(ex, lambda: all(dropped()[k] - before[k] >= sent[k] for k in sent), 10), (
-        {k: dropped()[k] - before[k] for k in sent}, sent)
+    assert counted(), ({k: dropped()[k] - before[k] for k in sent}, sent)
     assert {k: dropped()[k] - before[k] for k in sent} == sent          # each refused once, nothing else refused

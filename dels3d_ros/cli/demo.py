@@ -19,7 +19,8 @@ from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
-IMAGE_NODES = ("pose_cnn", "segmenter")          # camera_reliability: the drive comes from a reliable publisher
+CAMERA_NODES = ("renderer", "pose_cnn", "segmenter")    # camera_reliability: the drive comes from a reliable publisher
+IMAGE_NODES = ("pose_cnn", "segmenter")
 # who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
 DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/image_raw/compressed": IMAGE_NODES,
                  "/camera/camera_info": ("renderer",), "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"),
@@ -93,10 +94,10 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
     for spec in config.nodes:
         if spec.name in MAP_PATH_NODES:
             spec.parameters["map_path"] = str(Path(dataset) / "map")
-        if spec.name in IMAGE_NODES:      # a best-effort reader lost the first frame under load
+        if spec.name in CAMERA_NODES:      # a best-effort reader lost the first frame under load
             spec.parameters.setdefault("camera_reliability", "reliable")
-            if car is not None and car.compressed:
-                spec.parameters["image_transport"] = "compressed"
+        if spec.name in IMAGE_NODES and car is not None and car.compressed:
+            spec.parameters["image_transport"] = "compressed"
     if recording is not None:
         config.nodes.append(NodeSpec("recorder", None, {"output": str(recording), "topics": RECORDED_TOPICS}))
     return config

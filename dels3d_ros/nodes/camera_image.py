@@ -83,8 +83,8 @@ def subscribe_camera_image(node, params: dict, callback, drop) -> Rectifier:
                 rectifier.on_camera_info(msg)
             except ValueError as e:
                 drop(f"camera_info dropped: {e}")
-        node.create_subscription(CameraInfo, "/camera/camera_info", on_camera_info,
-                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        # the images' QoS: a depth of 10 lost camera_infos while a loaded segmenter was segmenting
+        node.create_subscription(CameraInfo, "/camera/camera_info", on_camera_info, qos)
     return rectifier
 
 

@@ -19,7 +19,6 @@ from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Bool
 
@@ -44,8 +43,8 @@ from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
-from .qos import LATCHED
-from .runner import declare, declare_params, run_node
+from .qos import CAMERA_RELIABILITY, LATCHED, camera_qos
+from .runner import StartupError, declare, declare_params, run_node
 
 REQUEST_TIMEOUT_S = 5.0
 
@@ -101,6 +100,7 @@ class Renderer(ManagedNode):
             float(declare(self, "gnss_lost_after_s", 3.0, "refused this long (camera time, s), the tracked pose is "
                                                           "taken as lost: the graph relocalizes from GPS/IMU")))
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
+        self.camera_reliability = str(declare_params(self, [CAMERA_RELIABILITY])[CAMERA_RELIABILITY.name])
 
     def configure(self) -> None:
         self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
@@ -142,9 +142,11 @@ class Renderer(ManagedNode):
         self._gnss_timer = self.create_timer(0.02, self._cover_frames)
         self._gnss_timer.cancel()
 
-        # best effort accepts both camera drivers (best effort) and bag replays (reliable)
-        camera_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, camera_qos)
+        try:
+            qos = camera_qos(self.camera_reliability)         # a replay's frames: reliable (qos.py says why)
+        except ValueError as e:
+            raise StartupError(str(e)) from None
+        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos)
         # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose", self.on_gnss_pose, 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", self.on_refined_pose, 100)
