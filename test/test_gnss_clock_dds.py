@@ -9,9 +9,12 @@ import pytest
 import rclpy
 from dels3d_msgs.msg import LabelMap
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovariance, PoseWithCovarianceStamped
 from node_process import NodeProcess, spin_until, spin_while_coming
 from rclpy.executors import SingleThreadedExecutor
 from scipy.spatial.transform import Rotation, Slerp
+from sensor_msgs.msg import CameraInfo
+from tf2_msgs.msg import TFMessage
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource
@@ -20,6 +23,8 @@ from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.drive_report import pose_of
 from dels3d_ros.core.mounting import Mounting
 from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.nodes import conversions as conv
+from dels3d_ros.nodes.qos import LATCHED
 
 CAMERA_HZ = 1.35     # SynthTown tiny's frames are 0.74 s apart
 # the camera 1.6 m ahead of base_link and 1.4 m above it, facing forward, pitched 3 deg down
@@ -30,18 +35,40 @@ MOUNT = [1.6, 0.0, 1.4, *map(float, OPTICAL.as_quat())]
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):
     rclpy.init()
+    ds = Dataset.load(tiny_dataset)
+    r = ds.rounds[ds.split("test")[0]]
+    warm_up_from = r.stamps_ns[-1] + 100 * 10**9
     node = rclpy.create_node("gnss_clock_test")
-    node.maps, node.diag = {}, []
+    node.maps, node.warm_ups, node.diag = {}, set(), []
     node.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: node.maps.setdefault(
-        stamp_ns(m.header.stamp), m), 100)
+        stamp_ns(m.header.stamp), m) if stamp_ns(m.header.stamp) < warm_up_from else node.warm_ups.add(
+        stamp_ns(m.header.stamp)), 100)
     node.create_subscription(DiagnosticArray, "/diagnostics", node.diag.append, 50)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
     # SynthTown's slow camera: a pose may be 1.5 s from the next one
-    # the mounting: /tf_static; the replay's camera_info reliably (a best-effort reader lost the first frames)
+    # the mounting: /tf_static; the replay's camera_info reliably (a best-effort reader loses the first frames)
     renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0, "camera_reliability": "reliable"})
-    yield Dataset.load(tiny_dataset), node, ex, renderer
+    # The renderer's label-map writer matched to this listener before any drive: a loaded run rendered all 31
+    # frames and the first two went out before the writer had matched this (volatile) reader. Only a label map
+    # received shows it: a warm-up frame, 100 s after the drives (their stamps jump back: the track restarts).
+    tf_static = node.create_publisher(TFMessage, "/tf_static", LATCHED)
+    tf_static.publish(TFMessage(transforms=[conv.transform_msg(Mounting.from_list(MOUNT).pose, conv.Time(), "base_link",
+                                                               "camera_optical")]))
+    info, pose = node.create_publisher(CameraInfo, "/camera/camera_info", 10), \
+        node.create_publisher(PoseWithCovarianceStamped, "/gnss_imu/pose", 10)
+    tries: list[int] = []
+
+    def warmed_up() -> bool:
+        tries.append(warm_up_from + len(tries) * 10**8)        # a frame and its pose, each try
+        stamp = tries[-1]
+        hdr = conv.header(conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), "map")
+        pose.publish(PoseWithCovarianceStamped(header=hdr, pose=PoseWithCovariance(pose=conv.pose_to_msg(r.poses[0]))))
+        info.publish(conv.camera_to_msg(ds.camera, conv.header(hdr.stamp, "camera_optical")))
+        return spin_until(ex, lambda: len(node.warm_ups) > 0, 1.0)
+    assert spin_until(ex, warmed_up, 60), renderer.output
+    yield ds, node, ex, renderer
     for proc in (renderer, server):
         stop(proc.p)
     ex.shutdown()
