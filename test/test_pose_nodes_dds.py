@@ -316,11 +316,14 @@ def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_be
     ds, node, ex, procs = graph
     name, r, rng, noisy = noisy_test_round(ds, 2)
     stamps = [s + 2000 * 10**9 for s in r.stamps_ns]
-    pubs = {"info": node.info_pub, "gnss": node.pose_pub, "image": node.image_pub,
+    # writers as deep as the readers: a reliable keep-last writer of depth 10 drops what a loaded segmenter has not
+    # acknowledged yet (the drive's own camera_info writer lost 16 of 1023 beside a hog)
+    pubs = {"info": node.create_publisher(CameraInfo, "/camera/camera_info", 100),
+            "gnss": node.create_publisher(PoseWithCovarianceStamped, "/gnss_imu/pose", 100), "image": node.image_pub,
             "cnn": node.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100),
             "coarse": node.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
             "refined": node.create_publisher(LabelMap, "/dels3d/render/refined", 100),
-            "twist": node.twist_pub}
+            "twist": node.create_publisher(TwistWithCovarianceStamped, "/vehicle/twist", 100)}
     assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 10)
     counters = {"pose_cnn": ("pose_cnn", "pose_cnn"), "segmenter": ("segmenter", "segmenter"),
                 "pose_gru": ("pose_gru", "pose_gru"), "renderer_pose": ("gnss", "renderer"),
