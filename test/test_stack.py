@@ -114,10 +114,12 @@ def test_with_restart_a_killed_node_is_started_again_and_a_failing_one_backs_off
     delays = [line.split(" in ")[1].split(" s")[0] for line in out.splitlines()
               if line.startswith("[stack] restarting recorder")]
     assert delays[:3] == ["1", "2", "4"] and len(delays) <= 6, out
-    # at the end the recorder is between two tries, or caught in one (it fails its start again): either is said,
-    # and neither makes the stack's status an error (restart: true expects the deaths)
+    # at the end the recorder is between two tries, or caught in one: failing its start again, or stopped by the
+    # SIGINT before it looked at its output (CI caught that: exit 0). Each is said, and none makes the stack's
+    # status an error (restart: true expects the deaths)
     stopped = next(line for line in out.splitlines() if line.startswith("[stack] stopped in "))
-    assert "recorder" in stopped and "(had died; restart" in stopped, stopped
+    recorder = stopped.split("recorder ", 1)[1].split(", ")[0]
+    assert "(had died; restart" in recorder or recorder == "exit 0 after SIGINT", stopped
 
 
 def test_single_process_stack_renders_label_maps(tiny_dataset, tmp_path):
