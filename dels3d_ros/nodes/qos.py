@@ -20,6 +20,14 @@ def matching_publishers(node: Node, topic: str, depth: int) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+def accepts(subscription: QoSProfile, publisher: QoSProfile) -> bool:
+    """Whether DDS matches them: a reliable reader needs a reliable writer, a transient-local one a latched one."""
+    return ((subscription.reliability != ReliabilityPolicy.RELIABLE
+             or publisher.reliability == ReliabilityPolicy.RELIABLE)
+            and (subscription.durability != DurabilityPolicy.TRANSIENT_LOCAL
+                 or publisher.durability == DurabilityPolicy.TRANSIENT_LOCAL))
+
+
 # The camera topics' subscriptions (pose_cnn, segmenter: images; renderer: camera_info). Best effort accepts
 # camera drivers (best effort) and reliable publishers alike, but a best-effort reader loses what a publisher
 # sends before the reader's side has matched it: a replay's first frame under load. Fed by a reliable

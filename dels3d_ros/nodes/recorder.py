@@ -37,7 +37,7 @@ class Recorder(GuardedNode):
         except (FileExistsError, OSError) as e:
             raise StartupError(f"recorder: parameter output={out!r}: {e}") from None
         self.stats = Diagnostics(self).group("recording")
-        self.tap = TopicTap(self, self.wanted, depth, self._write, self._subscribed)
+        self.tap = TopicTap(self, self.wanted, depth, self._write, self._subscribed, self.stats)
 
     def _subscribed(self, topic: str, msgtype: str, qos) -> None:
         self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "

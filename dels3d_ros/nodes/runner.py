@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -89,6 +90,7 @@ class GuardedNode(Node):
         return super().create_service(srv_type, srv_name, serve, *args, **kwargs)
 
     def _guarded(self, fn: Callable) -> Callable:
+        @functools.wraps(fn)        # rclpy reads the callback's signature: (msg) or (msg, message_info)
         def call(*args):
             try:
                 return fn(*args)

@@ -46,7 +46,8 @@ class Viewer(GuardedNode):
             raise StartupError(f"viewer: cannot serve on {p['host']}:{p['port']}: {e}") from None
         self.channels: dict[str, foxglove.Channel] = {}
         self.stats = Diagnostics(self).group("viewer")
-        self.tap = TopicTap(self, [t for t in p["topics"] if t], int(p["queue_depth"]), self.forward, self.advertise)
+        self.tap = TopicTap(self, [t for t in p["topics"] if t], int(p["queue_depth"]), self.forward, self.advertise,
+                            self.stats)
         self.get_logger().info(f"serving on ws://{p['host']}:{self.server.port} (Foxglove: Open connection)")
 
     def _channel(self, topic: str, msgtype: str) -> foxglove.Channel:
