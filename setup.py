@@ -20,7 +20,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
-    package_data={PACKAGE + ".nodes": ["fastdds.xml", "fastdds_large_images.xml"],
+    package_data={PACKAGE + ".nodes": ["fastdds.xml", "fastdds_large_images.xml", "foxglove_layout.json"],
                   PACKAGE: ["weights/*.safetensors", "weights/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),

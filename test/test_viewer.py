@@ -5,6 +5,7 @@ import json
 import re
 import struct
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -97,3 +98,35 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
     color = deserialize_message(got["/dels3d/render/coarse/color"], Image)
     assert color.encoding == "rgb8" and (color.height, color.width) == (3, 4)
     np.testing.assert_array_equal(conv.msg_to_image(color), DEFAULT_TABLE.colorize(labels))
+
+
+def _leaves(tree) -> list[str]:
+    return [tree] if isinstance(tree, str) else _leaves(tree["first"]) + _leaves(tree["second"])
+
+
+def test_the_shipped_layout_shows_only_topics_the_viewer_serves_and_every_panel_it_configures():
+    from cli_in_process import dels3d
+
+    from dels3d_ros.nodes.viewer import DEFAULT_TOPICS
+
+    run = dels3d("view", "--layout")
+    assert run.returncode == 0, run.stderr
+    layout = json.loads(Path(run.stdout.strip()).read_text())
+    assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])
+    named = set()
+    for panel, config in layout["configById"].items():
+        kind = panel.split("!")[0]
+        if kind == "3D":
+            named |= set(config["topics"])
+        elif kind == "Image":
+            named.add(config["imageMode"]["imageTopic"])
+        elif kind == "Plot":
+            named |= {p["value"].split(".")[0] for p in config["paths"]}
+        elif kind == "DiagnosticSummary":
+            named.add(config["topicToRender"])
+        else:
+            raise AssertionError(f"a panel this test does not read: {panel}")
+    # the renderer's two label maps (dels3d_msgs/LabelMap) are served colourised too, on <topic>/color
+    served = set(DEFAULT_TOPICS) | {"/dels3d/render/coarse/color", "/dels3d/render/refined/color"}
+    assert named <= served, named - served
+    assert {"/camera/image_raw", "/dels3d/pose/refined", "/dels3d/map/points", "/diagnostics"} <= named

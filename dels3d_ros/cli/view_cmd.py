@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
+
+# a Foxglove layout for the graph's topics (Layouts -> Import from file)
+LAYOUT = Path(__file__).resolve().parents[1] / "nodes" / "foxglove_layout.json"
 
 
 def add_parser(sub) -> None:
@@ -17,10 +21,17 @@ def add_parser(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="listen address (0.0.0.0 to serve other machines)")
     p.add_argument("--port", type=int, default=8765, help="WebSocket port (default %(default)s)")
     p.add_argument("--topics", nargs="+", help="topics to serve (default: the graph's)")
+    p.add_argument("--layout", action="store_true",
+                   help="print the path of the Foxglove layout shipped for these topics (3D view of the map, path "
+                        "and poses with TF; camera, label maps and segmentation; the refined pose's standard "
+                        "deviations; diagnostics), then exit; import it in Foxglove: Layouts -> Import from file")
     p.set_defaults(func=cmd_view)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    if args.layout:
+        print(LAYOUT)
+        return 0
     from ..nodes.runner import run_node
     from ..nodes.viewer import Viewer
 

@@ -10,6 +10,7 @@ import foxglove
 from dels3d_msgs.msg import LabelMap
 from rclpy.serialization import deserialize_message, serialize_message
 
+from ..cli.view_cmd import LAYOUT
 from ..core.bags import typestore_with
 from ..core.labels import DEFAULT_TABLE
 from . import conversions as conv
@@ -48,7 +49,8 @@ class Viewer(GuardedNode):
         self.stats = Diagnostics(self).group("viewer")
         self.tap = TopicTap(self, [t for t in p["topics"] if t], int(p["queue_depth"]), self.forward, self.advertise,
                             self.stats)
-        self.get_logger().info(f"serving on ws://{p['host']}:{self.server.port} (Foxglove: Open connection)")
+        self.get_logger().info(f"serving on ws://{p['host']}:{self.server.port} (Foxglove: Open connection; "
+                               f"a layout for these topics: {LAYOUT})")
 
     def _channel(self, topic: str, msgtype: str) -> foxglove.Channel:
         text, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
