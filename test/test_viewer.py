@@ -71,7 +71,8 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
             assert channels["/dels3d/pose/refined"]["encoding"] == "cdr", channels
             assert channels["/dels3d/pose/refined"]["schemaName"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
             assert "float64[36] covariance" in channels["/dels3d/pose/refined"]["schema"]
-            subs = {1: "/dels3d/pose/refined", 2: "/dels3d/render/coarse/color"}
+            # /tf_static went out once, before the client subscribed: latched, the viewer sends it again
+            subs = {1: "/dels3d/pose/refined", 2: "/dels3d/render/coarse/color", 3: "/tf_static"}
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": k, "channelId": channels[t]["id"]} for k, t in subs.items()]}))
             got = {}
@@ -86,7 +87,7 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
                 if isinstance(msg, bytes) and msg[0] == 1:          # opcode 1: a message data frame
                     sub_id, _log_time = struct.unpack_from("<IQ", msg, 1)
                     got[subs[sub_id]] = msg[13:]
-                if len(got) == 2:
+                if len(got) == len(subs):
                     break
     finally:
         ex.shutdown()
@@ -97,6 +98,7 @@ def test_a_websocket_client_subscribes_to_the_refined_pose_and_a_colourised_labe
     assert received.pose.pose.position.x == 12.5 and received.header.stamp.sec == 7
     color = deserialize_message(got["/dels3d/render/coarse/color"], Image)
     assert color.encoding == "rgb8" and (color.height, color.width) == (3, 4)
+    assert deserialize_message(got["/tf_static"], TFMessage).transforms[0].transform.translation.x == 1.6
     np.testing.assert_array_equal(conv.msg_to_image(color), DEFAULT_TABLE.colorize(labels))
 
 

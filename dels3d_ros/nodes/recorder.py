@@ -43,7 +43,7 @@ class Recorder(GuardedNode):
         self.get_logger().info(f"recording {topic} ({msgtype}, {qos.reliability.name.lower()}, "
                                f"{qos.durability.name.lower()})")
 
-    def _write(self, topic: str, msgtype: str, data: bytes) -> None:
+    def _write(self, topic: str, msgtype: str, data: bytes, _writer: bytes) -> None:
         self.sink.write(topic, msgtype, self.get_clock().now().nanoseconds, data)
         self.stats.count(topic)
 

@@ -19,12 +19,13 @@ SEEN_PER_TOPIC = 1000     # the messages remembered per topic, to pass on once w
 
 
 class TopicTap:
-    """on_message(topic, msgtype, data) for every message of the wanted topics, once each; on_subscribed(topic,
+    """on_message(topic, msgtype, data, writer) for every message of the wanted topics, once each (writer: the
+    publisher's GID, b"" where the middleware gives none); on_subscribed(topic,
     msgtype, qos) when a topic is first subscribed. A publisher the subscription does not match (a best-effort
     camera after the graph's reliable ones, a volatile one after latched ones) replaces it, counted in `stats` as
     `resubscribed`; the two overlap until the new one has matched, and a message both received goes on once."""
 
-    def __init__(self, node: Node, wanted: list[str], depth: int, on_message: Callable[[str, str, bytes], None],
+    def __init__(self, node: Node, wanted: list[str], depth: int, on_message: Callable[[str, str, bytes, bytes], None],
                  on_subscribed: Callable[[str, str, QoSProfile], None] | None = None,
                  stats: DiagnosticGroup | None = None) -> None:
         self.node, self.wanted, self.depth = node, list(wanted), depth
@@ -50,8 +51,9 @@ class TopicTap:
 
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile, old) -> None:
         def received(data: bytes, info: dict) -> None:
-            if self._first_time(topic, info):
-                self.on_message(topic, msgtype, data)
+            writer = self._first_time(topic, info)
+            if writer is not None:
+                self.on_message(topic, msgtype, data, writer)
         self.subs[topic] = self.node.create_subscription(message_class(msgtype), topic, received, qos, raw=True)
         if old is None:
             if self.on_subscribed is not None:
@@ -64,20 +66,22 @@ class TopicTap:
             f"{topic}: a publisher the subscription could not match appeared; subscribed again "
             f"({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
-    def _first_time(self, topic: str, info: dict) -> bool:
-        """False for a message the other subscription of a handover already passed on (same writer, same number)."""
+    def _first_time(self, topic: str, info: dict) -> bytes | None:
+        """The message's writer, or None for one the other subscription of a handover already passed on (same
+        writer, same number)."""
         gid, number = info.get("publisher_gid"), info.get("publication_sequence_number")
         if gid is None or number is None:
-            return True
-        key = (bytes(gid["data"]), number)
+            return b""
+        writer = bytes(gid["data"])
+        key = (writer, number)
         seen, order = self._seen.setdefault(topic, (set(), deque()))
         if key in seen:
-            return False
+            return None
         seen.add(key)
         order.append(key)
         if len(order) > SEEN_PER_TOPIC:
             seen.discard(order.popleft())
-        return True
+        return writer
 
     def _retire(self) -> None:
         """A replaced subscription goes one discovery period after its successor matched every publisher: what it

@@ -8,6 +8,7 @@ import sys
 
 import foxglove
 from dels3d_msgs.msg import LabelMap
+from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
 from ..cli.view_cmd import LAYOUT
@@ -40,9 +41,12 @@ class Viewer(GuardedNode):
         p = declare_params(self, PARAMS)
         self.typestore = typestore_with(interface_msg_dirs())
         self.fox = foxglove.Context()
+        # a latched topic's last message from each of its publishers (the map cloud, /tf_static): sent again to
+        # a client that subscribes after it went out, as a late ROS subscriber would get it
+        self.latched: dict[str, dict[bytes, bytes]] = {}
         try:
             self.server = foxglove.start_server(name="dels3d", host=p["host"], port=int(p["port"]),
-                                                context=self.fox)
+                                                context=self.fox, server_listener=self)
         except Exception as e:        # the SDK raises its own error types for a taken port or a bad address
             raise StartupError(f"viewer: cannot serve on {p['host']}:{p['port']}: {e}") from None
         self.channels: dict[str, foxglove.Channel] = {}
@@ -57,13 +61,22 @@ class Viewer(GuardedNode):
         schema = foxglove.Schema(name=msgtype, encoding="ros2msg", data=text.encode())
         return foxglove.Channel(topic, schema=schema, message_encoding="cdr", context=self.fox)
 
-    def advertise(self, topic: str, msgtype: str, _qos) -> None:
+    def advertise(self, topic: str, msgtype: str, qos) -> None:
+        if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+            self.latched[topic] = {}
         self.channels[topic] = self._channel(topic, msgtype)
         if msgtype == LABEL_MAP:
             self.channels[topic + "/color"] = self._channel(topic + "/color", IMAGE)
 
-    def forward(self, topic: str, msgtype: str, data: bytes) -> None:
+    def on_subscribe(self, _client, channel) -> None:
+        """foxglove ServerListener (its thread): a client's new subscription gets the latched messages."""
+        for data in list(self.latched.get(channel.topic, {}).values()):
+            self.channels[channel.topic].log(data, log_time=self.get_clock().now().nanoseconds)
+
+    def forward(self, topic: str, msgtype: str, data: bytes, writer: bytes) -> None:
         now = self.get_clock().now().nanoseconds
+        if topic in self.latched:
+            self.latched[topic][writer] = bytes(data)
         self.channels[topic].log(bytes(data), log_time=now)
         self.stats.count("forwarded")
         if msgtype == LABEL_MAP and self.channels[topic + "/color"].has_sinks():     # only when someone looks
