@@ -10,7 +10,7 @@ export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: setup demo test lint train colcon-check clean
-setup: $(VENV)/.stamp-layout
+setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm
 
 # Debian packages: installed only when one is missing, so a set-up machine skips apt entirely.
 $(VENV)/.stamp-apt: Makefile
@@ -72,6 +72,14 @@ $(VENV)/.stamp-layout: $(VENV)/.stamp-package package.xml setup.py
 	   if x.dist.name == 'dels3d_ros' and x.value.startswith('dels3d_ros.nodes.')]" $(VENV)/lib/dels3d_ros
 	@touch $@
 	@echo "setup done: $(VENV) (activate with: source $(VENV)/bin/activate; export AMENT_PREFIX_PATH=$$PWD/$(VENV))"
+
+# Foxglove's own client libraries (npm), for the live view's client test; without Node.js that test is skipped.
+FOXGLOVE_CLIENT := test/foxglove_client
+$(VENV)/.stamp-npm: $(VENV)/.stamp-apt $(FOXGLOVE_CLIENT)/package-lock.json
+	@if command -v npm >/dev/null; then echo "npm: installing $(FOXGLOVE_CLIENT)'s packages"; \
+	  npm ci --prefix $(FOXGLOVE_CLIENT) --no-audit --no-fund --loglevel=error >/dev/null; \
+	else echo "npm: not found; the Foxglove client test will be skipped (apt-get install nodejs npm)"; fi
+	@touch $@
 
 demo: setup
 	$(VENV)/bin/dels3d demo

@@ -10,8 +10,31 @@ from dels3d_ros.nodes.dds import use_project_profile
 # Keep DDS traffic on loopback and apart from other test runs on this machine, and each pytest-xdist worker
 # (gw0, gw1, ...: they inherit the controller's environment) on a domain of its own.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("DELS3D_TEST_DOMAIN_BASE", os.environ.get("ROS_DOMAIN_ID")
-                      or str(random.Random(os.getpid()).randint(1, 90)))
+
+
+def _claim_domains() -> str:
+    """A first domain of four (one per xdist worker) that no other test run on this machine holds: a lock file
+    per block, held until this process ends. Two runs on one domain answer each other's services (a stack
+    configured another run's renderer, in a fresh clone's suite beside a second one)."""
+    import fcntl
+
+    blocks = list(range(1, 98, 4))
+    random.Random(os.getpid()).shuffle(blocks)
+    for base in blocks:
+        lock = open(f"/tmp/dels3d-test-domains-{base}.lock", "w")     # noqa: SIM115 (held for the run)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.close()
+            continue
+        _HELD.append(lock)
+        return str(base)
+    raise RuntimeError("every block of test ROS domains (1-100) is held by another test run on this machine")
+
+
+_HELD: list = []
+if "DELS3D_TEST_DOMAIN_BASE" not in os.environ:      # the controller; its workers inherit the choice
+    os.environ["DELS3D_TEST_DOMAIN_BASE"] = os.environ.get("ROS_DOMAIN_ID") or _claim_domains()
 os.environ["ROS_DOMAIN_ID"] = str(int(os.environ["DELS3D_TEST_DOMAIN_BASE"])
                                   + int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0))
 # Under pytest-xdist the workers fill the cores: one torch thread each, here and in the processes tests start

@@ -3,6 +3,8 @@ through map_server, renderer, pose_cnn, pose_gru and segmenter as real processes
 their outputs and reports; the planner example listens beside it; evo reads the recording."""
 
 import json
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,21 +17,40 @@ from evo import main_ape
 from evo.core import metrics, sync
 from evo.tools import file_interface
 from mcap_ros2.reader import read_ros2_messages
-from node_process import alive, run_cli, wait_until
+from node_process import NodeProcess, alive, run_cli, wait_until
 from rosbags.rosbag2 import Reader
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.drive_report import RECORDED_TOPICS, DriveRecording
 from dels3d_ros.nodes.recorder import interface_msg_dirs
+from dels3d_ros.nodes.viewer import DEFAULT_TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
+# what the demo's graph publishes of the viewer's topics, and the label maps colourised. Not /tf_static: SynthTown's
+# GPS/IMU poses are the camera's, no mounting goes out (test_viewer sends one)
+VIEWED = [t for t in DEFAULT_TOPICS if t != "/tf_static"] + [
+    "/dels3d/render/coarse/color", "/dels3d/render/refined/color"]
 
 
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
     """Where the demos of this module export the drive bag (once)."""
     return tmp_path_factory.mktemp("bags")
+
+
+FOXGLOVE_CLIENT = ROOT / "test/foxglove_client"
+
+
+def start_foxglove_client(viewer: NodeProcess, topics: list[str]) -> subprocess.Popen | None:
+    """test/foxglove_client/client.mjs (Foxglove's own client libraries) on the viewer, or None without Node or
+    the packages `make setup` installs."""
+    if shutil.which("node") is None or not (FOXGLOVE_CLIENT / "node_modules").is_dir():
+        return None
+    assert viewer.wait_for("serving on ws://"), viewer.output
+    port = int(re.search(r"serving on ws://[\d.]+:(\d+)", viewer.output).group(1))
+    return subprocess.Popen(["node", str(FOXGLOVE_CLIENT / "client.mjs"), f"ws://127.0.0.1:{port}", "300", *topics],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 @pytest.fixture(scope="module")
@@ -39,22 +60,37 @@ def demo(tiny_dataset, bags, tmp_path_factory):
     planner = subprocess.Popen([sys.executable, str(ROOT / "examples/planner_client.py")], cwd=ROOT, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     threading.Thread(target=lambda: lines.extend(planner.stdout), daemon=True).start()
+    # the live view beside it, as a user opens it: `dels3d view` and a Foxglove client on it
+    viewer = NodeProcess("viewer", {"port": 0})
+    client = start_foxglove_client(viewer, VIEWED)
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
         run = run_cli(["demo", "--dataset", str(tiny_dataset), "--out", str(out), "--bags", str(bags), "--json"],
                       300, cwd=ROOT)
+        if client is not None:
+            try:
+                client.wait(10)         # it ends once it has decoded every topic; else it says what it got
+            except subprocess.TimeoutExpired:
+                client.terminate()
+            viewed = json.loads(client.communicate(timeout=10)[0].strip().splitlines()[-1])
+            viewed["viewer_log"] = viewer.output[-3000:]
+        else:
+            viewed = None
     finally:
         stop(planner, 30.0)     # SIGINT, SIGKILL after 30 s: a stuck planner must not hide the failure above
+        stop(viewer.p)
+        if client is not None:
+            client.kill()
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
     figures = json.loads(run.stdout.strip().splitlines()[-1])
     summary = json.loads(next(line for line in lines if '"planner_client"' in line))
     # shown by pytest when a test of this module fails: the nodes' logs, and their /diagnostics if outputs are missing
     print(run.stdout[-6000:], run.stderr[-6000:])
-    return Dataset.load(tiny_dataset), out, figures, summary
+    return Dataset.load(tiny_dataset), out, figures, summary, viewed
 
 
 def test_every_frame_gets_a_refined_pose_and_a_segmentation_with_its_stamp_closer_than_the_noise(demo):
-    ds, out, figures, _ = demo
+    ds, out, figures, *_ = demo
     stamps = set(ds.rounds[ds.split("test")[0]].stamps_ns)
     rec = DriveRecording.read(out / "recording", interface_msg_dirs())
     missing = {key: len(stamps - set(got)) for key, got in (("refined", rec.poses["refined"]),
@@ -77,15 +113,29 @@ def test_every_frame_gets_a_refined_pose_and_a_segmentation_with_its_stamp_close
 
 
 def test_the_planner_example_receives_every_refined_pose(demo):
-    ds, _, figures, summary = demo
+    ds, _, figures, summary, _ = demo
     frames = len(ds.rounds[ds.split("test")[0]].frames)
     # the demo's warm-up frames are none: the drive's own frames, each once
     assert summary["received"] == summary["unique_stamps"] == frames, summary
     assert 0 <= summary["flagged"] <= frames
 
 
+def test_a_foxglove_client_parses_every_schema_and_decodes_every_topic_of_the_live_view(demo):
+    *_, viewed = demo
+    if viewed is None:
+        pytest.skip("no Node.js or no test/foxglove_client/node_modules (make setup installs them with npm)")
+    assert not viewed["schema_errors"] and not viewed["decode_errors"] and not viewed["unadvertised"], viewed
+    assert set(VIEWED) - set(viewed["decoded"]) == set(), (viewed["decoded"].keys(), viewed["viewer_log"])
+    camera = viewed["decoded"]["/camera/image_raw"]
+    assert camera["width"] > 0 and camera["encoding"] in ("rgb8", "bgr8"), camera
+    assert viewed["decoded"]["/dels3d/render/refined/color"]["encoding"] == "rgb8", viewed
+    assert viewed["decoded"]["/dels3d/pose/refined"]["frame_id"] == "map", viewed
+    # the subprotocol Foxglove's client libraries offer alone (older apps do): refused, as the README says
+    assert viewed["legacy_subprotocol"] == 400, viewed
+
+
 def test_evo_reads_the_recording_and_its_ape_is_our_translation_error(demo, tmp_path):
-    _, out, figures, _ = demo
+    _, out, figures, *_ = demo
     with Reader(out / "recording") as reader:
         truth = file_interface.read_bag_trajectory(reader, "/ground_truth/pose")
         refined = file_interface.read_bag_trajectory(reader, "/dels3d/pose/refined")

@@ -5,9 +5,12 @@ ros2msg schemas; label maps are also sent colourised, as sensor_msgs/Image on <t
 from __future__ import annotations
 
 import sys
+import threading
+from collections.abc import Callable
 
 import foxglove
 from dels3d_msgs.msg import LabelMap
+from foxglove.websocket import ServerListener
 from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -21,6 +24,7 @@ from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 from .topic_tap import TopicTap
 
 LABEL_MAP = "dels3d_msgs/msg/LabelMap"
+RESEND_DELAY_S = 0.2
 IMAGE = "sensor_msgs/msg/Image"
 DEFAULT_TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose", "/dels3d/pose/cnn",
                   "/dels3d/pose/refined", "/dels3d/path/refined", "/dels3d/render/coarse", "/dels3d/render/refined",
@@ -35,21 +39,37 @@ PARAMS = (
 )
 
 
+class LatchedResend(ServerListener):
+    """A latched topic's last message from each of its publishers (the map cloud, /tf_static), sent again to a
+    client that subscribes after it went out, as a late ROS subscriber gets it."""
+
+    def __init__(self, channels: dict[str, foxglove.Channel], now_ns: Callable[[], int]) -> None:
+        self.channels, self.now_ns = channels, now_ns
+        self.last: dict[str, dict[bytes, bytes]] = {}     # topic -> writer -> message
+
+    def on_subscribe(self, client, channel) -> None:      # on the server's thread
+        # a moment later: foxglove-sdk calls this before the client's subscription is registered (its PR 533),
+        # and a message logged now can miss the client
+        threading.Timer(RESEND_DELAY_S, self._resend, args=(channel.topic,)).start()
+
+    def _resend(self, topic: str) -> None:
+        for data in list(self.last.get(topic, {}).values()):
+            self.channels[topic].log(data, log_time=self.now_ns())
+
+
 class Viewer(GuardedNode):
     def __init__(self) -> None:
         super().__init__("viewer")
         p = declare_params(self, PARAMS)
         self.typestore = typestore_with(interface_msg_dirs())
         self.fox = foxglove.Context()
-        # a latched topic's last message from each of its publishers (the map cloud, /tf_static): sent again to
-        # a client that subscribes after it went out, as a late ROS subscriber would get it
-        self.latched: dict[str, dict[bytes, bytes]] = {}
+        self.channels: dict[str, foxglove.Channel] = {}
+        self.latched = LatchedResend(self.channels, lambda: self.get_clock().now().nanoseconds)
         try:
             self.server = foxglove.start_server(name="dels3d", host=p["host"], port=int(p["port"]),
-                                                context=self.fox, server_listener=self)
+                                                context=self.fox, server_listener=self.latched)
         except Exception as e:        # the SDK raises its own error types for a taken port or a bad address
             raise StartupError(f"viewer: cannot serve on {p['host']}:{p['port']}: {e}") from None
-        self.channels: dict[str, foxglove.Channel] = {}
         self.stats = Diagnostics(self).group("viewer")
         self.tap = TopicTap(self, [t for t in p["topics"] if t], int(p["queue_depth"]), self.forward, self.advertise,
                             self.stats)
@@ -63,20 +83,15 @@ class Viewer(GuardedNode):
 
     def advertise(self, topic: str, msgtype: str, qos) -> None:
         if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-            self.latched[topic] = {}
+            self.latched.last[topic] = {}
         self.channels[topic] = self._channel(topic, msgtype)
         if msgtype == LABEL_MAP:
             self.channels[topic + "/color"] = self._channel(topic + "/color", IMAGE)
 
-    def on_subscribe(self, _client, channel) -> None:
-        """foxglove ServerListener (its thread): a client's new subscription gets the latched messages."""
-        for data in list(self.latched.get(channel.topic, {}).values()):
-            self.channels[channel.topic].log(data, log_time=self.get_clock().now().nanoseconds)
-
     def forward(self, topic: str, msgtype: str, data: bytes, writer: bytes) -> None:
         now = self.get_clock().now().nanoseconds
-        if topic in self.latched:
-            self.latched[topic][writer] = bytes(data)
+        if topic in self.latched.last:
+            self.latched.last[topic][writer] = bytes(data)
         self.channels[topic].log(bytes(data), log_time=now)
         self.stats.count("forwarded")
         if msgtype == LABEL_MAP and self.channels[topic + "/color"].has_sinks():     # only when someone looks
