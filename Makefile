@@ -10,7 +10,7 @@ export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: setup demo test lint train colcon-check clean
-setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm
+setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm $(VENV)/.stamp-browser
 
 # Debian packages: installed only when one is missing, so a set-up machine skips apt entirely.
 $(VENV)/.stamp-apt: Makefile
@@ -79,6 +79,13 @@ $(VENV)/.stamp-npm: $(VENV)/.stamp-apt $(FOXGLOVE_CLIENT)/package-lock.json
 	@if command -v npm >/dev/null; then echo "npm: installing $(FOXGLOVE_CLIENT)'s packages"; \
 	  npm ci --prefix $(FOXGLOVE_CLIENT) --no-audit --no-fund --loglevel=error >/dev/null; \
 	else echo "npm: not found; the Foxglove client test will be skipped (apt-get install nodejs npm)"; fi
+	@touch $@
+
+# Debian's chromium (about 15 s here), for the test that renders the demo's report; skipped where it cannot be.
+$(VENV)/.stamp-browser: $(VENV)/.stamp-apt
+	@if ! command -v chromium >/dev/null; then echo "apt: installing chromium (to render the report in a test)"; \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq \
+	    --no-install-recommends chromium >/dev/null 2>&1 || echo "apt: no chromium; the report test will be skipped"; fi
 	@touch $@
 
 demo: setup

@@ -134,6 +134,31 @@ def test_a_foxglove_client_parses_every_schema_and_decodes_every_topic_of_the_li
     assert viewed["legacy_subprotocol"] == 400, viewed
 
 
+def test_the_report_reads_as_a_page_with_labelled_figures_turns_classes_and_every_image(demo):
+    from headless_browser import chromium, evaluate_in_page
+
+    _, out, figures, *_ = demo
+    # the figures behind the page's new sections
+    assert figures["turning_frames"] + figures["straight_frames"] == figures["frames_with_refined"], figures
+    assert figures["refined_rotation_deg_straight_median"] <= figures["refined_rotation_deg_straight_max"], figures
+    assert 0 <= figures["refined_outside_2sigma_rotation"] <= figures["frames_with_refined"], figures
+    with_prior, alone = figures["segmentation_per_class_iou"], figures["segmentation_per_class_iou_without_prior"]
+    assert "car-lane" in with_prior and set(with_prior) == set(alone), figures
+    assert figures["segmentation_miou_without_prior"] < figures["segmentation_miou"], figures
+    if chromium() is None:
+        pytest.skip("no chromium (make setup installs Debian's) to render the report in")
+    page = evaluate_in_page(out / "report.html", """({
+        images: Array.from(document.images).map(i => [i.getAttribute('src'), i.complete && i.naturalWidth > 0]),
+        headers: Array.from(document.querySelectorAll('th')).map(t => t.textContent),
+        cells: Array.from(document.querySelectorAll('td')).map(t => t.textContent),
+        captions: document.querySelectorAll('figcaption').length})""")
+    assert page["images"] and all(ok for _, ok in page["images"]), page["images"]
+    assert {"paper (Zpark)", "target", "unit", "IoU with the prior (%)", "p95"} <= set(page["headers"]), page
+    assert "refined (CNN + GRU): translation error, median" in page["cells"] and "car-lane" in page["cells"], page
+    assert str(figures["refined_translation_m"]) in page["cells"], page
+    assert page["captions"] == len(page["images"]), page
+
+
 def test_evo_reads_the_recording_and_its_ape_is_our_translation_error(demo, tmp_path):
     _, out, figures, *_ = demo
     with Reader(out / "recording") as reader:

@@ -154,8 +154,17 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
             stack.stop()
 
 
+def image_only_segmentation(image_of, stamps: list[int]) -> dict:
+    """The shipped image-only segment CNN (the segmenter's fallback) on each frame: class ids by stamp."""
+    from ..core.inference import Segmenter
+    from ..core.weights import SHIPPED_WEIGHTS
+
+    model = Segmenter(SHIPPED_WEIGHTS / "segnet.safetensors")
+    return {s: model.segment([image_of(s)])[0] for s in stamps}
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    from ..core.drive_report import DriveRecording, drive_figures
+    from ..core.drive_report import DriveRecording, drive_figures, segmentation_figures
     from ..core.report_html import write_report
     from ..core.semantic_map import SemanticMap
     from ..nodes.recorder import interface_msg_dirs
@@ -174,7 +183,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
     rec = DriveRecording.read(recording, interface_msg_dirs())
     rec.mounting = car.mounting
-    figures = drive_figures(rec, list(r.stamps_ns), lambda s: ds.labels(test_round, frame_of[s]))
+    truth_of = lambda s: ds.labels(test_round, frame_of[s])
+    figures = drive_figures(rec, list(r.stamps_ns), truth_of)
+    # the segmenter's image-only model on the same frames: what the prior adds, class by class
+    alone = image_only_segmentation(lambda s: ds.image(test_round, frame_of[s]), list(r.stamps_ns))
+    without = segmentation_figures(alone, list(r.stamps_ns), truth_of)
+    figures.update(segmentation_miou_without_prior=without["miou"],
+                   segmentation_per_class_iou_without_prior=without["per_class"])
     _print_figures(figures, time.monotonic() - t0)
     if figures["frames_with_refined"] == 0:
         print("error: no refined pose was recorded", file=sys.stderr)

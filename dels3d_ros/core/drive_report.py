@@ -11,8 +11,8 @@ import numpy as np
 
 from .bags import BagSource, typestore_with
 from .evaluation import RenderScores, segmentation_row
-from .geometry import Pose
-from .metrics import confusion, nees, pose_errors
+from .geometry import Pose, rotation_error, translation_error
+from .metrics import TURNING_DEG_S, confusion, nees, pose_errors, spread, yaw_rates_deg_s
 from .mounting import Mounting
 from .pose_track import TrackLimits, resample
 from .stamps import stamp_ns
@@ -96,6 +96,52 @@ def latency_ms(sent: dict[int, int], arrived: dict[int, int]) -> dict[str, float
     return {"median_ms": round(float(np.median(d)), 1), "p95_ms": round(float(np.percentile(d, 95)), 1)}
 
 
+def refined_errors(rec: DriveRecording, stamps: list[int], truth: list[Pose]) -> tuple[np.ndarray, np.ndarray]:
+    """The refined pose's translation (m) and rotation (rad) errors at `stamps`."""
+    est = [rec.poses["refined"][s] for s in stamps]
+    return (np.array([translation_error(e, g) for e, g in zip(est, truth, strict=True)]),
+            np.array([rotation_error(e, g) for e, g in zip(est, truth, strict=True)]))
+
+
+def outside_two_sigma(rec: DriveRecording, stamps: list[int], truth: list[Pose]) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, whether the refined translation / rotation error is beyond its 2-sigma bound (2 sqrt(trace) of
+    its covariance block, the band the report draws)."""
+    err_t, err_r = refined_errors(rec, stamps, truth)
+    cov = [rec.covariance[s] for s in stamps]
+    return (err_t > np.array([2 * np.sqrt(np.trace(c[:3, :3])) for c in cov]),
+            err_r > np.array([2 * np.sqrt(np.trace(c[3:, 3:])) for c in cov]))
+
+
+def turns_and_bounds(rec: DriveRecording, stamps: list[int], truth: list[Pose]) -> dict:
+    """The refined errors on turning frames (true yaw rate over TURNING_DEG_S) apart from the straight ones
+    (median, p95, max), and the frames whose error leaves its 2-sigma bound."""
+    err_t, err_r = refined_errors(rec, stamps, truth)
+    turning = yaw_rates_deg_s(stamps, truth) > TURNING_DEG_S
+    out: dict = {"turning_frames": int(turning.sum()), "straight_frames": int((~turning).sum())}
+    for name, mask in (("turning", turning), ("straight", ~turning)):
+        if mask.any():
+            out.update({f"refined_translation_m_{name}_{k}": round(v, 3) for k, v in spread(err_t[mask]).items()})
+            out.update({f"refined_rotation_deg_{name}_{k}": round(v, 3)
+                        for k, v in spread(np.rad2deg(err_r[mask])).items()})
+    beyond_t, beyond_r = outside_two_sigma(rec, stamps, truth)
+    out.update(refined_outside_2sigma_translation=int(beyond_t.sum()),
+               refined_outside_2sigma_rotation=int(beyond_r.sum()))
+    return out
+
+
+def segmentation_figures(segmentation: dict[int, np.ndarray], stamps: list[int], truth_labels_of) -> dict:
+    """mIoU (percent, 2 decimals; None without a frame) and each class's IoU over the frames of `stamps`."""
+    conf = np.zeros((256, 256), np.int64)
+    for s in stamps:
+        if s in segmentation:
+            gt = _resized_truth(truth_labels_of, s, segmentation[s].shape)
+            conf += confusion(segmentation[s], gt, gt > 0)
+    if not conf.any():
+        return {"miou": None, "per_class": {}}
+    row = segmentation_row(conf)
+    return {"miou": round(row["miou"], 2), "per_class": row["per_class"]}
+
+
 def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> dict:
     """The demo's figures over a drive's frames (`stamps`); truth_labels_of(stamp) -> the frame's labels.
     Pose errors compare only frames that every pose topic holds, so the rows are comparable."""
@@ -113,18 +159,17 @@ def drive_figures(rec: DriveRecording, stamps: list[int], truth_labels_of) -> di
             out[f"{key}_rotation_deg"] = round(errors["median_rotation_deg"], 3)
         refined_nees = nees([rec.poses["refined"][s] for s in common], [rec.covariance[s] for s in common], truth)
         out.update({f"refined_{k}": round(v, 2) for k, v in refined_nees.items()})
+        out.update(turns_and_bounds(rec, common, truth))
     for key in MAP_TOPICS:
         scores = RenderScores()
         for s in stamps:
             if s in rec.maps[key]:
                 scores.add(rec.maps[key][s], _resized_truth(truth_labels_of, s, rec.maps[key][s].shape))
         out[f"render_{key}_pixel_accuracy"] = round(scores.pixel_accuracy, 4) if scores.frames else None
-    conf = np.zeros((256, 256), np.int64)
-    for s in stamps:
-        if s in rec.segmentation:
-            gt = _resized_truth(truth_labels_of, s, rec.segmentation[s].shape)
-            conf += confusion(rec.segmentation[s], gt, gt > 0)
-    out["segmentation_miou"] = round(segmentation_row(conf)["miou"], 2) if conf.any() else None
+    row = segmentation_figures(rec.segmentation, stamps, truth_labels_of)
+    out["segmentation_miou"] = row["miou"]
+    if row["per_class"]:
+        out["segmentation_per_class_iou"] = row["per_class"]
     drive = set(stamps)       # the recording may hold warm-up frames too
     arrivals = {key: {s: t for s, t in rec.received.get(topic, {}).items() if s in drive}
                 for key, topic in (("pose", POSE_TOPICS["refined"]), ("segmentation", SEGMENTATION_TOPIC))}

@@ -17,6 +17,26 @@ def pose_errors(estimates: Sequence[Pose], truths: Sequence[Pose]) -> dict[str, 
     return {"median_translation_m": float(np.median(t)), "median_rotation_deg": float(np.median(r))}
 
 
+TURNING_DEG_S = 10.0     # a frame is on a turn when the true yaw rate is over this
+
+
+def yaw_rates_deg_s(stamps_ns: Sequence[int], truths: Sequence[Pose]) -> np.ndarray:
+    """|yaw rate| (deg/s) at each frame from its true poses: the rotation between neighbouring frames about the
+    map's z axis (whatever the body axes), the mean of the intervals either side."""
+    if len(truths) < 2:
+        return np.zeros(len(truths))
+    dt = np.diff(np.asarray(stamps_ns, np.float64)) / 1e9
+    pairs = zip(truths[:-1], truths[1:], strict=True)
+    yaw = np.array([(b.rotation * a.rotation.inv()).as_rotvec()[2] for a, b in pairs])
+    rate = np.abs(np.rad2deg(yaw) / np.maximum(dt, 1e-9))
+    return np.concatenate([[rate[0]], (rate[:-1] + rate[1:]) / 2, [rate[-1]]])
+
+
+def spread(values: np.ndarray) -> dict[str, float]:
+    """Median, 95th percentile and maximum."""
+    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)), "max": float(np.max(values))}
+
+
 def mean_and_sd(runs: Sequence[dict[str, float]]) -> dict[str, float]:
     """Each metric of repeated simulations as its mean and standard deviation (the paper's "x +- S.D.")."""
     out = {}

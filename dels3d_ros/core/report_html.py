@@ -1,6 +1,8 @@
-"""The demo's HTML report: the trajectory over the map seen from above, the errors over time with the
-refined pose's 2-sigma bound, and a strip of frames (image | label map at the noisy pose | at the refined
-pose | segmentation). Figures are PNG files beside report.html, so the README can show one."""
+"""The demo's HTML report: the figures with units beside the paper's and our targets, the errors on turns
+apart from the straight frames, each class's IoU with and without the prior, the trajectory over the map seen
+from above, the errors over time with the refined pose's 2-sigma bound (the frames beyond it marked), and a
+strip of frames (image | label map at the noisy pose | at the refined pose | segmentation), each captioned.
+Figures are PNG files beside report.html, so the README can show one."""
 
 from __future__ import annotations
 
@@ -10,9 +12,39 @@ from pathlib import Path
 
 import numpy as np
 
-from .drive_report import DriveRecording
+from .drive_report import DriveRecording, outside_two_sigma, refined_errors
 from .geometry import rotation_error, translation_error
 from .labels import DEFAULT_TABLE
+
+# key, what it is, unit, the paper's Zpark figure (DeLS-3D Tables 1 and 2), our target (the localization issue's)
+FIGURE_ROWS = (
+    ("frames", "frames in the drive", "", "", ""),
+    ("frames_with_cnn", "frames with a pose CNN pose", "", "", "every frame"),
+    ("frames_with_refined", "frames with a refined pose", "", "", "every frame"),
+    ("frames_with_segmentation", "frames with a segmentation", "", "", "every frame"),
+    ("noisy_translation_m", "GPS/IMU pose: translation error, median", "m", "3.45", ""),
+    ("noisy_rotation_deg", "GPS/IMU pose: rotation error, median", "deg", "7.87", ""),
+    ("cnn_translation_m", "pose CNN: translation error, median", "m", "1.331", "<= 0.60"),
+    ("cnn_rotation_deg", "pose CNN: rotation error, median", "deg", "0.727", "<= 0.50"),
+    ("refined_translation_m", "refined (CNN + GRU): translation error, median", "m", "1.005", "<= 0.30"),
+    ("refined_rotation_deg", "refined (CNN + GRU): rotation error, median", "deg", "0.719", "<= 0.40"),
+    ("refined_nees_translation", "refined: NEES of translation (3 is ideal)", "", "", "1.5 - 6"),
+    ("refined_nees_rotation", "refined: NEES of rotation (3 is ideal)", "", "", "1.5 - 6"),
+    ("refined_outside_2sigma_translation", "frames whose translation error leaves its 2-sigma bound", "frames", "",
+     "under 1 %"),
+    ("refined_outside_2sigma_rotation", "frames whose rotation error leaves its 2-sigma bound", "frames", "",
+     "under 1 %"),
+    ("render_coarse_pixel_accuracy", "label map at the GPS/IMU pose: pixel accuracy", "", "0.54", ""),
+    ("render_refined_pixel_accuracy", "label map at the refined pose: pixel accuracy", "", "0.73", ""),
+    ("segmentation_miou", "segmentation with the label prior: mIoU", "%", "69.93", ">= 59.5 (small)"),
+    ("segmentation_miou_without_prior", "segmentation of the image alone: mIoU", "%", "68.35", ""),
+    ("fps", "refined poses per second", "1/s", "", ">= 10"),
+    ("latency_pose_median_ms", "latency, GPS/IMU pose to refined pose: median", "ms", "", ""),
+    ("latency_pose_p95_ms", "latency, GPS/IMU pose to refined pose: p95", "ms", "", ""),
+    ("latency_segmentation_median_ms", "latency, GPS/IMU pose to segmentation: median", "ms", "", ""),
+    ("latency_segmentation_p95_ms", "latency, GPS/IMU pose to segmentation: p95", "ms", "", ""),
+)
+TURN_TARGETS = {("rotation", "median"): "<= 1.0", ("rotation", "p95"): "<= 2.0"}
 
 STYLES = {"truth": ("ground truth", "k", 2.0), "noisy": ("GPS/IMU (noisy)", "tab:red", 0.8),
           "cnn": ("pose CNN", "tab:orange", 0.8), "refined": ("refined (CNN + GRU)", "tab:blue", 1.4)}
@@ -73,12 +105,19 @@ def plot_errors(rec: DriveRecording, stamps: list[int], out: Path) -> None:
                       label="refined 2-sigma bound")
     ax_r.fill_between(t_s, 0, [np.rad2deg(2 * np.sqrt(np.trace(c[3:, 3:]))) for c in cov], color="tab:blue",
                       alpha=0.15, label="refined 2-sigma bound")
+    beyond_t, beyond_r = outside_two_sigma(rec, common, truth)
+    err_t, err_r = refined_errors(rec, common, truth)
+    marks = ((ax_t, beyond_t, err_t, "translation"), (ax_r, beyond_r, np.rad2deg(err_r), "rotation"))
+    for ax, beyond, err, what in marks:
+        ax.scatter(t_s[beyond], err[beyond], marker="x", color="crimson", s=30, zorder=3,
+                   label=f"refined {what} outside its 2-sigma bound ({int(beyond.sum())} frames)")
     # a covariance spike (a GRU restart) must not flatten the errors: the axes end above the noisy input's
     for ax, (label, _, _) in ((ax_t, STYLES["noisy"]), (ax_r, STYLES["noisy"])):
         ax.set_ylim(0, 1.2 * max(line.get_ydata().max() for line in ax.get_lines() if line.get_label() == label))
     ax_t.set(ylabel="translation error (m)", title="pose errors against the ground truth")
     ax_r.set(ylabel="rotation error (deg)", xlabel="time into the drive (s)")
     ax_t.legend(fontsize=8, ncol=2)
+    ax_r.legend(fontsize=8, ncol=2)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -103,11 +142,57 @@ def plot_strip(rec: DriveRecording, stamps: list[int], image_of: Callable[[int],
         for ax, panel, title in zip(row, panels, titles, strict=True):
             ax.imshow(panel)
             ax.set_axis_off()
-            if row is axes[0]:
-                ax.set_title(title, fontsize=9)
+            ax.set_title(f"{title}, t = {(s - stamps[0]) / 1e9:.1f} s", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
+
+
+def _table(header: tuple[str, ...], rows: list[tuple]) -> str:
+    cells = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows)
+    return f"<table><tr>{cells}</tr>{body}</table>"
+
+
+def _shown(value) -> str:
+    return "-" if value is None else str(value)
+
+
+def figures_table(figures: dict) -> str:
+    """The figures with what each is, its unit, the paper's Zpark figure and our target; any other scalar figure
+    after them by its key."""
+    rows = [(label, _shown(figures[key]), unit, paper or "-", target or "-")
+            for key, label, unit, paper, target in FIGURE_ROWS if key in figures]
+    known = {row[0] for row in FIGURE_ROWS} | {"turning_frames", "straight_frames"}
+    rows += [(key, _shown(v), "", "-", "-") for key, v in figures.items()
+             if key not in known and not isinstance(v, dict) and "_turning_" not in key and "_straight_" not in key]
+    return _table(("figure", "value", "unit", "paper (Zpark)", "target"), rows)
+
+
+def turns_table(figures: dict) -> str:
+    """The refined errors on turning frames apart from the straight ones: median, p95, max."""
+    rows = []
+    for what, unit in (("rotation", "deg"), ("translation", "m")):
+        for name in ("turning", "straight"):
+            values = [figures.get(f"refined_{what}_{unit}_{name}_{k}") for k in ("median", "p95", "max")]
+            if values[0] is None:
+                continue
+            count = figures[f"{name}_frames"]
+            target = ", ".join(f"{k} {t}" for (w, k), t in TURN_TARGETS.items() if w == what and name == "turning")
+            rows.append((f"{what} ({unit}), {name} ({count} frames)", *map(_shown, values), target or "-"))
+    return _table(("refined error", "median", "p95", "max", "target"), rows)
+
+
+def classes_table(figures: dict) -> str:
+    """Each class's IoU with the label prior and from the image alone."""
+    with_prior = figures.get("segmentation_per_class_iou", {})
+    alone = figures.get("segmentation_per_class_iou_without_prior", {})
+    rows = []
+    for name in [n for n in with_prior] + [n for n in alone if n not in with_prior]:
+        a, b = with_prior.get(name), alone.get(name)
+        gain = f"{a - b:+.2f}" if a is not None and b is not None else "-"
+        rows.append((name, _shown(a), _shown(b), gain))
+    return _table(("class", "IoU with the prior (%)", "IoU, image alone (%)", "gain"), rows)
 
 
 def write_report(folder: Path, figures: dict, rec: DriveRecording, stamps: list[int], map_points,
@@ -117,14 +202,26 @@ def write_report(folder: Path, figures: dict, rec: DriveRecording, stamps: list[
     plot_trajectory(rec, stamps, *map_points, folder / "trajectory.png")
     plot_errors(rec, stamps, folder / "errors.png")
     plot_strip(rec, stamps, image_of, folder / "frames.png")
-    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in figures.items())
+    outside = (figures.get("refined_outside_2sigma_translation"), figures.get("refined_outside_2sigma_rotation"))
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}} td{{padding:2px 12px}}
-img{{max-width:100%}}</style></head><body><h1>{html.escape(title)}</h1>
-<h2>Figures (read back from the recording)</h2><table>{rows}</table>
-<h2>Trajectory</h2><img src="trajectory.png" alt="trajectory over the map">
-<h2>Errors over time</h2><img src="errors.png" alt="pose errors">
-<h2>Frames</h2><img src="frames.png" alt="image, label maps, segmentation"></body></html>"""
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}} td,th{{padding:2px 12px;text-align:left}}
+th{{border-bottom:1px solid #888}} img{{max-width:100%}} figcaption{{font-size:90%;color:#444}}</style></head>
+<body><h1>{html.escape(title)}</h1>
+<h2>Figures</h2><p>Read back from the recording against the ground truth. The paper's figures are DeLS-3D's on
+Zpark (Tables 1 and 2), a real drive with its own noise; ours are a SynthTown drive.</p>
+{figures_table(figures)}
+<h2>Turns</h2><p>Frames where the true yaw rate is over 10 deg/s, apart from the rest.</p>{turns_table(figures)}
+<h2>Segmentation by class</h2>{classes_table(figures)}
+<h2>Trajectory</h2><figure><img src="trajectory.png" alt="trajectory over the map"><figcaption>The map's points
+from above in their class colours; the ground truth, the GPS/IMU, pose CNN and refined trajectories over them.
+</figcaption></figure>
+<h2>Errors over time</h2><figure><img src="errors.png" alt="pose errors"><figcaption>Translation and rotation
+error of each pose per frame; the shaded band is the refined pose's 2-sigma bound, and a cross marks a frame whose
+refined error leaves it ({_shown(outside[0])} frames in translation, {_shown(outside[1])} in rotation).
+</figcaption></figure>
+<h2>Frames</h2><figure><img src="frames.png" alt="image, label maps, segmentation"><figcaption>Each row one
+frame: the camera image; the label map rendered at the GPS/IMU pose; the label map at the refined pose (the
+segment CNN's prior); the segmentation over the image.</figcaption></figure></body></html>"""
     out = folder / "report.html"
     out.write_text(page)
     return out
