@@ -84,8 +84,9 @@ $(VENV)/.stamp-npm: $(VENV)/.stamp-apt $(FOXGLOVE_CLIENT)/package-lock.json
 # Debian's chromium (about 15 s here), for the test that renders the demo's report; skipped where it cannot be.
 $(VENV)/.stamp-browser: $(VENV)/.stamp-apt
 	@if ! command -v chromium >/dev/null; then echo "apt: installing chromium (to render the report in a test)"; \
-	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq \
-	    --no-install-recommends chromium >/dev/null 2>&1 || echo "apt: no chromium; the report test will be skipped"; fi
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); install="$$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install \
+	    -y -qq --no-install-recommends chromium"; $$install >/dev/null 2>&1 || { $$SUDO apt-get update -qq && \
+	    $$install >/dev/null 2>&1; } || echo "apt: no chromium; the report test will be skipped"; fi
 	@touch $@
 
 demo: setup
