@@ -45,6 +45,9 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
     # |eps_t| ~ U(0, 7.5 m) and eps_r ~ U(0, 15 deg): medians near 3.75 m and 7.5 deg
     assert 2.5 < a["median_translation_m"] < 5.0 and 5.0 < a["median_rotation_deg"] < 10.0
     assert a["median_translation_m_sd"] > 0
+    # the noise is drawn the same way on turns and on the straight: their medians are alike
+    assert 0 < a["turning_frames"] < a["frames"]
+    assert 0.5 < a["turning_median_rotation_deg"] / a["straight_median_rotation_deg"] < 2.0, a
 
 
 # What the shipped weights give on SynthTown tiny (seed 0; a town they never saw), the whole chain the nodes run

@@ -246,6 +246,12 @@ def _pose_row_line(row: dict) -> str:
                  f"{row['render_pixel_accuracy_sd']:.1%}")
     if "nees_translation" in row:
         line += f"; NEES translation {row['nees_translation']:.2f}, rotation {row['nees_rotation']:.2f}"
+    if "turning_median_rotation_deg" in row:
+        line += (f"; on turns (true yaw rate over 10 deg/s, {row['turning_frames']} frames) rotation median "
+                 f"{row['turning_median_rotation_deg']:.3f}, p95 {row['turning_p95_rotation_deg']:.3f} deg")
+    if "straight_median_rotation_deg" in row:
+        line += (f", straight median {row['straight_median_rotation_deg']:.3f}, "
+                 f"p95 {row['straight_p95_rotation_deg']:.3f} deg")
     return line
 
 

@@ -18,7 +18,16 @@ import numpy as np
 from .datasets.format import RoundInfo
 from .geometry import Pose
 from .labels import DEFAULT_TABLE, ClassTable
-from .metrics import confusion, mean_and_sd, nees, pose_errors, segmentation_scores
+from .metrics import (
+    TURNING_DEG_S,
+    confusion,
+    mean_and_sd,
+    nees,
+    pose_errors,
+    segmentation_scores,
+    turn_errors,
+    yaw_rates_deg_s,
+)
 from .noise import GpsImuNoise
 
 
@@ -116,6 +125,7 @@ def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, l
 
     noise, view = noise or GpsImuNoise(), view or CarView()
     truth = [p for r in rounds for p in view.truth(r)]
+    turning = np.concatenate([yaw_rates_deg_s(r.stamps_ns, view.truth(r)) for r in rounds]) > TURNING_DEG_S
     runs = []
     for k in range(simulations):
         rng = np.random.default_rng(seed + k)
@@ -130,13 +140,13 @@ def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, l
         else:
             estimates, covariances = zip(*(view.reported(p, c) for p, c in zip(estimates, covariances,
                                                                                strict=True)), strict=True)
-        run = pose_errors(estimates, truth)
+        run = {**pose_errors(estimates, truth), **turn_errors(estimates, truth, turning)}
         if covariances is not None:
             run.update(nees(estimates, covariances, truth))
         if accuracy is not None:
             run["render_pixel_accuracy"] = accuracy
         runs.append(run)
-    return mean_and_sd(runs)
+    return {**mean_and_sd(runs), "turning_frames": int(turning.sum())}
 
 
 # Table 1's rows in the paper's order, with ours around them; `_itN`: the pose CNN iterated N times.

@@ -37,6 +37,20 @@ def spread(values: np.ndarray) -> dict[str, float]:
     return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95)), "max": float(np.max(values))}
 
 
+def turn_errors(estimates: Sequence[Pose], truths: Sequence[Pose], turning: np.ndarray) -> dict[str, float]:
+    """Median and p95 translation (m) and rotation (deg) errors on turning frames and on the others
+    (turning_median_rotation_deg, straight_p95_translation_m, ...); a split without frames is left out."""
+    t = np.array([translation_error(a, b) for a, b in zip(estimates, truths, strict=True)])
+    r = np.rad2deg([rotation_error(a, b) for a, b in zip(estimates, truths, strict=True)])
+    out = {}
+    for name, mask in (("turning", turning), ("straight", ~turning)):
+        if mask.any():
+            for what, errors in (("translation_m", t[mask]), ("rotation_deg", r[mask])):
+                out[f"{name}_median_{what}"] = float(np.median(errors))
+                out[f"{name}_p95_{what}"] = float(np.percentile(errors, 95))
+    return out
+
+
 def mean_and_sd(runs: Sequence[dict[str, float]]) -> dict[str, float]:
     """Each metric of repeated simulations as its mean and standard deviation (the paper's "x +- S.D.")."""
     out = {}
