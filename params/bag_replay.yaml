@@ -9,6 +9,7 @@ bag_replay:
     remap: [""]               # e.g. ["/camera/image_raw:=/cam0/image"]
     wait_for_subscribers: 1   # every topic needs a subscriber before the first message
     topic_subscribers: [""]   # "topic:=n": that topic needs n (the graph's known readers; dels3d demo sets them)
+    topic_readers: [""]       # "topic:=node,node": those nodes must subscribe to it first (dels3d demo sets them)
     wait_timeout: 30.0
     wait_for_ready: ""        # e.g. /dels3d/render/ready: a latched Bool that must read true first
     ready_timeout: 60.0

@@ -28,9 +28,12 @@ def evaluate_in_page(page: Path, expression: str, timeout_s: float = 60.0):
             while not port_file.exists() or not port_file.read_text().strip():
                 assert time.monotonic() < deadline and browser.poll() is None, "chromium did not start"
                 time.sleep(0.1)
-            port = port_file.read_text().split()[0]
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as answer:
-                target = next(t for t in json.load(answer) if t["type"] == "page")
+            port, target = port_file.read_text().split()[0], None
+            while target is None:          # the page's own target (a first about:blank may come before it)
+                assert time.monotonic() < deadline, "chromium never opened the page"
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as answer:
+                    target = next((t for t in json.load(answer) if t["url"] == page.resolve().as_uri()), None)
+                time.sleep(0.1)
             with connect(target["webSocketDebuggerUrl"], open_timeout=10, max_size=None) as ws:
                 # wait for the load event (images loaded or failed), then evaluate
                 script = ("new Promise(r => document.readyState === 'complete' ? r() : "

@@ -15,6 +15,8 @@ def test_each_node_killed_mid_drive_is_restarted_and_the_graph_recovers_with_the
                                                                                                  tmp_path):
     run = run_cli(["eval", "restarts", "--dataset", str(tiny_dataset), "--bags", str(tmp_path / "bags"),
                    "--recovered-after", "3", "--json"], 400, cwd=ROOT)
+    # shown by pytest on a failure, whole (an assertion message is cut): the stack's and the nodes' logs
+    print(run.stdout[-4000:], run.stderr[-12000:])
     last = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else ""
     assert last.startswith("{"), run.stdout[-2000:] + run.stderr[-6000:]
     out = json.loads(last)

@@ -104,6 +104,14 @@ def test_record_and_view_take_best_effort_reliable_latched_and_mixed_publishers_
                                           for t, p in pubs.items()), 30), ("".join(rec_lines), viewer.output)
         port = int(re.search(r"serving on ws://[\d.]+:(\d+)", viewer.output).group(1))
         client = Client(port, topics)
+        # until the viewer sends the client something of each topic: its subscriptions are registered
+        # asynchronously, and a message before that does not reach it
+        j, deadline = 0, time.monotonic() + 30
+        while not all(client.got[t] for t in topics):
+            assert time.monotonic() < deadline, (client.got, viewer.output)
+            for topic, pub in pubs.items():
+                publish(pub, topic, f"warm-up {j}")
+            j += 1
         for i in range(N):
             for topic, pub in pubs.items():
                 publish(pub, topic, f"{i}")
@@ -119,7 +127,7 @@ def test_record_and_view_take_best_effort_reliable_latched_and_mixed_publishers_
         for k in range(N):                               # the handover's overlap, then the new one alone
             publish(mix_reliable, "/tap/mix", f"{i + k}")
             publish(mix_best_effort, "/tap/mix", f"b{k}")
-        spin_until(ex, lambda: all(len(client.got[t]) >= len(sent[t]) - (t == "/tap/latched") for t in topics), 20)
+        spin_until(ex, lambda: all(len(client.got[t]) >= len(sent[t]) - j for t in topics), 20)
     finally:
         rec.send_signal(signal.SIGINT)
         rec.wait(30)
@@ -136,8 +144,11 @@ def test_record_and_view_take_best_effort_reliable_latched_and_mixed_publishers_
     recorded = {t: [] for t in topics}
     for m in BagSource(tmp_path / "r").messages():
         recorded[m.topic].append(tag_of(m.topic, m.data))
-    # every message once (two publishers interleave on /tap/mix); the client subscribed after the latched "before"
+    # every message once (two publishers interleave on /tap/mix); the client everything after the warm-up once,
+    # and not the latched "before": newer messages of its publisher had reached it (a late ROS subscriber of a
+    # depth-1 latched topic would not get it either)
     for topic in topics:
         assert sorted(recorded[topic]) == sorted(sent[topic]), (topic, recorded[topic], rec_out)
-        viewed = [tag for tag in sent[topic] if tag != "before"]
-        assert sorted(client.got[topic]) == sorted(viewed), (topic, client.got[topic], viewer.output)
+        viewed = [tag for tag in client.got[topic] if not tag.startswith("warm-up")]
+        expected = [tag for tag in sent[topic] if not tag.startswith("warm-up") and tag != "before"]
+        assert sorted(viewed) == sorted(expected), (topic, client.got[topic], viewer.output)

@@ -124,10 +124,11 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
                         print(f"error: the graph never published {topic} (see the node logs above)", file=sys.stderr)
                         return False
             names = list(stack.procs)
-            readers = [f"{t}:={sum(n in names for n in nodes)}" for t, nodes in DRIVE_READERS.items()]
+            # the graph's own readers by name: a count would be met by a viewer or recorder beside the graph
+            readers = [f"{t}:={','.join(n for n in nodes if n in names)}" for t, nodes in DRIVE_READERS.items()]
             replay = start_node("bag_replay", {
                 "bag_path": str(bag), "rate": rate, "wait_for_subscribers": 1,
-                "topic_subscribers": "[" + ", ".join(f'"{r}"' for r in readers) + "]",
+                "topic_readers": json.dumps(readers),
                 "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
                 "topics": json.dumps([t for t in DRIVE_READERS if t in BagSource(bag).topics])})
             if replay.wait() != 0:

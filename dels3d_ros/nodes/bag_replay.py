@@ -43,6 +43,10 @@ class BagReplay(GuardedNode):
             self, "topic_subscribers", [""], "list of 'topic:=n': wait until that topic has n subscribers matched "
                                            "(a graph's known readers: a drive started before one matched loses "
                                            "that reader its first frames)") if r)}
+        self.topic_readers = {t: [n for n in names.split(",") if n] for t, names in (r.split(":=", 1) for r in declare(
+            self, "topic_readers", [""], "list of 'topic:=node,node': wait until each named node subscribes to that "
+                                         "topic and is matched (a count alone is met by a viewer beside the graph)")
+            if r)}
         self.wait_timeout = float(declare(self, "wait_timeout", 30.0, "seconds to wait for the subscribers"))
         self.ready_topic = declare(self, "wait_for_ready", "", "latched std_msgs/Bool topic that must read true "
                                    "before the first message (e.g. /dels3d/render/ready); empty: no wait")
@@ -83,6 +87,9 @@ class BagReplay(GuardedNode):
                          self.count_subscribers(p.topic_name) if of_graph else 0)
             if p.get_subscription_count() < wanted:
                 short[t] = f"{p.get_subscription_count()} of {wanted}"
+            present = {i.node_name for i in self.get_subscriptions_info_by_topic(p.topic_name)}
+            if missing := [n for n in self.topic_readers.get(t, []) if n not in present]:
+                short[t] = f"no subscription yet from {', '.join(missing)}"
         return short
 
     def _wait_for_subscribers(self) -> bool:
@@ -134,7 +141,7 @@ class BagReplay(GuardedNode):
 
     def run(self) -> int:
         """Play (and loop); exit code 0, or 1 on a bad record or missing subscribers."""
-        if (self.wait_subs or self.topic_subs) and not self._wait_for_subscribers():
+        if (self.wait_subs or self.topic_subs or self.topic_readers) and not self._wait_for_subscribers():
             return 1
         start = self.source.start_ns + int(self.start_offset * 1e9)
         if self.ready_topic and not self._wait_for_ready(start):

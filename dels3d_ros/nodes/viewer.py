@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Callable
 
 import foxglove
@@ -45,16 +46,22 @@ class LatchedResend(ServerListener):
 
     def __init__(self, channels: dict[str, foxglove.Channel], now_ns: Callable[[], int]) -> None:
         self.channels, self.now_ns = channels, now_ns
-        self.last: dict[str, dict[bytes, bytes]] = {}     # topic -> writer -> message
+        self.last: dict[str, dict[bytes, tuple[float, bytes]]] = {}     # topic -> writer -> (when, message)
+
+    def keep(self, topic: str, writer: bytes, data: bytes) -> None:
+        if topic in self.last:
+            self.last[topic][writer] = (time.monotonic(), data)
 
     def on_subscribe(self, client, channel) -> None:      # on the server's thread
         # a moment later: foxglove-sdk calls this before the client's subscription is registered (its PR 533),
         # and a message logged now can miss the client
-        threading.Timer(RESEND_DELAY_S, self._resend, args=(channel.topic,)).start()
+        threading.Timer(RESEND_DELAY_S, self._resend, args=(channel.topic, time.monotonic())).start()
 
-    def _resend(self, topic: str) -> None:
-        for data in list(self.last.get(topic, {}).values()):
-            self.channels[topic].log(data, log_time=self.now_ns())
+    def _resend(self, topic: str, subscribed_at: float) -> None:
+        # only what the client cannot have had: a writer's newer message since went to it live
+        for when, data in list(self.last.get(topic, {}).values()):
+            if when <= subscribed_at:
+                self.channels[topic].log(data, log_time=self.now_ns())
 
 
 class Viewer(GuardedNode):
@@ -90,8 +97,7 @@ class Viewer(GuardedNode):
 
     def forward(self, topic: str, msgtype: str, data: bytes, writer: bytes) -> None:
         now = self.get_clock().now().nanoseconds
-        if topic in self.latched.last:
-            self.latched.last[topic][writer] = bytes(data)
+        self.latched.keep(topic, writer, bytes(data))
         self.channels[topic].log(bytes(data), log_time=now)
         self.stats.count("forwarded")
         if msgtype == LABEL_MAP and self.channels[topic + "/color"].has_sinks():     # only when someone looks
