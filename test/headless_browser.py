@@ -1,8 +1,11 @@
 """A page opened in headless Chromium (Debian's `chromium`), and JavaScript evaluated in it once it has loaded,
 over the DevTools protocol: how a test sees a report as a reader's browser shows it."""
 
+import itertools
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -17,12 +20,13 @@ def chromium() -> str | None:
 
 
 def evaluate_in_page(page: Path, expression: str, timeout_s: float = 60.0):
-    """The value of `expression` in `page` after its load event (images included)."""
-    with tempfile.TemporaryDirectory() as profile:
+    """The value of `expression` (not null) in `page` once it has loaded (images included)."""
+    # chromium's helper processes may still write the profile as it goes: its group is killed, leftovers ignored
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         args = ["--headless", "--no-sandbox", "--disable-gpu", f"--user-data-dir={profile}",
                 "--remote-debugging-port=0"]
         browser = subprocess.Popen([chromium(), *args, page.resolve().as_uri()], stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
+                                   stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             port_file, deadline = Path(profile) / "DevToolsActivePort", time.monotonic() + timeout_s
             while not port_file.exists() or not port_file.read_text().strip():
@@ -35,15 +39,20 @@ def evaluate_in_page(page: Path, expression: str, timeout_s: float = 60.0):
                     target = next((t for t in json.load(answer) if t["url"] == page.resolve().as_uri()), None)
                 time.sleep(0.1)
             with connect(target["webSocketDebuggerUrl"], open_timeout=10, max_size=None) as ws:
-                # wait for the load event (images loaded or failed), then evaluate
-                script = ("new Promise(r => document.readyState === 'complete' ? r() : "
-                          f"addEventListener('load', () => r())).then(() => ({expression}))")
-                ws.send(json.dumps({"id": 1, "method": "Runtime.evaluate", "params": {
-                    "expression": script, "awaitPromise": True, "returnByValue": True}}))
-                while True:
+                # polled: the target can still hold the blank page it started with, whose context then goes
+                script = (f"location.href === {json.dumps(page.resolve().as_uri())} && document.readyState === "
+                          f"'complete' ? ({expression}) : null")
+                for n in itertools.count(1):
+                    ws.send(json.dumps({"id": n, "method": "Runtime.evaluate", "params": {
+                        "expression": script, "returnByValue": True}}))
                     answer = json.loads(ws.recv(timeout=timeout_s))
-                    if answer.get("id") == 1:
-                        return answer["result"]["result"].get("value")
+                    while answer.get("id") != n:
+                        answer = json.loads(ws.recv(timeout=timeout_s))
+                    value = answer.get("result", {}).get("result", {}).get("value")
+                    if value is not None:
+                        return value
+                    assert time.monotonic() < deadline, f"the page never loaded: {answer}"
+                    time.sleep(0.1)
         finally:
-            browser.kill()
+            os.killpg(browser.pid, signal.SIGKILL)
             browser.wait(10)
