@@ -103,10 +103,10 @@ def refined_errors(rec: DriveRecording, stamps: list[int], truth: list[Pose]) ->
             np.array([rotation_error(e, g) for e, g in zip(est, truth, strict=True)]))
 
 
-def outside_two_sigma(rec: DriveRecording, stamps: list[int], truth: list[Pose]) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, whether the refined translation / rotation error is beyond its 2-sigma bound (2 sqrt(trace) of
-    its covariance block, the band the report draws)."""
-    err_t, err_r = refined_errors(rec, stamps, truth)
+def outside_two_sigma(rec: DriveRecording, stamps: list[int], err_t: np.ndarray,
+                      err_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, whether the refined translation / rotation error (refined_errors) is beyond its 2-sigma bound
+    (2 sqrt(trace) of its covariance block, the band the report draws)."""
     cov = [rec.covariance[s] for s in stamps]
     return (err_t > np.array([2 * np.sqrt(np.trace(c[:3, :3])) for c in cov]),
             err_r > np.array([2 * np.sqrt(np.trace(c[3:, 3:])) for c in cov]))
@@ -123,7 +123,7 @@ def turns_and_bounds(rec: DriveRecording, stamps: list[int], truth: list[Pose]) 
             out.update({f"refined_translation_m_{name}_{k}": round(v, 3) for k, v in spread(err_t[mask]).items()})
             out.update({f"refined_rotation_deg_{name}_{k}": round(v, 3)
                         for k, v in spread(np.rad2deg(err_r[mask])).items()})
-    beyond_t, beyond_r = outside_two_sigma(rec, stamps, truth)
+    beyond_t, beyond_r = outside_two_sigma(rec, stamps, err_t, err_r)
     out.update(refined_outside_2sigma_translation=int(beyond_t.sum()),
                refined_outside_2sigma_rotation=int(beyond_r.sum()))
     return out

@@ -105,8 +105,8 @@ def plot_errors(rec: DriveRecording, stamps: list[int], out: Path) -> None:
                       label="refined 2-sigma bound")
     ax_r.fill_between(t_s, 0, [np.rad2deg(2 * np.sqrt(np.trace(c[3:, 3:]))) for c in cov], color="tab:blue",
                       alpha=0.15, label="refined 2-sigma bound")
-    beyond_t, beyond_r = outside_two_sigma(rec, common, truth)
     err_t, err_r = refined_errors(rec, common, truth)
+    beyond_t, beyond_r = outside_two_sigma(rec, common, err_t, err_r)
     marks = ((ax_t, beyond_t, err_t, "translation"), (ax_r, beyond_r, np.rad2deg(err_r), "rotation"))
     for ax, beyond, err, what in marks:
         ax.scatter(t_s[beyond], err[beyond], marker="x", color="crimson", s=30, zorder=3,
