@@ -46,6 +46,28 @@ def add_parser(sub) -> None:
     b.add_argument("--json", action="store_true", help="print the fusion report as JSON on the last line")
     b.set_defaults(func=cmd_build)
 
+    m = msub.add_parser("import", help="a map folder from PCD, PLY or LAS/LAZ files with class labels",
+                        description="Read labelled point clouds (PCD, PLY of any field layout, LAS/LAZ) chunk by "
+                                    "chunk, map their class ids to ours, thin them to one point per voxel and write "
+                                    "the map's tiles as they fill, in memory bounded by the chunk and the largest "
+                                    "tile. Points mapped to void are left out; ids without a mapping are refused. "
+                                    "A map without road classes is written without its road prior.")
+    m.add_argument("files", type=Path, nargs="+", help=".pcd, .ply, .las or .laz files, in one frame")
+    m.add_argument("--out", type=Path, required=True, help="map folder to write")
+    m.add_argument("--label-field", help="the field holding class ids (default: the first of "
+                   "label, semantic, class, classification)")
+    m.add_argument("--class-map", help="YAML file {their id: our class name}, e.g. '{7: car-lane, 25: building}' "
+                   "(name void to leave a class out), or a published table: "
+                   "kitti360, apolloscape (unlisted ids void); default: the ids are ours")
+    m.add_argument("--origin", type=float, nargs=3, metavar=("E", "N", "U"),
+                   help="the map frame's origin in the files' frame, m (default: LAS/LAZ header offsets, else "
+                   "the first chunk's centre on the tile grid when its coordinates exceed float32's mm range)")
+    m.add_argument("--voxel", type=float, default=0.05, help="thinning voxel, metres; 0 keeps all "
+                   "(default %(default)s)")
+    m.add_argument("--tile-size", type=float, default=40.0, help="tile edge, metres (default %(default)s)")
+    m.add_argument("--force", action="store_true", help="replace an existing map folder at --out")
+    m.set_defaults(func=cmd_import)
+
     i = msub.add_parser("info", help="validate a map folder and print a summary")
     i.add_argument("map", type=Path)
     i.set_defaults(func=cmd_info)
@@ -95,6 +117,54 @@ def cmd_build(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {smap.num_points} points in {len(smap.tiles)} tiles")
     if args.json:
         print(json.dumps(report.as_dict()))
+    return 0
+
+
+def load_class_map(spec: str | None):
+    """--class-map: a published table's name, or a YAML file {their id: our class name}; ValueError names it."""
+    import yaml
+
+    from ..core.labels import CLASS_MAPS, LabelMapping
+
+    if spec is None:
+        return None
+    if spec in CLASS_MAPS:
+        return LabelMapping.from_names(CLASS_MAPS[spec], f"the {spec} class table", strict=False)
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"--class-map {spec}: no such file (nor one of {sorted(CLASS_MAPS)})")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(doc, dict) or not doc:
+        raise ValueError(f"{path}: expected a mapping {{their id: our class name}}")
+    return LabelMapping.from_names(doc, str(path))
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ..core.map_writer import MapWriterConfig, map_from_files
+
+    if args.out.exists() and not args.force:
+        print(f"error: {args.out}: exists (--force replaces it)", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        mapping = load_class_map(args.class_map)
+        with tqdm(desc="map import", unit="pt", unit_scale=True) as bar:
+            written = map_from_files(args.files, args.out, mapping, args.label_field,
+                                    MapWriterConfig(tile_size=args.tile_size, voxel=args.voxel),
+                                    None if args.origin is None else np.array(args.origin), replace=args.force,
+                                    progress=bar.update)
+    except (MapFormatError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    grid = "yes" if written.header.road_grid is not None else "none (no road class)"
+    print(f"wrote {args.out}: {written.points} points in {written.tiles} tiles, origin "
+          f"{written.header.origin.tolist()}, road grid {grid} "
+          f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
 

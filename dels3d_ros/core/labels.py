@@ -181,3 +181,45 @@ def id_mapping(source_to_name: Mapping[int, str], table: ClassTable = DEFAULT_TA
     for src, name in source_to_name.items():
         lut[src] = table.by_name(name).id
     return lut
+
+
+@dataclass(frozen=True)
+class LabelMapping:
+    """A dataset's class ids (any int) -> this table's ids. Strict: an id without an entry is an error (a user's
+    --class-map); else it maps to void (a published table, whose unlisted ids are unlabelled or unknown)."""
+
+    ids: Mapping[int, int]
+    source: str                   # where the mapping came from, for errors
+    strict: bool = True
+
+    @classmethod
+    def from_names(cls, source_to_name: Mapping, source: str, strict: bool = True,
+                   table: ClassTable = DEFAULT_TABLE) -> LabelMapping:
+        """From {their id: our class name}; ValueError naming the entry that is not an int id or our class."""
+        ids = {}
+        for key, name in source_to_name.items():
+            if isinstance(key, bool) or not isinstance(key, int):
+                raise ValueError(f"{source}: key {key!r}: expected an integer class id")
+            try:
+                ids[key] = table.by_name(str(name)).id
+            except KeyError:
+                raise ValueError(f"{source}: {key}: {name!r} is not a class name "
+                                 f"(one of {[c.name for c in table.classes]})") from None
+        return cls(ids, source, strict)
+
+    def __call__(self, labels: np.ndarray, where: str) -> np.ndarray:
+        """labels mapped to uint8 ids; ValueError naming `where`, the unmapped ids and their point count."""
+        labels = np.asarray(labels).ravel()
+        keys = np.array(sorted(self.ids), dtype=np.int64)
+        values = np.array([self.ids[k] for k in keys.tolist()], dtype=np.uint8)
+        pos = np.clip(np.searchsorted(keys, labels), 0, max(len(keys) - 1, 0))
+        known = keys[pos] == labels if len(keys) else np.zeros(len(labels), bool)
+        if self.strict and not known.all():
+            bad = np.unique(labels[~known])
+            raise ValueError(f"{where}: label ids {bad[:10].tolist()}{' ...' if len(bad) > 10 else ''} "
+                             f"({int((~known).sum())} points) have no entry in {self.source}")
+        return np.where(known, values[pos] if len(keys) else 0, 0).astype(np.uint8)
+
+
+# The published tables `--class-map` takes by name; their unlisted ids are void.
+CLASS_MAPS: dict[str, Mapping[int, str]] = {"kitti360": KITTI360_TO_NAME, "apolloscape": APOLLOSCAPE_TO_NAME}

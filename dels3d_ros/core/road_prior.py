@@ -39,25 +39,29 @@ class RoadGrid:
     @classmethod
     def build(cls, xyz: np.ndarray, labels: np.ndarray, table: ClassTable = DEFAULT_TABLE,
               resolution: float = 0.05, margin: float = 10.0, fill_gaps: float = 0.3) -> RoadGrid:
-        """Rasterise the road-class points over their XY bounds plus margin metres.
+        """Rasterise the road-class points over their XY bounds plus margin metres (see from_cells)."""
+        return cls.from_cells(road_cells(xyz, labels, table, resolution), resolution, table, margin, fill_gaps)
+
+    @classmethod
+    def from_cells(cls, cells: np.ndarray, resolution: float, table: ClassTable = DEFAULT_TABLE,
+                   margin: float = 10.0, fill_gaps: float = 0.3) -> RoadGrid:
+        """The grid of road cells (N, 2) (col, row on the map's global grid of `resolution`), so a map written
+        piece by piece gets the grid the whole cloud would.
 
         LiDAR points lie sparser than 0.05 m, so gaps up to fill_gaps metres between road cells are
         closed (a separable max-then-min filter) rather than left as holes in the road."""
-        road = table.road_mask(labels)
-        if not road.any():
+        if not len(cells):
             raise ValueError("map has no road points: the road prior needs at least one")
-        xy = xyz[road, :2].astype(np.float64)
-        lo = np.floor((xy.min(axis=0) - margin) / resolution) * resolution
-        hi = xy.max(axis=0) + margin
-        width, height = (np.ceil((hi - lo) / resolution).astype(np.int64) + 1).tolist()
-        col, row = np.floor((xy - lo) / resolution).astype(np.int64).T
+        pad = int(np.ceil(margin / resolution))
+        lo = cells.min(axis=0) - pad
+        width, height = (cells.max(axis=0) + pad - lo + 1).tolist()
         mask = np.zeros((height, width), dtype=bool)
-        mask[row, col] = True
+        mask[cells[:, 1] - lo[1], cells[:, 0] - lo[0]] = True
         size = 2 * int(round(fill_gaps / resolution / 2)) + 1
         if size > 1:
             mask = ndimage.minimum_filter(ndimage.maximum_filter(mask, size=size), size=size)
         road_ids = tuple(int(c.id) for c in table.classes if c.is_road)
-        return cls((float(lo[0]), float(lo[1])), float(resolution), mask, road_ids)
+        return cls((float(lo[0] * resolution), float(lo[1] * resolution)), float(resolution), mask, road_ids)
 
     @property
     def nearest_road_cell(self) -> np.ndarray:
@@ -124,6 +128,13 @@ class RoadGrid:
                                        tuple(int(v) for v in z["road_classes"]))
         except (KeyError, ValueError, OSError) as e:
             raise ValueError(f"{path}: invalid road grid: {e}") from None
+
+
+def road_cells(xyz: np.ndarray, labels: np.ndarray, table: ClassTable = DEFAULT_TABLE,
+               resolution: float = 0.05) -> np.ndarray:
+    """The distinct cells (N, 2) int64 (col, row = floor(xy / resolution)) holding a road-class point."""
+    xy = np.asarray(xyz, np.float64)[table.road_mask(labels), :2]
+    return np.unique(np.floor(xy / resolution).astype(np.int64), axis=0).reshape(-1, 2)
 
 
 def rectify_pose(pose: Pose, grid: RoadGrid | None) -> tuple[Pose, bool]:

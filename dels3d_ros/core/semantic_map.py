@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from .labels import DEFAULT_TABLE, ClassTable
 from .lod import lod_order
-from .road_prior import RoadGrid
+from .road_prior import RoadGrid, road_cells
 
 log = logging.getLogger(__name__)
 FORMAT = "dels3d-map"
@@ -88,14 +88,26 @@ def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> d
 
 def splat_sizes(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarray,
                 size_range: tuple[float, float] = SPLAT_RANGE, max_samples: int = 200_000) -> dict[int, float]:
-    """Class splat sizes, paper Eq. 2: s_c grows with the mean distance of class c's points to
-    the nearest ground-truth camera centre, mapped linearly onto size_range (metres)."""
+    """Class splat sizes, paper Eq. 2, from the points' distances to the nearest ground-truth camera centre."""
+    means = {c: d for c, (d, _) in class_distances(xyz, labels, camera_positions, max_samples).items()}
+    return splat_sizes_from_distances(means, size_range)
+
+
+def class_distances(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarray,
+                    max_samples: int = 200_000) -> dict[int, tuple[float, int]]:
+    """Per class: (mean distance of its points to the nearest camera centre, its number of points)."""
     tree = cKDTree(np.asarray(camera_positions, dtype=np.float64))
-    mean_dist = {}
+    out = {}
     for c in np.unique(labels).tolist():
         idx = np.flatnonzero(labels == c)
-        idx = idx[:: max(1, len(idx) // max_samples)]   # an even subsample estimates the mean
-        mean_dist[c] = float(tree.query(xyz[idx].astype(np.float64))[0].mean())
+        sample = idx[:: max(1, len(idx) // max_samples)]   # an even subsample estimates the mean
+        out[c] = (float(tree.query(xyz[sample].astype(np.float64))[0].mean()), len(idx))
+    return out
+
+
+def splat_sizes_from_distances(mean_dist: dict[int, float],
+                               size_range: tuple[float, float] = SPLAT_RANGE) -> dict[int, float]:
+    """Eq. 2: s_c grows with class c's mean distance to the cameras, mapped linearly onto size_range (m)."""
     d = np.array(list(mean_dist.values()))
     lo, hi = size_range
     span = d.max() - d.min() if len(d) else 0.0
@@ -156,7 +168,7 @@ class SemanticMap:
             xyz = np.asarray(xyz, np.float64) - origin
             camera_positions = None if camera_positions is None else np.asarray(camera_positions) - origin
         sizes = splat_sizes(xyz, labels, camera_positions) if camera_positions is not None else {}
-        grid = RoadGrid.build(xyz, labels, classes, road_resolution)
+        grid = road_grid_or_none(road_cells(xyz, labels, classes, road_resolution), road_resolution, classes)
         tiles = split_into_tiles(xyz, labels, tile_size)
         return cls(tiles, float(tile_size), classes, sizes, grid, point_spacing=estimate_point_spacing(tiles.values()),
                    origin=origin)
@@ -193,13 +205,10 @@ class SemanticMap:
     def save(self, path: Path) -> None:
         path = Path(path)
         (path / "tiles").mkdir(parents=True, exist_ok=True)
-        index = []
-        for tid in sorted(self.tiles):
-            t = self.tiles[tid]
-            write_ply(path / "tiles" / f"{tid}.ply", t.xyz, t.labels)
-            lo, hi = t.bounds(self.tile_size)
-            index.append({"id": tid, "file": f"tiles/{tid}.ply", "points": len(t.labels),
-                          "bounds": [round(float(v), 4) for v in (*lo, *hi)]})
+        self.write_index(path, [write_tile(path, self.tiles[tid], self.tile_size) for tid in sorted(self.tiles)])
+
+    def write_index(self, path: Path, index: list[dict]) -> None:
+        """map.yaml (and the road grid) for tiles already written (write_tile's entries)."""
         if self.road_grid is not None:
             self.road_grid.save(path / "road_grid.npz")
         doc = {
@@ -218,6 +227,14 @@ class SemanticMap:
     def load(cls, path: Path) -> SemanticMap:
         """Read and validate a whole map folder; MapFormatError names the file and field at fault."""
         return _load_map(Path(path))
+
+
+def write_tile(path: Path, tile: Tile, tile_size: float) -> dict:
+    """The tile's PLY in MAP/tiles/ and its map.yaml index entry."""
+    write_ply(path / "tiles" / f"{tile.id}.ply", tile.xyz, tile.labels)
+    lo, hi = tile.bounds(tile_size)
+    return {"id": tile.id, "file": f"tiles/{tile.id}.ply", "points": len(tile.labels),
+            "bounds": [round(float(v), 4) for v in (*lo, *hi)]}
 
 
 def check_points(xyz: np.ndarray, labels: np.ndarray, classes: ClassTable, where: str) -> None:
@@ -375,6 +392,15 @@ def _load_map(path: Path) -> SemanticMap:
                                        for v in origin):
         raise MapFormatError(f"{where}: field origin: expected [x, y, z], 3 finite metres, got {doc['origin']!r:.80}")
     return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing, origin.astype(np.float64))
+
+
+def road_grid_or_none(cells: np.ndarray, resolution: float, classes: ClassTable) -> RoadGrid | None:
+    """The road prior of these road cells; None (said once) for a map without road points."""
+    if not len(cells):
+        log.warning("the map has no road-class points (%s): it is written without a road grid and served with "
+                    "the road prior off", ", ".join(c.name for c in classes.classes if c.is_road))
+        return None
+    return RoadGrid.from_cells(cells, resolution, classes)
 
 
 def choose_origin(xyz: np.ndarray, tile_size: float) -> np.ndarray:

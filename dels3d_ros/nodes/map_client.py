@@ -30,10 +30,10 @@ class MapClient(Node):
 
     @property
     def has_map(self) -> bool:
-        return None not in (self.cloud, self.road_grid, self.info)
+        return None not in (self.cloud, self.info) and (self.road_grid is not None or not self.info.has_road_grid)
 
     def wait_for_map(self, executor: Executor, timeout_s: float) -> bool:
-        """Spin until the three latched messages have arrived."""
+        """Spin until the latched cloud, info and (when the map has one) road grid have arrived."""
         deadline = time.monotonic() + timeout_s
         while not self.has_map and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)

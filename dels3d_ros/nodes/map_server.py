@@ -35,7 +35,8 @@ class MapServer(ManagedNode):
         except MapFormatError as e:
             raise StartupError(f"map_server: parameter map_path={map_path!r}: {e}") from None
         if self.map.road_grid is None:
-            raise StartupError(f"map_server: {map_path}: the map has no road grid (map.yaml field road_grid)")
+            self.get_logger().warning(f"{map_path}: the map has no road grid (no road-class points): serving it with "
+                                      "the road prior off")
         self.diag = Diagnostics(self)
         stats = self.diag.group("map")
         self.service_stats = self.diag.group("tile_service")
@@ -44,11 +45,12 @@ class MapServer(ManagedNode):
         xyz, labels = voxel_downsample(*self.map.points(), voxel, max_points)
         self._latched = [
             (self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED), conv.cloud_to_msg(xyz, labels, hdr)),
-            (self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
-             conv.road_grid_to_msg(self.map.road_grid, hdr)),
             (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
              conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
         ]
+        if self.map.road_grid is not None:
+            self._latched.append((self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
+                                  conv.road_grid_to_msg(self.map.road_grid, hdr)))
         self._tile_msgs: dict[str, object] = {}
         self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
         stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles), published_points=len(labels),
