@@ -144,6 +144,19 @@ def test_unusable_map_stops_the_server_with_a_clear_error(ros, small_map, tmp_pa
     assert "does not exist" in missing.output
 
 
+def test_a_map_without_a_road_grid_is_served_with_the_road_prior_off(ros, small_map, tmp_path):
+    roadless = tmp_path / "roadless"
+    shutil.copytree(small_map, roadless)
+    doc = yaml.safe_load((roadless / "map.yaml").read_text())
+    doc["road_grid"] = None
+    (roadless / "map.yaml").write_text(yaml.safe_dump(doc))
+    (roadless / "road_grid.npz").unlink()
+    proc = NodeProcess("map_server", {"map_path": str(roadless)})
+    assert proc.wait_for("serving"), proc.output
+    assert "no road grid" in proc.output and "road prior off" in proc.output
+    assert stop(proc.p) == 0, proc.output
+
+
 def test_hundreds_of_mutated_tile_requests_are_each_refused_or_answered_and_counted(server, client):
     from dels3d_msgs.srv import GetTiles
 
