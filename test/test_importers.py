@@ -7,9 +7,11 @@ import cv2
 import numpy as np
 import plyfile
 import pytest
+from scipy.spatial import cKDTree
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
 from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360
+from dels3d_ros.core.datasets.segmentation import SegFrames
 from dels3d_ros.core.geometry import Pose
 from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.core.semantic_map import SemanticMap
@@ -160,3 +162,72 @@ def test_import_command_reports_a_missing_road_clearly(tmp_path):
                           "--road", "7", "--intrinsics", "1 1 1 1", "--out", str(tmp_path / "o")],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Road07: missing" in res.stderr
+
+
+def add_sequence(root, seq, frames, shift):
+    """A second KITTI-360 sequence in the same root: its poses, one window, images without labels."""
+    name = f"2013_05_28_drive_{seq:04d}_sync"
+    (root / "data_poses" / name).mkdir(parents=True)
+    (root / "data_poses" / name / "cam0_to_world.txt").write_text("".join(
+        f"{f} " + " ".join(f"{v:.9f}" for v in Pose.from_euler(0, 0, 0, [shift + f, 3.0, 1.7]).as_matrix().ravel())
+        + "\n" for f in frames))
+    rng = np.random.default_rng(seq)
+    road = np.c_[rng.uniform(shift, shift + 10, (400, 2)), np.zeros(400)]
+    kitti_window(root / "data_3d_semantics/train" / name / "static" / "0000000000_0000000009.ply", road,
+                 np.full(400, 7))
+    raw = root / "data_2d_raw" / name / "image_00" / "data_rect"
+    raw.mkdir(parents=True)
+    for f in frames:
+        cv2.imwrite(str(raw / f"{f:010d}.png"), np.full((32, 64, 3), 9, np.uint8))
+
+
+def test_kitti360_append_adds_a_sequence_and_a_camera_to_one_dataset_and_map(kitti_root, tmp_path):
+    perspective = kitti_root / "calibration/perspective.txt"
+    perspective.write_text(perspective.read_text() + "S_rect_01: 6.400000e+01 3.200000e+01\n"
+                           "P_rect_01: 4.000000e+01 0.000000e+00 3.150000e+01 -2.400000e+01 0.000000e+00 "
+                           "4.000000e+01 1.550000e+01 0.000000e+00 0.000000e+00 0.000000e+00 1.000000e+00 0\n")
+    right = kitti_root / "data_2d_raw" / SEQ / "image_01" / "data_rect"
+    right.mkdir(parents=True)
+    for f in (3, 4):
+        cv2.imwrite(str(right / f"{f:010d}.png"), np.full((32, 64, 3), 7, np.uint8))
+    add_sequence(kitti_root, 7, [0, 1, 2], 30.0)
+    out = tmp_path / "out"
+    opts = ImportOptions(map_voxel=0.0, show_progress=False)
+    import_kitti360(kitti_root, 3, out, opts)
+    first = SemanticMap.load(out / "map")
+    append = ImportOptions(map_voxel=0.0, show_progress=False, append=True)
+    summary = import_kitti360(kitti_root, 7, out, ImportOptions(split="test", map_voxel=0.0, show_progress=False,
+                                                                 append=True))
+    assert summary["frames_without_labels"] == 3
+    import_kitti360(kitti_root, 3, out, append, camera_name="image_01")
+    ds = Dataset.load(out)
+    assert list(ds.rounds) == [SEQ, "2013_05_28_drive_0007_sync", f"{SEQ}_image_01"]
+    assert ds.split("test") == ["2013_05_28_drive_0007_sync"]
+    np.testing.assert_allclose(ds.rounds["2013_05_28_drive_0007_sync"].poses[2].t, [32.0, 3.0, 1.7], atol=1e-9)
+    left, stereo = ds.rounds[SEQ].poses[0], ds.rounds[f"{SEQ}_image_01"].poses[0]   # 0.6 m to the right
+    np.testing.assert_allclose(stereo.t, left.transform(np.array([[0.6, 0.0, 0.0]]))[0], atol=1e-9)
+    assert ds.labelled("2013_05_28_drive_0007_sync") == [] and ds.labelled(SEQ) == [0, 1, 2]
+    smap = SemanticMap.load(out / "map")
+    assert smap.num_points == first.num_points + 400                # the first map's points, then the new ones
+    dist, _ = cKDTree(smap.points()[0]).query(first.points()[0])
+    assert dist.max() == 0.0                                           # every point of the first map kept
+    frames = SegFrames.build(ds, list(ds.rounds), (32, 16), "none")      # segmentation skips unlabelled frames
+    assert len(frames) == 3 and frames.labels.max() > 0
+    with pytest.raises(DatasetError, match="has a round 2013_05_28_drive_0007_sync already"):
+        import_kitti360(kitti_root, 7, out, append)
+    with pytest.raises(DatasetError, match="exists .--append adds a round to it"):
+        import_kitti360(kitti_root, 7, out, opts)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["KITTI-360", "out"]    # nothing staged left behind
+
+
+def test_kitti360_bad_inputs_are_named_and_nothing_is_written(kitti_root, tmp_path):
+    poses = kitti_root / "data_poses" / SEQ / "cam0_to_world.txt"
+    good = poses.read_text()
+    poses.write_text(good + good.splitlines()[0] + "\n")
+    with pytest.raises(DatasetError, match=r"cam0_to_world.txt:5: frame 3 repeats"):
+        import_kitti360(kitti_root, 3, tmp_path / "out", ImportOptions(show_progress=False))
+    poses.write_text(good)
+    (kitti_root / "data_2d_raw" / SEQ / "image_00/data_rect/0000000004.png").write_bytes(b"not a png")
+    with pytest.raises(DatasetError, match=r"0000000004.png: not a readable image"):
+        import_kitti360(kitti_root, 3, tmp_path / "out", ImportOptions(show_progress=False))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["KITTI-360"]

@@ -142,7 +142,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     scores = RenderScores()
     for name in ds.split("test"):
         r = ds.rounds[name]
-        for k in range(0, len(r.frames), args.every):
+        for k in ds.labelled(name)[:: args.every]:
             gt = ds.labels(name, r.frames[k])
             if gt.shape != (h, w):
                 import cv2

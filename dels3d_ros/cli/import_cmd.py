@@ -11,11 +11,16 @@ def add_parser(sub) -> None:
     p = sub.add_parser("import", help="import KITTI-360 or ApolloScape data into the dataset and map formats")
     isub = p.add_subparsers(dest="import_command", required=True, metavar="DATASET")
     k = isub.add_parser("kitti360", help="a KITTI-360 sequence",
-                        description="Import one KITTI-360 sequence: semantic PLY windows (overlaps de-duplicated) "
-                                    "into a map, cam0_to_world.txt poses, perspective.txt intrinsics, rectified "
-                                    "camera 0 images and data_2d_semantics labels, class ids mapped to ours.")
+                        description="Import one KITTI-360 sequence and camera as a round: semantic PLY windows "
+                                    "streamed one at a time into the map's tiles (thinned to --voxel, overlaps kept "
+                                    "once), cam0_to_world.txt poses, perspective.txt intrinsics, rectified images "
+                                    "and data_2d_semantics labels, class ids mapped to ours. Frames without a label "
+                                    "are kept for localization (and counted). --append adds another sequence or "
+                                    "camera to the same dataset and map.")
     k.add_argument("root", type=Path, help="KITTI-360 root (holds data_3d_semantics/, data_poses/, calibration/)")
     k.add_argument("--seq", type=int, required=True, help="sequence number N of 2013_05_28_drive_N_sync")
+    k.add_argument("--camera", choices=("image_00", "image_01"), default="image_00",
+                   help="the rectified perspective camera (default %(default)s; image_01 is a round of its own)")
     _common(k)
     k.set_defaults(func=cmd_kitti360)
     a = isub.add_parser("apolloscape", help="an ApolloScape self-localization road",
@@ -34,27 +39,30 @@ def add_parser(sub) -> None:
 def _common(p) -> None:
     p.add_argument("--out", type=Path, required=True, help="dataset folder to write")
     p.add_argument("--split", choices=("train", "test"), default="train", help="split of the imported round")
-    p.add_argument("--voxel", type=float, default=0.05, help="map thinning voxel, metres")
+    p.add_argument("--voxel", type=float, default=0.05, help="map thinning voxel, metres (default %(default)s)")
+    p.add_argument("--append", action="store_true",
+                   help="add the round to the dataset at --out and its points to that dataset's map")
 
 
 def _run(fn, args, **kw) -> int:
     from ..core.datasets.format import DatasetError
     from ..core.datasets.importers import ImportOptions
 
-    opts = ImportOptions(split=args.split, map_voxel=args.voxel)
+    opts = ImportOptions(split=args.split, map_voxel=args.voxel, append=args.append)
     try:
         summary = fn(out=args.out, opts=opts, **kw)
-    except (DatasetError, ValueError) as e:
+    except (DatasetError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {args.out}: map {summary['map']['points']} points in {summary['map']['tiles']} tiles")
+    print(f"wrote {args.out}: map {summary['map']['points']} points in {summary['map']['tiles']} tiles; "
+          f"{summary['frames_without_labels']} frames without a label (kept for localization)")
     return 0
 
 
 def cmd_kitti360(args: argparse.Namespace) -> int:
     from ..core.datasets.importers import import_kitti360
 
-    return _run(import_kitti360, args, root=args.root, seq=args.seq)
+    return _run(import_kitti360, args, root=args.root, seq=args.seq, camera_name=args.camera)
 
 
 def cmd_apolloscape(args: argparse.Namespace) -> int:

@@ -98,14 +98,16 @@ class RenderAccuracy:
         self.camera = dataset.camera.scaled(*size)
         self.renderer = renderer_for_map(smap)
         frames = [(name, f) for name in rounds for f in dataset.rounds[name].frames]
-        self.truth = [cv2.resize(dataset.labels(name, f), size, interpolation=cv2.INTER_NEAREST)
-                      for name, f in frames[:: self.every]]
+        self.scored = [i for i in range(0, len(frames), self.every)                    # every-th, with a label
+                       if dataset.label_path(*frames[i]).is_file()]
+        self.truth = [cv2.resize(dataset.labels(frames[i][0], frames[i][1]), size, interpolation=cv2.INTER_NEAREST)
+                      for i in self.scored]
 
     def __call__(self, poses: Sequence[Pose]) -> float:
         """Pixel accuracy over the map classes (holes count as wrong) at poses, one per frame of the rounds."""
         scores = RenderScores()
-        for pose, gt in zip(poses[:: self.every], self.truth, strict=True):
-            scores.add(self.renderer.render(pose, self.camera, lod_pixels=self.lod_pixels).labels, gt)
+        for i, gt in zip(self.scored, self.truth, strict=True):
+            scores.add(self.renderer.render(poses[i], self.camera, lod_pixels=self.lod_pixels).labels, gt)
         return scores.pixel_accuracy
 
     def release(self) -> None:
@@ -302,11 +304,12 @@ class SegEvaluation:
         self.rounds = [dataset.rounds[n] for n in rounds]
         self.every = max(1, every)
         self.camera = dataset.camera.scaled(*size)
-        self.frames = {r.name: r.frames[:: self.every] for r in self.rounds}
-        self.images = [cv2.resize(dataset.image(r.name, f), size, interpolation=cv2.INTER_AREA)
-                       for r in self.rounds for f in self.frames[r.name]]
-        self.truth = [cv2.resize(dataset.labels(r.name, f), size, interpolation=cv2.INTER_NEAREST)
-                      for r in self.rounds for f in self.frames[r.name]]
+        # every-th frame of each round that has a label (an imported drive may lack some)
+        self.scored = {r.name: [k for k in dataset.labelled(r.name) if k % self.every == 0] for r in self.rounds}
+        self.images = [cv2.resize(dataset.image(r.name, r.frames[k]), size, interpolation=cv2.INTER_AREA)
+                       for r in self.rounds for k in self.scored[r.name]]
+        self.truth = [cv2.resize(dataset.labels(r.name, r.frames[k]), size, interpolation=cv2.INTER_NEAREST)
+                      for r in self.rounds for k in self.scored[r.name]]
 
     def _priors(self, source: str | None, rng: np.random.Generator | None, noise: GpsImuNoise):
         if source is None:
@@ -318,7 +321,7 @@ class SegEvaluation:
             else:
                 est = self.pose_methods(source)(r, [noise.perturb(q, rng) for q in r.poses])
                 est = [p[0] if isinstance(p, tuple) else p for p in est]
-            poses += est[:: self.every]
+            poses += [est[k] for k in self.scored[r.name]]
         renderer = self.pose_methods.renderer
         return [renderer.render(p, self.camera, lod_pixels=self.lod_pixels).labels for p in poses]
 

@@ -12,7 +12,7 @@ a map without that field is put in that order when loaded.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -299,7 +299,8 @@ def _check_keys(doc: dict, allowed: Iterable[str], where: str) -> None:
         raise MapFormatError(f"{where}: unknown keys {unknown} (allowed: {sorted(allowed)})")
 
 
-def _load_map(path: Path) -> SemanticMap:
+def _map_doc(path: Path) -> dict:
+    """map.yaml, checked to be a map of this format and version."""
     meta = path / "map.yaml"
     if not path.is_dir():
         raise MapFormatError(f"{path}: map folder does not exist")
@@ -317,6 +318,34 @@ def _load_map(path: Path) -> SemanticMap:
         raise MapFormatError(f"{where}: field format: expected {FORMAT!r}, got {doc['format']!r}")
     if _field(doc, "version", int, where) != VERSION:
         raise MapFormatError(f"{where}: field version: {doc['version']} is not supported (expected {VERSION})")
+    return doc
+
+
+def map_origin(path: Path) -> np.ndarray:
+    """The map folder's origin (map.yaml field origin; zeros when absent)."""
+    return _origin(_map_doc(Path(path)), str(Path(path) / "map.yaml"))
+
+
+def map_tile_points(path: Path) -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    """Each tile of a map folder as (its file, xyz float32 in the map frame, labels), read one at a time."""
+    path = Path(path)
+    for i, entry in enumerate(_field(_map_doc(path), "tiles", list, str(path / "map.yaml"))):
+        file = path / _field(entry, "file", str, f"{path / 'map.yaml'}: tiles[{i}]")
+        yield (str(file), *read_ply(file))
+
+
+def _origin(doc: dict, where: str) -> np.ndarray:
+    origin = np.asarray(doc.get("origin", [0.0, 0.0, 0.0]), dtype=object)
+    if origin.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+                                       for v in origin):
+        raise MapFormatError(f"{where}: field origin: expected [x, y, z], 3 finite metres, got {doc['origin']!r:.80}")
+    return origin.astype(np.float64)
+
+
+def _load_map(path: Path) -> SemanticMap:
+    doc = _map_doc(path)
+    meta = path / "map.yaml"
+    where = str(meta)
     frame_id = _field(doc, "frame_id", str, where)
     tile_size = float(_field(doc, "tile_size", (int, float), where))
     if not tile_size > 0:
@@ -387,11 +416,7 @@ def _load_map(path: Path) -> SemanticMap:
         spacing = estimate_point_spacing(tiles.values())
         log.warning("%s has no point_spacing (written before the field existed, or imported): estimated %.4f m "
                     "from the points", meta, spacing)
-    origin = np.asarray(doc.get("origin", [0.0, 0.0, 0.0]), dtype=object)
-    if origin.shape != (3,) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
-                                       for v in origin):
-        raise MapFormatError(f"{where}: field origin: expected [x, y, z], 3 finite metres, got {doc['origin']!r:.80}")
-    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing, origin.astype(np.float64))
+    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing, _origin(doc, where))
 
 
 def road_grid_or_none(cells: np.ndarray, resolution: float, classes: ClassTable) -> RoadGrid | None:

@@ -226,7 +226,8 @@ def export_round(dataset: Dataset, round_name: str, out: Path, seed: int = 0,
                 write_gnss(*gnss_poses.pop(0))
             write("/vehicle/twist", stamp, m.twist(m.header(stamp, body_frame), linear, angular, twist_covariance))
             write("/ground_truth/pose", stamp, m.t["geometry_msgs/msg/PoseStamped"](header=map_hdr, pose=m.pose(gt)))
-            write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
+            if dataset.label_path(round_name, frame).is_file():    # an imported drive may lack some
+                write("/ground_truth/labels", stamp, m.image(cam_hdr, dataset.labels(round_name, frame), "mono8"))
         for stamp, pose in gnss_poses:
             write_gnss(stamp, pose)
     return ExportReport(out, len(r.frames), counts)

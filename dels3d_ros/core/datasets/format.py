@@ -87,6 +87,11 @@ class Dataset:
     def labels(self, round_name: str, frame: int) -> np.ndarray:
         return _read(self.label_path(round_name, frame), cv2.IMREAD_UNCHANGED)
 
+    def labelled(self, round_name: str) -> list[int]:
+        """Indices into the round's frames of those with a ground-truth label image (an import may lack some)."""
+        r = self.rounds[round_name]
+        return [k for k, f in enumerate(r.frames) if self.label_path(round_name, f).is_file()]
+
     def split(self, name: str) -> list[str]:
         return [r.name for r in self.rounds.values() if r.split == name]
 
@@ -138,8 +143,11 @@ def prepare_round(root: Path, round_name: str) -> None:
         (root / "rounds" / round_name / sub).mkdir(parents=True, exist_ok=True)
 
 
+META_KEYS = ("format", "version", "camera", "rounds")      # what write_meta writes itself; the rest is `extra`
+
+
 def write_meta(root: Path, camera: PinholeCamera, rounds: list[RoundInfo], extra: dict) -> None:
-    """dataset.yaml, the poses files and the split lists."""
+    """The poses files, the split lists and dataset.yaml, last and whole (a reader never sees half of it)."""
     doc = {"format": FORMAT, "version": VERSION,
            "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
                       "width": camera.width, "height": camera.height},
@@ -150,4 +158,5 @@ def write_meta(root: Path, camera: PinholeCamera, rounds: list[RoundInfo], extra
     for split in ("train", "test"):
         lines = [f"{r.name}/{f:06d}\n" for r in rounds if r.split == split for f in r.frames]
         (root / "splits" / f"{split}.txt").write_text("".join(lines))
-    (root / "dataset.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    (root / "dataset.yaml.partial").write_text(yaml.safe_dump(doc, sort_keys=False))
+    (root / "dataset.yaml.partial").replace(root / "dataset.yaml")

@@ -44,13 +44,17 @@ class SegFrames:
         images, labels, priors = [], [], []
         for name in rounds:
             r = dataset.rounds[name]
-            for f in r.frames:
-                images.append(cv2.resize(dataset.image(name, f), size, interpolation=cv2.INTER_AREA))
-                labels.append(cv2.resize(dataset.labels(name, f), size, interpolation=cv2.INTER_NEAREST))
-            per_sim = [[render(p) for p in prior_poses(r, k)] for k in range(simulations)] if prior_poses else []
+            keep = dataset.labelled(name)          # a frame without ground truth teaches nothing here
+            for k in keep:
+                images.append(cv2.resize(dataset.image(name, r.frames[k]), size, interpolation=cv2.INTER_AREA))
+                labels.append(cv2.resize(dataset.labels(name, r.frames[k]), size, interpolation=cv2.INTER_NEAREST))
+            per_sim = [[render(poses[k]) for k in keep] for poses in (prior_poses(r, s) for s in range(simulations))
+                       ] if prior_poses else []
             priors += [np.stack(maps) for maps in zip(*per_sim, strict=True)] if per_sim else \
-                [np.zeros((0, size[1], size[0]), np.uint8)] * len(r.frames)
+                [np.zeros((0, size[1], size[0]), np.uint8)] * len(keep)
             progress(1)
+        if not images:
+            raise DatasetError(f"{dataset.root}: no frame of rounds {list(rounds)} has a label")
         return cls(np.stack(images), np.stack(labels), np.stack(priors), source)
 
     def save(self, path: Path) -> None:
