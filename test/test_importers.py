@@ -11,9 +11,10 @@ from scipy.spatial import cKDTree
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
 from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360
+from dels3d_ros.core.datasets.layouts import kitti360_ids, write_kitti360_layout
 from dels3d_ros.core.datasets.segmentation import SegFrames
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.core.labels import DEFAULT_TABLE, KITTI360_TO_NAME, LabelMapping
 from dels3d_ros.core.semantic_map import SemanticMap
 
 SEQ = "2013_05_28_drive_0003_sync"
@@ -231,3 +232,28 @@ def test_kitti360_bad_inputs_are_named_and_nothing_is_written(kitti_root, tmp_pa
     with pytest.raises(DatasetError, match=r"0000000004.png: not a readable image"):
         import_kitti360(kitti_root, 3, tmp_path / "out", ImportOptions(show_progress=False))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["KITTI-360"]
+
+
+def test_synthtown_written_in_the_kitti360_layout_imports_back(tiny_dataset, tmp_path):
+    ds = Dataset.load(tiny_dataset)
+    name = ds.split("test")[0]
+    write_kitti360_layout(ds, name, tmp_path / "KITTI-360", 3, window_m=40.0, overlap_m=3.0)
+    smap = SemanticMap.load(ds.map_path)
+    import_kitti360(tmp_path / "KITTI-360", 3, tmp_path / "back",
+                    ImportOptions(map_voxel=0.0, tile_size=smap.tile_size, show_progress=False))
+    back = Dataset.load(tmp_path / "back")
+    r, b = ds.rounds[name], back.rounds[SEQ]
+    assert b.frames == r.frames and b.stamps_ns == r.stamps_ns and back.camera == ds.camera
+    for p, q in zip(r.poses, b.poses, strict=True):
+        np.testing.assert_allclose(q.as_matrix(), p.as_matrix(), atol=1e-6)
+    kitti = LabelMapping.from_names(KITTI360_TO_NAME, "KITTI-360", strict=False)
+    as_kitti = lambda ours: kitti(kitti360_ids()[ours], "labels").reshape(ours.shape)   # what KITTI-360 can say
+    for f in r.frames[::10]:
+        np.testing.assert_array_equal(back.labels(SEQ, f), as_kitti(ds.labels(name, f)))
+    xyz, labels = smap.points()
+    kept = as_kitti(labels) > 0
+    got_xyz, got_labels = SemanticMap.load(back.map_path).points()
+    assert len(got_labels) == int(kept.sum())             # each point once, although the windows overlap
+    dist, nearest = cKDTree(xyz[kept]).query(got_xyz)
+    assert dist.max() < 1e-4 and len(np.unique(nearest)) == len(got_labels)
+    np.testing.assert_array_equal(got_labels, as_kitti(labels[kept])[nearest])
