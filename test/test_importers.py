@@ -10,11 +10,11 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
-from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360
-from dels3d_ros.core.datasets.layouts import kitti360_ids, write_kitti360_layout
+from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360, import_zpark
+from dels3d_ros.core.datasets.layouts import kitti360_ids, source_ids, write_kitti360_layout, write_zpark_layout
 from dels3d_ros.core.datasets.segmentation import SegFrames
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.labels import DEFAULT_TABLE, KITTI360_TO_NAME, LabelMapping
+from dels3d_ros.core.labels import DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping
 from dels3d_ros.core.semantic_map import SemanticMap
 
 SEQ = "2013_05_28_drive_0003_sync"
@@ -257,3 +257,56 @@ def test_synthtown_written_in_the_kitti360_layout_imports_back(tiny_dataset, tmp
     dist, nearest = cKDTree(xyz[kept]).query(got_xyz)
     assert dist.max() < 1e-4 and len(np.unique(nearest)) == len(got_labels)
     np.testing.assert_array_equal(got_labels, as_kitti(labels[kept])[nearest])
+
+
+ZPARK_ROUNDS = [("round_00", "Record001", "Camera_1"), ("round_01", "Record001", "Camera_2"),
+                ("round_03", "Record002", "Camera_1")]
+
+
+def test_synthtown_written_in_zparks_layout_imports_back(tiny_dataset, tmp_path):
+    ds = Dataset.load(tiny_dataset)
+    write_zpark_layout(ds, tmp_path / "zpark", ZPARK_ROUNDS, val_scenes={"Record002"})
+    cam = ds.camera
+    summary = import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(map_voxel=0.0, show_progress=False),
+                           intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy))
+    back = Dataset.load(tmp_path / "back")
+    assert [(n, r.split) for n, r in back.rounds.items()] == [
+        ("Record001_Camera_1", "train"), ("Record001_Camera_2", "train"), ("Record002_Camera_1", "test")]
+    assert back.camera == cam and summary["frames_without_labels"] == 0
+    zpark = LabelMapping.from_names(ZPARK_TO_NAME, "Zpark", strict=False)
+    as_zpark = lambda ours: zpark(source_ids(ZPARK_TO_NAME)[ours], "labels").reshape(ours.shape)
+    for name, scene, camera in ZPARK_ROUNDS:
+        r, b = ds.rounds[name], back.rounds[f"{scene}_{camera}"]
+        assert b.frames == list(range(len(r.frames)))         # in time order, though the image list is not
+        np.testing.assert_allclose(b.stamps_ns, r.stamps_ns, atol=1e6)          # the names hold milliseconds
+        for p, q in zip(r.poses, b.poses, strict=True):
+            np.testing.assert_allclose(q.as_matrix(), p.as_matrix(), atol=1e-6)
+        for k in (0, 17):                                      # Camera_1 labels by id, Camera_2 by colour
+            np.testing.assert_array_equal(back.labels(b.name, k), as_zpark(ds.labels(name, r.frames[k])))
+    xyz, labels = SemanticMap.load(ds.map_path).points()
+    kept = as_zpark(labels) > 0
+    got_xyz, got_labels = SemanticMap.load(back.map_path).points()
+    assert len(got_labels) == int(kept.sum())
+    dist, nearest = cKDTree(xyz[kept]).query(got_xyz)        # the cloud's colours decoded to classes
+    assert dist.max() < 1e-4 and len(np.unique(nearest)) == len(got_labels)
+    np.testing.assert_array_equal(got_labels, as_zpark(labels[kept])[nearest])
+
+
+def test_zpark_bad_inputs_are_named(tiny_dataset, tmp_path):
+    ds = Dataset.load(tiny_dataset)
+    write_zpark_layout(ds, tmp_path / "zpark", ZPARK_ROUNDS[1:2], val_scenes=set())
+    label = next((tmp_path / "zpark/semantic_label/Record001/Camera_2").glob("*.png"))
+    img = cv2.imread(str(label))
+    img[:2, :2] = (1, 2, 3)                                   # a colour color_v2.lst does not have
+    cv2.imwrite(str(label), img)
+    with pytest.raises(ValueError, match=rf"{label.name}: label ids \[197121\] \(4 points\) have no entry in "
+                                           "color_v2.lst"):
+        import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(show_progress=False))
+    pose = next((tmp_path / "zpark/camera_pose/Record001/Camera_2").glob("*.txt"))
+    pose.write_text("1 2 3\n")
+    with pytest.raises(DatasetError, match=rf"{pose.name}: expected 6 finite numbers"):
+        import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(show_progress=False))
+    (tmp_path / "zpark/split/val.txt").unlink()
+    with pytest.raises(DatasetError, match=r"val.txt: missing \(Zpark split\)"):
+        import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(show_progress=False))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["zpark"]

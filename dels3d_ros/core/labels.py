@@ -175,6 +175,18 @@ APOLLOSCAPE_TO_NAME: dict[int, str] = {
 }
 
 
+# DeLS-3D's Zpark release (its dataset/zpark.py class_names, ids 0..36) -> our names. Facts: the ids and names.
+# Our choices: unknown-* classes, background and 28-29 are void; newstand a temp-building, policestand a
+# security-stand, bus-stop-sign a traffic-sign, unknown-road-side-obj an object, unknown-plants plants.
+ZPARK_TO_NAME: dict[int, str] = {
+    1: "sky", 2: "car", 3: "bicycle", 4: "person", 5: "rider", 7: "car-lane", 8: "ped-lane", 9: "bike-lane",
+    12: "curb", 14: "traffic-cone", 15: "traffic-stack", 16: "traffic-fence", 17: "object", 18: "light-pole",
+    19: "traffic-light", 20: "tele-pole", 21: "traffic-sign", 22: "billboard", 23: "traffic-sign",
+    24: "temp-building", 25: "building", 26: "temp-building", 27: "security-stand", 30: "plants", 31: "plants",
+    32: "car", 33: "motorbicycle", 34: "bicycle", 35: "person", 36: "rider",
+}
+
+
 def id_mapping(source_to_name: Mapping[int, str], table: ClassTable = DEFAULT_TABLE) -> np.ndarray:
     """Lookup table (256,) uint8 from a dataset's class ids to this table's ids; unknown -> 0."""
     lut = np.zeros(256, dtype=np.uint8)
@@ -222,4 +234,11 @@ class LabelMapping:
 
 
 # The published tables `--class-map` takes by name; their unlisted ids are void.
-CLASS_MAPS: dict[str, Mapping[int, str]] = {"kitti360": KITTI360_TO_NAME, "apolloscape": APOLLOSCAPE_TO_NAME}
+CLASS_MAPS: dict[str, Mapping[int, str]] = {"kitti360": KITTI360_TO_NAME, "apolloscape": APOLLOSCAPE_TO_NAME,
+                                            "zpark": ZPARK_TO_NAME}
+
+
+def color_keys(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 RGB -> (...) int64 r << 16 | g << 8 | b: a colour as one id, for colour-coded labels."""
+    rgb = np.asarray(rgb, np.int64)
+    return rgb[..., 0] << 16 | rgb[..., 1] << 8 | rgb[..., 2]

@@ -11,9 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .labels import color_keys
 from .semantic_map import FLOAT32_MM, MapFormatError
 
 LABEL_FIELDS = ("label", "semantic", "class", "classification")   # tried in this order when none is named
+# Open3D reads a PCD's rgb/rgba field as "colors": labels coded as colours come out as color_keys (r<<16|g<<8|b)
 CHUNK = 2_000_000
 Chunk = tuple[np.ndarray, np.ndarray]
 
@@ -56,7 +58,8 @@ def read_pcd_chunks(path: Path, label_field: str | None = None, chunk: int = CHU
         raise MapFormatError(f"{path}: not a readable PCD with fields x y z")
     field = _label_field(path, names, label_field)
     xyz = cloud.point["positions"].numpy()
-    labels = cloud.point[field].numpy().reshape(len(xyz), -1)[:, 0]
+    values = cloud.point[field].numpy().reshape(len(xyz), -1)
+    labels = color_keys(values[:, :3]) if field == "colors" else values[:, 0]
     for s in range(0, len(xyz), chunk):
         yield xyz[s:s + chunk].astype(np.float64), labels[s:s + chunk].astype(np.int64)
 

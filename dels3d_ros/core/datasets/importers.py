@@ -24,7 +24,7 @@ from __future__ import annotations
 import datetime as dt
 import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,10 +35,10 @@ from tqdm import tqdm
 
 from ..camera import PinholeCamera
 from ..geometry import Pose
-from ..labels import APOLLOSCAPE_TO_NAME, KITTI360_TO_NAME, LabelMapping
+from ..labels import APOLLOSCAPE_TO_NAME, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping, color_keys
 from ..map_writer import MapWriterConfig, StreamingMapWriter
 from ..point_clouds import read_chunks
-from ..semantic_map import map_origin, map_tile_points
+from ..semantic_map import MapFormatError, map_origin, map_tile_points
 from .format import META_KEYS, Dataset, DatasetError, RoundInfo, prepare_round, write_meta
 
 
@@ -61,78 +61,94 @@ def _need(path: Path, what: str) -> Path:
     return path
 
 
-def _write_dataset(out: Path, name: str, camera: PinholeCamera, frames: list[Frame],
-                   clouds: Iterable[tuple[str, np.ndarray, np.ndarray]], mapping: LabelMapping,
-                   opts: ImportOptions, source: dict) -> dict:
-    """The shared tail of every importer: the round's images and labels staged, the clouds (where, xyz, their
-    ids) streamed into the map, then both put in place and dataset.yaml written last. With opts.append the round
-    joins the dataset at `out` (same camera) and its points the dataset's map, in the map's frame."""
-    existing = _dataset_to_append_to(out, name, camera) if opts.append else None
+def id_png_reader(mapping: LabelMapping) -> Callable[[Path], np.ndarray]:
+    """Reads a class-id PNG (one channel of the dataset's ids) as our ids."""
+    def read(path: Path) -> np.ndarray:
+        ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if ids is None or ids.ndim != 2:
+            raise DatasetError(f"{path}: not a single-channel class-id PNG")
+        return mapping(ids, str(path)).reshape(ids.shape)
+    return read
+
+
+@dataclass
+class NewRound:
+    name: str
+    split: str
+    frames: list[Frame]
+    read_label: Callable[[Path], np.ndarray]     # a label file -> our class ids (H, W)
+
+
+def _write_dataset(out: Path, camera: PinholeCamera, rounds: list[NewRound],
+                   clouds: Iterable[tuple[str, np.ndarray, np.ndarray]], opts: ImportOptions, source: dict) -> dict:
+    """The shared tail of every importer: the rounds' images and labels staged, the clouds (where, xyz, our
+    class ids; void left out) streamed into the map, then both put in place and dataset.yaml written last. With
+    opts.append the rounds join the dataset at `out` (same camera) and their points its map, in the map's frame."""
+    existing = _dataset_to_append_to(out, [r.name for r in rounds], camera) if opts.append else None
     if existing is None and out.exists():
         raise DatasetError(f"{out}: exists (--append adds a round to it)")
     out.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        rounds = [] if existing is None else list(existing.rounds.values())
+        old = [] if existing is None else list(existing.rounds.values())
         origin = None if existing is None else map_origin(existing.map_path)
-        cameras = np.array([f[2].t for f in frames] + [p.t + origin for r in rounds for p in r.poses])
+        cameras = np.array([f[2].t for r in rounds for f in r.frames] + [p.t + origin for r in old for p in r.poses])
         config = MapWriterConfig(tile_size=opts.tile_size, voxel=opts.map_voxel or OVERLAP_VOXEL)
         with StreamingMapWriter(out / "map" if existing else stage / "map", config, origin, cameras,
                                 replace=existing is not None) as writer:
             if existing is not None:
                 for where, xyz, labels in map_tile_points(existing.map_path):
                     writer.add(xyz + origin, labels, where)      # first: its points keep their voxels
-            info, unlabelled = _stage_round(stage, name, frames, mapping, opts)
-            for where, xyz, ids in tqdm(clouds, desc=f"map {name}", unit="cloud",
-                                        disable=None if opts.show_progress else True):
-                labels = mapping(ids, where)
+            staged = [_stage_round(stage, r, opts) for r in rounds]
+            for where, xyz, labels in tqdm(clouds, desc="map", unit="cloud",
+                                           disable=None if opts.show_progress else True):
                 writer.add(xyz[labels > 0], labels[labels > 0], where)
             written = writer.finish()
-        info.poses = [Pose(p.q, p.t - written.header.origin) for p in info.poses]
-        summary = {"source": source, "image_format": frames[0][3].suffix.lower().lstrip("."),
+        for info, _ in staged:
+            info.poses = [Pose(p.q, p.t - written.header.origin) for p in info.poses]
+        new = [info for info, _ in staged]
+        summary = {"source": source, "image_format": rounds[0].frames[0][3].suffix.lower().lstrip("."),
                    "map": {"points": written.points, "tiles": written.tiles,
                            "origin": [float(v) for v in written.header.origin]},
-                   "frames_without_labels": unlabelled}
+                   "frames_without_labels": sum(n for _, n in staged)}
         if existing is None:
-            write_meta(stage, camera, [info], {k: summary[k] for k in ("source", "image_format", "map")})
+            write_meta(stage, camera, new, {k: summary[k] for k in ("source", "image_format", "map")})
             stage.rename(out)
         else:
-            (stage / "rounds" / name).rename(out / "rounds" / name)
+            for info in new:
+                (stage / "rounds" / info.name).rename(out / "rounds" / info.name)
             extra = {k: v for k, v in existing.meta.items() if k not in META_KEYS}
             extra["appended"] = [*extra.get("appended", []), source]
-            write_meta(out, camera, [*rounds, info], {**extra, "map": summary["map"]})
+            write_meta(out, camera, [*old, *new], {**extra, "map": summary["map"]})
         return summary
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 
 
-def _dataset_to_append_to(out: Path, name: str, camera: PinholeCamera) -> Dataset:
+def _dataset_to_append_to(out: Path, names: list[str], camera: PinholeCamera) -> Dataset:
     existing = Dataset.load(out)
-    if name in existing.rounds:
-        raise DatasetError(f"{out / 'dataset.yaml'}: has a round {name} already")
+    for name in names:
+        if name in existing.rounds:
+            raise DatasetError(f"{out / 'dataset.yaml'}: has a round {name} already")
     if existing.camera != camera:
-        raise DatasetError(f"{out / 'dataset.yaml'}: its camera {existing.camera} differs from {name}'s {camera} "
-                           "(a dataset holds one camera)")
+        raise DatasetError(f"{out / 'dataset.yaml'}: its camera {existing.camera} differs from the import's "
+                           f"{camera} (a dataset holds one camera)")
     return existing
 
 
-def _stage_round(stage: Path, name: str, frames: list[Frame], mapping: LabelMapping,
-                 opts: ImportOptions) -> tuple[RoundInfo, int]:
+def _stage_round(stage: Path, new: NewRound, opts: ImportOptions) -> tuple[RoundInfo, int]:
     """Images copied (each checked to decode), labels remapped to our ids; frames without a label kept."""
+    name = new.name
     prepare_round(stage, name)
-    info, unlabelled = RoundInfo(name, opts.split), 0
-    ext = frames[0][3].suffix.lower().lstrip(".")
-    for frame, stamp, pose, image, label in tqdm(frames, desc=f"import {name}", unit="frame",
+    info, unlabelled = RoundInfo(name, new.split), 0
+    ext = new.frames[0][3].suffix.lower().lstrip(".")
+    for frame, stamp, pose, image, label in tqdm(new.frames, desc=f"import {name}", unit="frame",
                                                  disable=None if opts.show_progress else True):
         if cv2.imread(str(image), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
             raise DatasetError(f"{image}: not a readable image")
         shutil.copyfile(image, stage / "rounds" / name / "images" / f"{frame:06d}.{ext}")
         if label is not None and label.is_file():
-            ids = cv2.imread(str(label), cv2.IMREAD_UNCHANGED)
-            if ids is None or ids.ndim != 2:
-                raise DatasetError(f"{label}: not a single-channel class-id PNG")
-            cv2.imwrite(str(stage / "rounds" / name / "labels" / f"{frame:06d}.png"), mapping(ids, str(label))
-                        .reshape(ids.shape))
+            cv2.imwrite(str(stage / "rounds" / name / "labels" / f"{frame:06d}.png"), new.read_label(label))
         else:
             unlabelled += 1
         if info.stamps_ns and stamp <= info.stamps_ns[-1]:
@@ -229,8 +245,8 @@ def import_kitti360(root: Path, seq: int, out: Path, opts: ImportOptions = Impor
     rows = [(f, s, poses[f], img_dir / "data_rect" / f"{f:010d}.png", sem_dir / f"{f:010d}.png")
             for f, s in zip(frames, stamps, strict=True)]
     mapping = LabelMapping.from_names(KITTI360_TO_NAME, "the KITTI-360 class table", strict=False)
-    clouds = ((str(w), *read_kitti360_window(w)) for w in windows)
-    return _write_dataset(out, name, camera, rows, clouds, mapping, opts,
+    clouds = ((str(w), xyz, mapping(ids, str(w))) for w in windows for xyz, ids in [read_kitti360_window(w)])
+    return _write_dataset(out, camera, [NewRound(name, opts.split, rows, id_png_reader(mapping))], clouds, opts,
                           {"dataset": "KITTI-360", "root": str(root), "sequence": seq, "camera": camera_name})
 
 
@@ -309,7 +325,146 @@ def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float
     rows = [(k, stamp, pose, _need(img_dir / name, "image named in pose.txt"),
              road_dir / "label" / seq.relative / img_dir.name / (Path(name).stem + ".png"))
             for k, (stamp, _, name, pose) in enumerate(timed)]
-    clouds = ((str(f), xyz, ids) for f in files for xyz, ids in read_chunks(f, "label"))
     mapping = LabelMapping.from_names(APOLLOSCAPE_TO_NAME, "the ApolloScape class table", strict=False)
-    return _write_dataset(out, f"{record}_{camera_name}", camera, rows, clouds, mapping, opts,
+    clouds = ((str(f), xyz, mapping(ids, str(f))) for f in files for xyz, ids in read_chunks(f, "label"))
+    new = NewRound(f"{record}_{camera_name}", opts.split, rows, id_png_reader(mapping))
+    return _write_dataset(out, camera, [new], clouds, opts,
                           {"dataset": "ApolloScape", "root": str(root), "road": road, "record": record})
+
+
+# --- Zpark (DeLS-3D's release) -------------------------------------------------------------
+
+ZPARK_INTRINSICS = (1450.317230113, 1451.184836113, 1244.386581025, 1013.145997723)  # both cameras, fx fy cx cy
+ZPARK_SIZE = (2452, 2056)                         # the size those intrinsics are for
+ZPARK_CAMERAS = ("Camera_1", "Camera_2")
+
+
+def read_zpark_colors(path: Path) -> dict[int, int]:
+    """color_v2.lst: line i is '0xRRGGBB<TAB>...', the colour of class i + 1; white is 0 (background)."""
+    colors = {0xFFFFFF: 0}
+    for n, line in enumerate(_need(path, "Zpark label colours").read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            colors[int(line.split("\t")[0].strip()[2:8], 16)] = n
+        except ValueError:
+            raise DatasetError(f"{path}:{n}: expected '0xRRGGBB<TAB>name'") from None
+    return colors
+
+
+def zpark_mappings(colors: dict[int, int]) -> tuple[LabelMapping, LabelMapping]:
+    """(Zpark ids -> ours, with unlisted ids such as 255 void; label colours -> ours, an unknown colour refused)."""
+    ids = LabelMapping.from_names(ZPARK_TO_NAME, "the Zpark class table", strict=False)
+    by_color = {key: int(ids(np.array([zid]), "color_v2.lst")[0]) for key, zid in colors.items()}
+    return ids, LabelMapping(by_color, "color_v2.lst")
+
+
+def read_zpark_label(path: Path, ids: LabelMapping, by_color: LabelMapping) -> np.ndarray:
+    """A semantic_label PNG, as our ids: ids in one channel or in three equal ones (the release reads channel
+    0), else colours of color_v2.lst."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim not in (2, 3):
+        raise DatasetError(f"{path}: not a readable label PNG")
+    if img.ndim == 2 or (np.all(img[..., 0] == img[..., 1]) and np.all(img[..., 1] == img[..., 2])):
+        plane = img if img.ndim == 2 else img[..., 0]
+        return ids(plane, str(path)).reshape(plane.shape)
+    return by_color(color_keys(img[..., 2::-1]), str(path)).reshape(img.shape[:2])
+
+
+def read_zpark_pose(path: Path) -> Pose:
+    """camera_pose/<scene>/<camera>/<image>.txt: x y z roll pitch yaw, camera-to-world (the release's
+    render_from_3d inverts it for the view)."""
+    try:
+        v = np.loadtxt(_need(path, "Zpark camera pose"), dtype=np.float64).ravel()
+    except ValueError as e:
+        raise DatasetError(f"{path}: {e}") from None
+    if v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise DatasetError(f"{path}: expected 6 finite numbers 'x y z roll pitch yaw', got {v.size}")
+    return Pose.from_euler(v[3], v[4], v[5], v[:3])
+
+
+def read_zpark_image_list(folder: Path) -> list[str]:
+    """The image names a scene's camera folder lists in its .txt (a header line, then tab-separated lines whose
+    second field is the image file's name)."""
+    lists = sorted(folder.glob("*.txt"))
+    if not lists:
+        raise DatasetError(f"{folder}: no image list (.txt)")
+    names = []
+    for n, line in enumerate(lists[0].read_text().splitlines()[1:], 2):
+        fields = line.split("\t")
+        if not line.strip():
+            continue
+        if len(fields) < 2 or not fields[1].strip():
+            raise DatasetError(f"{lists[0]}:{n}: expected tab-separated fields, the image name second")
+        names.append(fields[1].strip())
+    return names
+
+
+def read_zpark_split(path: Path) -> list[str]:
+    """split/train.txt or val.txt: lines '<scene>/<camera>/<image>'; the scenes named."""
+    return sorted({line.split("/")[0].strip() for line in _need(path, "Zpark split").read_text().splitlines()
+                   if line.strip()})
+
+
+def import_zpark(root: Path, out: Path, opts: ImportOptions = ImportOptions(),
+                 cameras: tuple[str, ...] = ZPARK_CAMERAS,
+                 intrinsics: tuple[float, float, float, float] | None = None) -> dict:
+    """DeLS-3D's Zpark release: every scene and camera a round, split by split/train.txt and val.txt (val is our
+    test), frames in stamp order, labels by id or colour, semantic_3D_point clouds by label field or colour.
+    Intrinsics: the release's (scaled to its images' size) unless given (fx fy cx cy at the images' size)."""
+    root, out = Path(root), Path(out)
+    colors = read_zpark_colors(root / "color_v2.lst")
+    ids, by_color = zpark_mappings(colors)
+    test = set(read_zpark_split(root / "split/val.txt"))
+    train = set(read_zpark_split(root / "split/train.txt"))
+    scenes = sorted(p.name for p in _need(root / "Images", "Zpark images").iterdir() if p.is_dir())
+    rounds, camera = [], None
+    for scene in scenes:
+        for cam in cameras:
+            folder = root / "Images" / scene / cam
+            if not folder.is_dir():
+                continue
+            names = read_zpark_image_list(folder)
+            if not names:
+                continue
+            if camera is None:
+                first = cv2.imread(str(_need(folder / names[0], "image named in the list")), cv2.IMREAD_UNCHANGED)
+                if first is None:
+                    raise DatasetError(f"{folder / names[0]}: not a readable image")
+                h, w = first.shape[:2]
+                sx, sy = (1.0, 1.0) if intrinsics else (w / ZPARK_SIZE[0], h / ZPARK_SIZE[1])  # a resized release
+                fx, fy, cx, cy = intrinsics or ZPARK_INTRINSICS
+                camera = PinholeCamera(fx * sx, fy * sy, cx * sx, cy * sy, w, h)
+            timed = sorted((_apollo_stamp(name, k * 10**8), name) for k, name in enumerate(names))
+            for (a, _), (b, name) in zip(timed, timed[1:], strict=False):
+                if a == b:
+                    raise DatasetError(f"{folder}: the stamp of {name} repeats")
+            stem = lambda name: Path(name).stem
+            frames = [(k, stamp, read_zpark_pose(root / "camera_pose" / scene / cam / f"{stem(name)}.txt"),
+                       _need(folder / name, "image named in the list"),
+                       root / "semantic_label" / scene / cam / f"{stem(name)}.png")
+                      for k, (stamp, name) in enumerate(timed)]
+            split = "test" if scene in test else "train"
+            rounds.append(NewRound(f"{scene}_{cam}", split, frames,
+                                   lambda p: read_zpark_label(p, ids, by_color)))
+    if not rounds:
+        raise DatasetError(f"{root / 'Images'}: no <scene>/{'|'.join(cameras)} folder with images")
+    files = sorted(_need(root / "semantic_3D_point", "Zpark point clouds").glob("*.pcd"))
+    if not files:
+        raise DatasetError(f"{root / 'semantic_3D_point'}: no .pcd cloud")
+    clouds = ((str(f), xyz, labels) for f in files for xyz, labels in _zpark_cloud(f, ids, by_color))
+    return _write_dataset(out, camera, rounds, clouds, opts,
+                          {"dataset": "Zpark (DeLS-3D)", "root": str(root), "scenes": scenes,
+                           "unsplit_scenes": sorted(set(scenes) - test - train)})
+
+
+def _zpark_cloud(path: Path, ids: LabelMapping, by_color: LabelMapping):
+    """A semantic_3D_point cloud in our ids: from its label field when it has one, else from its colours."""
+    try:
+        for xyz, labels in read_chunks(path, "label"):
+            yield xyz, ids(labels, str(path))
+    except MapFormatError as e:
+        if "no field 'label'" not in str(e):
+            raise
+        for xyz, keys in read_chunks(path, "colors"):
+            yield xyz, by_color(keys, str(path))

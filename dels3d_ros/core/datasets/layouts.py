@@ -4,6 +4,10 @@ benchmarked, at scale) on what the release's own files look like.
 KITTI-360 (importers.py lists the files): rectified camera 0 calibration, cam0_to_world.txt, timestamps.txt,
 PNG images, class-id PNGs and semantic PLY windows (the release's vertex record), with our classes written as
 the KITTI-360 ids that map to them (classes KITTI-360 lacks become its 0, unlabeled).
+
+Zpark (DeLS-3D's release): Images/<scene>/<camera>/ with its image list (not in time order, as the release's
+is not), camera_pose/ files, semantic_label PNGs (ids in three channels on Camera_1, color_v2.lst colours on
+Camera_2), the split lists, color_v2.lst and a semantic_3D_point PCD coloured by class.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import cv2
 import numpy as np
 import plyfile
 
-from ..labels import DEFAULT_TABLE, KITTI360_TO_NAME
+from ..labels import DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME
 from ..semantic_map import map_origin, map_tile_points
 from .format import Dataset
 
@@ -25,12 +29,16 @@ KITTI360_PLY = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")
                          ("semantic", "<i4"), ("instanceId", "<i4"), ("isVisible", "u1"), ("confidence", "<f4")])
 
 
-def kitti360_ids() -> np.ndarray:
-    """(256,) int32: our class id -> the smallest KITTI-360 id that imports as it (0 where none does)."""
+def source_ids(source_to_name: dict[int, str]) -> np.ndarray:
+    """(256,) int32: our class id -> the smallest id of a dataset's table that imports as it (0 where none does)."""
     lut = np.zeros(256, np.int32)
-    for kid, name in sorted(KITTI360_TO_NAME.items(), reverse=True):
-        lut[DEFAULT_TABLE.by_name(name).id] = kid
+    for sid, name in sorted(source_to_name.items(), reverse=True):
+        lut[DEFAULT_TABLE.by_name(name).id] = sid
     return lut
+
+
+def kitti360_ids() -> np.ndarray:
+    return source_ids(KITTI360_TO_NAME)
 
 
 def kitti360_sequence(seq: int) -> str:
@@ -107,3 +115,60 @@ def write_kitti360_layout(ds: Dataset, round_name: str, root: Path, seq: int, wi
 def _kitti_time(stamp_ns: int) -> str:
     t = dt.datetime.fromtimestamp(stamp_ns // 10**9, dt.UTC)
     return f"{t:%Y-%m-%d %H:%M:%S}.{stamp_ns % 10**9:09d}"
+
+
+ZPARK_CLASSES = 36          # ids 1..36 (0 background)
+
+
+def zpark_color(zid: int) -> tuple[int, int, int]:
+    """The colour this writer gives Zpark class zid (distinct, never white)."""
+    return 7 * zid, 200 - 5 * zid, 3 * zid + 10
+
+
+def write_zpark_layout(ds: Dataset, root: Path, rounds: list[tuple[str, str, str]], val_scenes: set[str]) -> None:
+    """Rounds (round, scene, Camera_1 or Camera_2) of a dataset and its map in Zpark's layout under `root`."""
+    root = Path(root)
+    ids = source_ids(ZPARK_TO_NAME)
+    palette = np.array([(255, 255, 255)] + [zpark_color(z) for z in range(1, ZPARK_CLASSES + 1)], np.uint8)
+    (root / "split").mkdir(parents=True, exist_ok=True)
+    (root / "color_v2.lst").write_text("".join(f"0x{r:02X}{g:02X}{b:02X}\tclass{z}\n"
+                                               for z, (r, g, b) in enumerate(palette[1:], 1)))
+    split_lines = {"train": [], "val": []}
+    for round_name, scene, cam in rounds:
+        r = ds.rounds[round_name]
+        images, poses, labels = (root / d / scene / cam for d in ("Images", "camera_pose", "semantic_label"))
+        for d in (images, poses, labels):
+            d.mkdir(parents=True, exist_ok=True)
+        names = []
+        for f, stamp, pose in zip(r.frames, r.stamps_ns, r.poses, strict=True):
+            t = dt.datetime.fromtimestamp(stamp // 10**9, dt.UTC)
+            stem = f"{t:%y%m%d_%H%M%S}{stamp % 10**9 // 10**6:03d}_{cam}"
+            names.append(f"{stem}.jpg")
+            cv2.imwrite(str(images / names[-1]), ds.image(round_name, f)[..., ::-1])
+            roll, pitch, yaw = pose.as_euler()
+            (poses / f"{stem}.txt").write_text(" ".join(f"{v:.9f}" for v in (*pose.t, roll, pitch, yaw)) + "\n")
+            zids = ids[ds.labels(round_name, f)].astype(np.uint8)
+            coded = palette[zids][..., ::-1] if cam == "Camera_2" else np.repeat(zids[..., None], 3, axis=2)
+            cv2.imwrite(str(labels / f"{stem}.png"), coded)
+            split_lines["val" if scene in val_scenes else "train"].append(f"{scene}/{cam}/{stem}\n")
+        order = np.random.default_rng(len(names)).permutation(len(names))      # the release's lists are unsorted
+        (images / f"{cam}.txt").write_text("index\tname\n" + "".join(f"{k}\t{names[k]}\n" for k in order))
+    for split, lines in split_lines.items():
+        (root / "split" / f"{split}.txt").write_text("".join(lines))
+    origin = map_origin(ds.map_path)
+    xyz, zids = [], []
+    for _, t_xyz, t_labels in map_tile_points(ds.map_path):
+        xyz.append(t_xyz.astype(np.float64) + origin)
+        zids.append(ids[t_labels])
+    _write_color_pcd(root / "semantic_3D_point" / "BkgCloud.pcd", np.concatenate(xyz), palette[np.concatenate(zids)])
+
+
+def _write_color_pcd(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
+    """A binary PCD of x y z and a packed rgb field (PCL's layout: 0x00RRGGBB read as a float)."""
+    rec = np.zeros(len(xyz), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
+    rec["x"], rec["y"], rec["z"] = np.asarray(xyz).T
+    rgb = rgb.astype(np.uint32)
+    rec["rgb"] = rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes((f"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {len(xyz)}\n"
+                      f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(xyz)}\nDATA binary\n").encode() + rec.tobytes())
