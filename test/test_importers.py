@@ -1,7 +1,9 @@
 """Importers on fixtures that follow each dataset's published layout exactly."""
 
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -124,8 +126,8 @@ def apollo_root(tmp_path, request):
     for d in (pose_dir, img_dir, lab_dir, road / "pcd"):
         d.mkdir(parents=True)
     names = [f"170908_0615{s:02d}408_Camera_5.jpg" for s in (2, 3, 4)]
-    (pose_dir / pose_name).write_text("".join(f"{n} 0.01,-0.02,{1.5 + 0.1 * k},{10.0 + k},20.0,1.5\n"
-                                              for k, n in enumerate(names)))
+    lines = [f"{n} 0.01,-0.02,{1.5 + 0.1 * k},{10.0 + k},20.0,1.5\n" for k, n in enumerate(names)]
+    (pose_dir / pose_name).write_text("".join(lines[k] for k in (2, 0, 1)))     # not in time order, as the release
     for n in names:
         cv2.imwrite(str(img_dir / n), np.full((40, 48, 3), 128, np.uint8))
     ids = np.full((40, 48), 17, np.uint8)
@@ -156,6 +158,24 @@ def test_apolloscape_import_reads_euler_poses_pcd_labels_and_stamps(apollo_root,
     assert lab[0, 0] == NAME["sky"] and lab[25, 20] == NAME["car-lane"] and lab[35, 2] == NAME["car"]
     pts, labels = SemanticMap.load(tmp_path / "out/map").points()
     assert len(pts) == 500 and set(np.unique(labels).tolist()) == {NAME["car-lane"], NAME["building"]}
+
+
+def test_apolloscape_imports_every_record_with_intrinsics_from_camera_params(apollo_root, tmp_path):
+    road = apollo_root / "Road11"
+    first = next(road.rglob("Camera*5.txt"), None) or next(road.rglob("pose.txt"))
+    second = Path(str(first).replace("Record001", "Record002"))
+    second.parent.mkdir(parents=True)
+    second.write_text(first.read_text().splitlines()[0] + "\n")
+    images = next(p for p in road.glob("image/**/Record001") if p.is_dir())
+    shutil.copytree(images, Path(str(images).replace("Record001", "Record002")))
+    (road / "camera_params").mkdir()
+    (road / "camera_params/Camera_5.txt").write_text("fx: 1.0\nfy: 1.25\ncx: 0.5\ncy: 0.5\n")   # of width, height
+    import_apolloscape(apollo_root, 11, tmp_path / "out", opts=ImportOptions(show_progress=False))
+    ds = Dataset.load(tmp_path / "out")
+    assert {n: len(r.frames) for n, r in ds.rounds.items()} == {"Record001_Camera_5": 3, "Record002_Camera_5": 1}
+    assert (ds.camera.fx, ds.camera.fy, ds.camera.cx, ds.camera.cy) == (48.0, 50.0, 24.0, 20.0)
+    r = ds.rounds["Record001_Camera_5"]
+    assert np.all(np.diff(r.stamps_ns) > 0) and r.poses[0].t[0] == 10.0      # frames in stamp order
 
 
 def test_import_command_reports_a_missing_road_clearly(tmp_path):

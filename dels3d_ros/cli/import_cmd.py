@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("import", help="import KITTI-360 or ApolloScape data into the dataset and map formats")
+    p = sub.add_parser("import", help="import KITTI-360, ApolloScape or Zpark data into the dataset and map formats")
     isub = p.add_subparsers(dest="import_command", required=True, metavar="DATASET")
     k = isub.add_parser("kitti360", help="a KITTI-360 sequence",
                         description="Import one KITTI-360 sequence and camera as a round: semantic PLY windows "
@@ -24,21 +24,36 @@ def add_parser(sub) -> None:
     _common(k)
     k.set_defaults(func=cmd_kitti360)
     a = isub.add_parser("apolloscape", help="an ApolloScape self-localization road",
-                        description="Import one road of ApolloScape self-localization: pose.txt lines "
-                                    "'<image> roll,pitch,yaw,x,y,z' (R = Rz Ry Rx, camera-to-world), images, "
-                                    "label PNGs where present and Part*.pcd clouds with labels.")
+                        description="Import one road of ApolloScape self-localization, every record of the camera "
+                                    "(or --record) a round: pose lines '<image> roll,pitch,yaw,x,y,z' (R = Rz Ry "
+                                    "Rx, camera-to-world) sorted by the images' stamps, images, label PNGs where "
+                                    "present and Part*.pcd clouds with labels.")
     a.add_argument("root", type=Path, help="ApolloScape root (holds RoadNN/)")
     a.add_argument("--road", type=int, required=True)
-    a.add_argument("--record", help="record folder (default: the first)")
+    a.add_argument("--record", help="one record folder (default: every record)")
     a.add_argument("--camera", default="Camera_5")
-    a.add_argument("--intrinsics", required=True, help='"fx fy cx cy" of the camera, pixels')
+    a.add_argument("--intrinsics", help='"fx fy cx cy" of the camera, pixels (default: from <road>/camera_params)')
     _common(a)
     a.set_defaults(func=cmd_apolloscape)
+    z = isub.add_parser("zpark", help="DeLS-3D's Zpark release",
+                        description="Import DeLS-3D's Zpark release: every Images/<scene>/<camera> a round "
+                                    "(frames in stamp order), camera_pose/ files (x y z roll pitch yaw), "
+                                    "semantic_label PNGs by class id or color_v2.lst colour, split/train.txt and "
+                                    "val.txt (val is our test split) and the semantic_3D_point clouds, Zpark's "
+                                    "class ids mapped to ours. Intrinsics: the release's (fx 1450.317, fy 1451.185, "
+                                    "cx 1244.387, cy 1013.146 at 2452 x 2056), scaled to the images' size.")
+    z.add_argument("root", type=Path, help="Zpark root (holds Images/, camera_pose/, semantic_label/, split/, ...)")
+    z.add_argument("--camera", action="append", choices=("Camera_1", "Camera_2"),
+                   help="import only this camera (repeatable; default both)")
+    z.add_argument("--intrinsics", help='"fx fy cx cy" at the images\' size, pixels (default: the release\'s)')
+    _common(z)
+    z.set_defaults(func=cmd_zpark)
 
 
 def _common(p) -> None:
     p.add_argument("--out", type=Path, required=True, help="dataset folder to write")
-    p.add_argument("--split", choices=("train", "test"), default="train", help="split of the imported round")
+    p.add_argument("--split", choices=("train", "test"), default="train",
+                   help="split of the imported rounds (zpark: from its split lists)")
     p.add_argument("--voxel", type=float, default=0.05, help="map thinning voxel, metres (default %(default)s)")
     p.add_argument("--append", action="store_true",
                    help="add the round to the dataset at --out and its points to that dataset's map")
@@ -65,15 +80,36 @@ def cmd_kitti360(args: argparse.Namespace) -> int:
     return _run(import_kitti360, args, root=args.root, seq=args.seq, camera_name=args.camera)
 
 
+def _intrinsics(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        intr = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        intr = ()
+    if len(intr) != 4:
+        raise ValueError(f'--intrinsics must be four numbers "fx fy cx cy", got {text!r}')
+    return intr
+
+
 def cmd_apolloscape(args: argparse.Namespace) -> int:
     from ..core.datasets.importers import import_apolloscape
 
     try:
-        intr = tuple(float(v) for v in args.intrinsics.replace(",", " ").split())
-        if len(intr) != 4:
-            raise ValueError
-    except ValueError:
-        print(f'error: --intrinsics must be four numbers "fx fy cx cy", got {args.intrinsics!r}', file=sys.stderr)
+        intr = _intrinsics(args.intrinsics)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     return _run(import_apolloscape, args, root=args.root, road=args.road, intrinsics=intr, record=args.record,
                 camera_name=args.camera)
+
+
+def cmd_zpark(args: argparse.Namespace) -> int:
+    from ..core.datasets.importers import ZPARK_CAMERAS, import_zpark
+
+    try:
+        intr = _intrinsics(args.intrinsics)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return _run(import_zpark, args, root=args.root, cameras=tuple(args.camera or ZPARK_CAMERAS), intrinsics=intr)

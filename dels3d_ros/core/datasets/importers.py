@@ -22,6 +22,7 @@ ApolloScape self-localization (road R = Road{R:02d}), in either of two layouts:
 from __future__ import annotations
 
 import datetime as dt
+import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable
@@ -282,8 +283,9 @@ class ApolloSequence:
     relative: Path       # the record's folder below pose/ (and image/, label/)
 
 
-def find_apollo_sequence(road_dir: Path, record: str | None, camera_name: str) -> ApolloSequence:
-    """The record's pose file in either layout (<record>/<camera>/pose.txt, or .../<record>/Camera 5.txt)."""
+def find_apollo_sequences(road_dir: Path, record: str | None, camera_name: str) -> list[ApolloSequence]:
+    """Every record's pose file (or the named record's) in either layout (<record>/<camera>/pose.txt, or
+    .../<record>/Camera 5.txt)."""
     pose_dir = _need(road_dir / "pose", "pose folder")
     spaced = camera_name.replace("_", " ")
     found = {p.parent.parent.relative_to(pose_dir): p for p in pose_dir.rglob("pose.txt")
@@ -294,42 +296,71 @@ def find_apollo_sequence(road_dir: Path, record: str | None, camera_name: str) -
     chosen = sorted(rel for rel in found if record is None or rel.name == record)
     if not chosen:
         raise DatasetError(f"{pose_dir}: no record {record!r} (has {sorted(str(r) for r in found)})")
-    return ApolloSequence(found[chosen[0]], chosen[0])
+    return [ApolloSequence(found[rel], rel) for rel in chosen]
 
 
-def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float, float, float, float],
+def read_apollo_camera_params(road_dir: Path, camera_name: str, width: int, height: int
+                              ) -> tuple[float, float, float, float] | None:
+    """fx fy cx cy from <road>/camera_params/<camera>*, when there: the file's numbers, either fx fy cx cy or a
+    3x3 K (an assumption: the release names the folder, not its format); values under 2 are taken as fractions
+    of the image's width and height, as the authors' code stores them."""
+    folder = road_dir / "camera_params"
+    files = sorted(p for p in folder.glob("*") if p.is_file() and p.stem.replace(" ", "_").startswith(camera_name)) \
+        if folder.is_dir() else []
+    if not files:
+        return None
+    text = files[0].read_text()
+    numbers = [float(v) for v in re.findall(r"[-+]?\d+\.?\d*(?:[eE][-+]?\d+)?", text)]
+    if len(numbers) == 9:
+        numbers = [numbers[0], numbers[4], numbers[2], numbers[5]]
+    if len(numbers) != 4:
+        raise DatasetError(f"{files[0]}: expected fx fy cx cy or a 3x3 K, got {len(numbers)} numbers")
+    fx, fy, cx, cy = numbers
+    if max(numbers) < 2:
+        fx, fy, cx, cy = fx * width, fy * height, cx * width, cy * height
+    return fx, fy, cx, cy
+
+
+def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float, float, float, float] | None = None,
                        record: str | None = None, camera_name: str = "Camera_5",
                        opts: ImportOptions = ImportOptions()) -> dict:
+    """Every record of a road's camera (or the one named) as a round, frames in stamp order; intrinsics given, or
+    read from the road's camera_params."""
     root, out = Path(root), Path(out)
     road_dir = _need(root / f"Road{road:02d}", "ApolloScape road folder")
-    seq = find_apollo_sequence(road_dir, record, camera_name)
-    record = seq.relative.name
-    entries = read_apollo_poses(seq.poses)
-    if not entries:
-        raise DatasetError(f"{seq.poses}: no poses")
-    candidates = [road_dir / "image" / seq.relative / c for c in (camera_name, camera_name.replace("_", " "))]
-    img_dir = next((d for d in candidates if d.is_dir()), candidates[0])
-    first = cv2.imread(str(_need(img_dir / entries[0][0], "image named in pose.txt")), cv2.IMREAD_UNCHANGED)
-    if first is None:
-        raise DatasetError(f"{img_dir / entries[0][0]}: not a readable image")
-    fx, fy, cx, cy = intrinsics
-    camera = PinholeCamera(fx, fy, cx, cy, first.shape[1], first.shape[0])
+    mapping = LabelMapping.from_names(APOLLOSCAPE_TO_NAME, "the ApolloScape class table", strict=False)
+    rounds, camera = [], None
+    for seq in find_apollo_sequences(road_dir, record, camera_name):
+        entries = read_apollo_poses(seq.poses)
+        if not entries:
+            raise DatasetError(f"{seq.poses}: no poses")
+        candidates = [road_dir / "image" / seq.relative / c for c in (camera_name, camera_name.replace("_", " "))]
+        img_dir = next((d for d in candidates if d.is_dir()), candidates[0])
+        if camera is None:
+            first = cv2.imread(str(_need(img_dir / entries[0][0], "image named in pose.txt")), cv2.IMREAD_UNCHANGED)
+            if first is None:
+                raise DatasetError(f"{img_dir / entries[0][0]}: not a readable image")
+            h, w = first.shape[:2]
+            intrinsics = intrinsics or read_apollo_camera_params(road_dir, camera_name, w, h)
+            if intrinsics is None:
+                raise DatasetError(f"{road_dir / 'camera_params'}: no intrinsics for {camera_name} (give them)")
+            camera = PinholeCamera(*intrinsics, w, h)
+        # the release's pose files are not in time order (its Camera 5.txt): frames are numbered by stamp
+        timed = sorted((_apollo_stamp(name, k * 10**8), k, name, pose) for k, (name, pose) in enumerate(entries))
+        for (a, *_), (b, _, name, _) in zip(timed, timed[1:], strict=False):
+            if a == b:
+                raise DatasetError(f"{seq.poses}: stamp of {name} repeats")
+        rows = [(k, stamp, pose, _need(img_dir / name, "image named in pose.txt"),
+                 road_dir / "label" / seq.relative / img_dir.name / (Path(name).stem + ".png"))
+                for k, (stamp, _, name, pose) in enumerate(timed)]
+        rounds.append(NewRound(f"{seq.relative.name}_{camera_name}", opts.split, rows, id_png_reader(mapping)))
     files = sorted((road_dir / "pcd").glob("Part*.pcd"))
     if not files:
         raise DatasetError(f"{road_dir / 'pcd'}: no Part*.pcd clouds")
-    # the release's pose files are not in time order (its Camera 5.txt): frames are numbered by stamp
-    timed = sorted((_apollo_stamp(name, k * 10**8), k, name, pose) for k, (name, pose) in enumerate(entries))
-    for (a, *_), (b, _, name, _) in zip(timed, timed[1:], strict=False):
-        if a == b:
-            raise DatasetError(f"{seq.poses}: stamp of {name} repeats")
-    rows = [(k, stamp, pose, _need(img_dir / name, "image named in pose.txt"),
-             road_dir / "label" / seq.relative / img_dir.name / (Path(name).stem + ".png"))
-            for k, (stamp, _, name, pose) in enumerate(timed)]
-    mapping = LabelMapping.from_names(APOLLOSCAPE_TO_NAME, "the ApolloScape class table", strict=False)
     clouds = ((str(f), xyz, mapping(ids, str(f))) for f in files for xyz, ids in read_chunks(f, "label"))
-    new = NewRound(f"{record}_{camera_name}", opts.split, rows, id_png_reader(mapping))
-    return _write_dataset(out, camera, [new], clouds, opts,
-                          {"dataset": "ApolloScape", "root": str(root), "road": road, "record": record})
+    return _write_dataset(out, camera, rounds, clouds, opts,
+                          {"dataset": "ApolloScape", "root": str(root), "road": road,
+                           "records": [r.name for r in rounds]})
 
 
 # --- Zpark (DeLS-3D's release) -------------------------------------------------------------
