@@ -112,7 +112,9 @@ class StreamingMapWriter:
             tile = self._finish_tile(path)
             index.append(write_tile(self._stage, tile, self.config.tile_size))
             sizes_of[tile.id] = len(tile.labels)
-            road.append(road_cells(tile.xyz, tile.labels, self.config.classes, self.config.road_resolution))
+            # int32 halves what the road cells hold (a cell index fits it for 100 000 km at 5 cm)
+            road.append(road_cells(tile.xyz, tile.labels, self.config.classes, self.config.road_resolution)
+                        .astype(np.int32))
             if self._cameras is not None:
                 self._add_distances(distances, tile)
             path.unlink()
@@ -121,7 +123,7 @@ class StreamingMapWriter:
         largest = sorted(sizes_of, key=lambda t: (-sizes_of[t], t))[:SPACING_TILES]   # estimate_point_spacing's
         spacing = estimate_point_spacing(Tile(t, *read_ply(self._stage / "tiles" / f"{t}.ply")) for t in largest)
         sizes = splat_sizes_from_distances({c: total / n for c, (total, n) in sorted(distances.items())})
-        road = np.unique(np.concatenate(road), axis=0)
+        road = np.concatenate(road)          # a cell twice (on a tile edge) only marks it twice
         header = SemanticMap({}, float(self.config.tile_size), self.config.classes, sizes,
                              road_grid_or_none(road, self.config.road_resolution, self.config.classes), frame_id,
                              spacing, self.origin)
