@@ -8,7 +8,8 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("import", help="import KITTI-360, ApolloScape or Zpark data into the dataset and map formats")
+    p = sub.add_parser("import", help="import KITTI-360, ApolloScape, Zpark or a car's rosbag2 recording into the "
+                       "dataset and map formats")
     isub = p.add_subparsers(dest="import_command", required=True, metavar="DATASET")
     k = isub.add_parser("kitti360", help="a KITTI-360 sequence",
                         description="Import one KITTI-360 sequence and camera as a round: semantic PLY windows "
@@ -48,6 +49,24 @@ def add_parser(sub) -> None:
     z.add_argument("--intrinsics", help='"fx fy cx cy" at the images\' size, pixels (default: the release\'s)')
     _common(z)
     z.set_defaults(func=cmd_zpark)
+    b = isub.add_parser("bag", help="a car's rosbag2 recording (MCAP or sqlite3)",
+                        description="Import a car's recording as a round: the camera's images at their own stamps "
+                                    "(raw or compressed, rectified through camera_info's lens), the pose topic read "
+                                    "at each stamp (interpolated on its own clock, never across a gap) and moved to "
+                                    "the camera by /tf_static, the rectified camera as intrinsics, optional labels; "
+                                    "with --map's map (e.g. from `dels3d map import`), or --append to a dataset. "
+                                    "The poses must be the vehicle's (--base-frame) in the map's frame.")
+    b.add_argument("bag", type=Path, help="rosbag2 directory or .mcap file")
+    b.add_argument("--map", type=Path, help="the map folder the drive is in (a new dataset needs one)")
+    b.add_argument("--name", help="round name (default: the bag's name)")
+    b.add_argument("--image-topic", help="sensor_msgs Image or CompressedImage (default: the bag's one image topic)")
+    b.add_argument("--camera-info-topic", default="/camera/camera_info")
+    b.add_argument("--pose-topic", default="/gnss_imu/pose",
+                   help="PoseWithCovarianceStamped, PoseStamped or Odometry of the vehicle (default %(default)s)")
+    b.add_argument("--labels-topic", help="mono8 class ids in the rectified camera (default: none)")
+    b.add_argument("--base-frame", default="base_link", help="the poses' body frame (default %(default)s)")
+    _common(b)
+    b.set_defaults(func=cmd_bag)
 
 
 def _common(p) -> None:
@@ -102,6 +121,25 @@ def cmd_apolloscape(args: argparse.Namespace) -> int:
         return 2
     return _run(import_apolloscape, args, root=args.root, road=args.road, intrinsics=intr, record=args.record,
                 camera_name=args.camera)
+
+
+def cmd_bag(args: argparse.Namespace) -> int:
+    from ..core.bags import BagError
+    from ..core.datasets.bag_import import BagTopics, import_bag
+    from ..core.datasets.format import DatasetError
+    from ..core.datasets.importers import ImportOptions
+    from ..core.semantic_map import MapFormatError
+
+    topics = BagTopics(args.image_topic, args.camera_info_topic, args.pose_topic, args.labels_topic, args.base_frame)
+    try:
+        report = import_bag(args.bag, args.out, args.map, topics,
+                            ImportOptions(split=args.split, append=args.append), args.name)
+    except (DatasetError, BagError, MapFormatError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}: {report.frames} frames, {report.without_pose} images without a pose left out; "
+          f"map {report.summary['map']['points']} points")
+    return 0
 
 
 def cmd_zpark(args: argparse.Namespace) -> int:

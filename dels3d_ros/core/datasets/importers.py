@@ -81,10 +81,12 @@ class NewRound:
 
 
 def _write_dataset(out: Path, camera: PinholeCamera, rounds: list[NewRound],
-                   clouds: Iterable[tuple[str, np.ndarray, np.ndarray]], opts: ImportOptions, source: dict) -> dict:
+                   clouds: Iterable[tuple[str, np.ndarray, np.ndarray]], opts: ImportOptions, source: dict,
+                   origin: np.ndarray | None = None) -> dict:
     """The shared tail of every importer: the rounds' images and labels staged, the clouds (where, xyz, our
     class ids; void left out) streamed into the map, then both put in place and dataset.yaml written last. With
-    opts.append the rounds join the dataset at `out` (same camera) and their points its map, in the map's frame."""
+    opts.append the rounds join the dataset at `out` (same camera) and their points its map, in the map's frame.
+    A new map's origin: `origin`, else one chosen from the first cloud (StreamingMapWriter's)."""
     existing = _dataset_to_append_to(out, [r.name for r in rounds], camera) if opts.append else None
     if existing is None and out.exists():
         raise DatasetError(f"{out}: exists (--append adds a round to it)")
@@ -92,7 +94,7 @@ def _write_dataset(out: Path, camera: PinholeCamera, rounds: list[NewRound],
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
         old = [] if existing is None else list(existing.rounds.values())
-        origin = None if existing is None else map_origin(existing.map_path)
+        origin = origin if existing is None else map_origin(existing.map_path)
         cameras = np.array([f[2].t for r in rounds for f in r.frames] + [p.t + origin for r in old for p in r.poses])
         config = MapWriterConfig(tile_size=opts.tile_size, voxel=opts.map_voxel or OVERLAP_VOXEL)
         with StreamingMapWriter(out / "map" if existing else stage / "map", config, origin, cameras,
