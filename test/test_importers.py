@@ -1,5 +1,6 @@
 """Importers on fixtures that follow each dataset's published layout exactly."""
 
+import json
 import shutil
 import subprocess
 import sys
@@ -330,3 +331,23 @@ def test_zpark_bad_inputs_are_named(tiny_dataset, tmp_path):
     with pytest.raises(DatasetError, match=r"val.txt: missing \(Zpark split\)"):
         import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(show_progress=False))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["zpark"]
+
+
+def test_a_model_trains_on_one_appended_sequence_and_is_evaluated_on_the_other(tiny_dataset, tmp_path):
+    from cli_in_process import dels3d
+
+    ds = Dataset.load(tiny_dataset)
+    for seq, name in ((0, "round_00"), (3, "round_03")):
+        write_kitti360_layout(ds, name, tmp_path / "KITTI-360", seq)
+    out = tmp_path / "two"
+    import_kitti360(tmp_path / "KITTI-360", 0, out, ImportOptions(show_progress=False))
+    import_kitti360(tmp_path / "KITTI-360", 3, out, ImportOptions(split="test", show_progress=False, append=True))
+    assert Dataset.load(out).split("test") == ["2013_05_28_drive_0003_sync"]
+    res = dels3d("train", "pose-cnn", str(out), "--out", str(tmp_path / "w"), "--steps", "2", "--batch-size", "2",
+                 "--size", "96x80", "--validate-every", "2", "--threads", "2", "--quiet")
+    assert res.returncode == 0, res.stderr
+    res = dels3d("eval", "pose", "--dataset", str(out), "--method", "cnn_w_semantic", "--weights", str(tmp_path / "w"),
+                 "--simulations", "1", "--no-render", "--threads", "2", "--json")
+    assert res.returncode == 0, res.stderr
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    assert row["frames"] == len(ds.rounds["round_03"].frames) and row["median_translation_m"] > 0

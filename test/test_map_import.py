@@ -1,5 +1,6 @@
 """The streamed map writer and `dels3d map import` of PCD, PLY and LAS/LAZ surveys with foreign class ids."""
 
+import json
 import subprocess
 import sys
 
@@ -163,3 +164,14 @@ def test_a_map_without_road_classes_loads_with_the_road_prior_off(world, tmp_pat
         map_from_files([tmp_path / "walls.ply"], tmp_path / "map", config=MapWriterConfig(voxel=0.1))
     with pytest.raises(MapFormatError, match=r"walls.las: missing"):
         map_from_files([tmp_path / "walls.las"], tmp_path / "map2")
+
+
+def test_bench_import_reports_the_importers_time_and_peak_memory_as_json(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bench", "import", "--points", "300000",
+                          "--window-points", "100000", "--workdir", str(tmp_path / "w"), "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "import" and out["windows"] == 3 and 0 < out["map_points"] <= 300_000
+    assert 0 < out["import_peak_rss_mb"] < out["peak_rss_target_mb"] and out["import_s"] > 0
+    assert "calibration" in out and (tmp_path / "w/dataset/dataset.yaml").is_file()
