@@ -10,14 +10,21 @@ import cv2
 import numpy as np
 import plyfile
 import pytest
+from cli_in_process import dels3d
 from scipy.spatial import cKDTree
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
 from dels3d_ros.core.datasets.importers import ImportOptions, import_apolloscape, import_kitti360, import_zpark
-from dels3d_ros.core.datasets.layouts import kitti360_ids, source_ids, write_kitti360_layout, write_zpark_layout
+from dels3d_ros.core.datasets.layouts import (
+    kitti360_ids,
+    source_ids,
+    write_apolloscape_layout,
+    write_kitti360_layout,
+    write_zpark_layout,
+)
 from dels3d_ros.core.datasets.segmentation import SegFrames
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.labels import DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping
+from dels3d_ros.core.labels import APOLLOSCAPE_TO_NAME, DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping
 from dels3d_ros.core.semantic_map import SemanticMap
 
 SEQ = "2013_05_28_drive_0003_sync"
@@ -281,18 +288,19 @@ def test_synthtown_written_in_the_kitti360_layout_imports_back(tiny_dataset, tmp
 
 
 ZPARK_ROUNDS = [("round_00", "Record001", "Camera_1"), ("round_01", "Record001", "Camera_2"),
-                ("round_03", "Record002", "Camera_1")]
+                ("round_02", "Record002", "Camera_1"), ("round_03", "Record003", "Camera_1")]
 
 
 def test_synthtown_written_in_zparks_layout_imports_back(tiny_dataset, tmp_path):
     ds = Dataset.load(tiny_dataset)
-    write_zpark_layout(ds, tmp_path / "zpark", ZPARK_ROUNDS, val_scenes={"Record002"})
+    write_zpark_layout(ds, tmp_path / "zpark", ZPARK_ROUNDS, val_scenes={"Record003"})
     cam = ds.camera
-    summary = import_zpark(tmp_path / "zpark", tmp_path / "back", ImportOptions(map_voxel=0.0, show_progress=False),
-                           intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy))
+    summary = import_zpark(tmp_path / "zpark", tmp_path / "back",
+                           ImportOptions(map_voxel=0.0, tile_size=SemanticMap.load(ds.map_path).tile_size,
+                                         show_progress=False), intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy))
     back = Dataset.load(tmp_path / "back")
-    assert [(n, r.split) for n, r in back.rounds.items()] == [
-        ("Record001_Camera_1", "train"), ("Record001_Camera_2", "train"), ("Record002_Camera_1", "test")]
+    assert [(n, r.split) for n, r in back.rounds.items()] == [("Record001_Camera_1", "train"), (
+        "Record001_Camera_2", "train"), ("Record002_Camera_1", "train"), ("Record003_Camera_1", "test")]
     assert back.camera == cam and summary["frames_without_labels"] == 0
     zpark = LabelMapping.from_names(ZPARK_TO_NAME, "Zpark", strict=False)
     as_zpark = lambda ours: zpark(source_ids(ZPARK_TO_NAME)[ours], "labels").reshape(ours.shape)
@@ -311,6 +319,18 @@ def test_synthtown_written_in_zparks_layout_imports_back(tiny_dataset, tmp_path)
     dist, nearest = cKDTree(xyz[kept]).query(got_xyz)        # the cloud's colours decoded to classes
     assert dist.max() < 1e-4 and len(np.unique(nearest)) == len(got_labels)
     np.testing.assert_array_equal(got_labels, as_zpark(labels[kept])[nearest])
+    # every class of tiny's map is one Zpark has: the same map, images and poses give the same Table 1 row
+    rows = []
+    for dataset in (tiny_dataset, tmp_path / "back"):
+        res = dels3d("eval", "pose", "--dataset", str(dataset), "--method", "cnn_w_semantic", "--simulations", "2",
+                     "--render-every", "8", "--threads", "2", "--json")
+        assert res.returncode == 0, res.stderr
+        rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    # the renders agree; the CNN's medians within their spread over the simulations (the imported map's points are
+    # the same, its level-of-detail order inside a tile and its Eq. 2 splat sizes, from a subsample, are not)
+    assert rows[1]["render_pixel_accuracy"] == pytest.approx(rows[0]["render_pixel_accuracy"], abs=0.005)
+    for key in ("median_translation_m", "median_rotation_deg"):
+        assert abs(rows[1][key] - rows[0][key]) <= rows[0][f"{key}_sd"], (key, rows)
 
 
 def test_zpark_bad_inputs_are_named(tiny_dataset, tmp_path):
@@ -334,8 +354,6 @@ def test_zpark_bad_inputs_are_named(tiny_dataset, tmp_path):
 
 
 def test_a_model_trains_on_one_appended_sequence_and_is_evaluated_on_the_other(tiny_dataset, tmp_path):
-    from cli_in_process import dels3d
-
     ds = Dataset.load(tiny_dataset)
     for seq, name in ((0, "round_00"), (3, "round_03")):
         write_kitti360_layout(ds, name, tmp_path / "KITTI-360", seq)
@@ -351,3 +369,26 @@ def test_a_model_trains_on_one_appended_sequence_and_is_evaluated_on_the_other(t
     assert res.returncode == 0, res.stderr
     row = json.loads(res.stdout.strip().splitlines()[-1])
     assert row["frames"] == len(ds.rounds["round_03"].frames) and row["median_translation_m"] > 0
+
+
+def test_synthtown_written_as_an_apolloscape_road_imports_back(tiny_dataset, tmp_path):
+    ds = Dataset.load(tiny_dataset)
+    write_apolloscape_layout(ds, tmp_path / "apollo", 1, [("round_00", "BJ20170901A", "Record001"),
+                                                          ("round_03", "BJ20170901A", "Record002")])
+    import_apolloscape(tmp_path / "apollo", 1, tmp_path / "back", opts=ImportOptions(map_voxel=0.0,
+                       show_progress=False))                 # intrinsics from camera_params
+    back = Dataset.load(tmp_path / "back")
+    assert list(back.rounds) == ["Record001_Camera_5", "Record002_Camera_5"] and back.camera == ds.camera
+    apollo = LabelMapping.from_names(APOLLOSCAPE_TO_NAME, "ApolloScape", strict=False)
+    as_apollo = lambda ours: apollo(source_ids(APOLLOSCAPE_TO_NAME)[ours], "labels").reshape(ours.shape)
+    r, b = ds.rounds["round_03"], back.rounds["Record002_Camera_5"]
+    np.testing.assert_allclose(b.stamps_ns, r.stamps_ns, atol=1e6)          # sorted, though the file is not
+    for p, q in zip(r.poses, b.poses, strict=True):
+        np.testing.assert_allclose(q.as_matrix(), p.as_matrix(), atol=1e-6)
+    np.testing.assert_array_equal(back.labels(b.name, 5), as_apollo(ds.labels("round_03", r.frames[5])))
+    xyz, labels = SemanticMap.load(ds.map_path).points()
+    kept = as_apollo(labels) > 0
+    got_xyz, got_labels = SemanticMap.load(back.map_path).points()
+    dist, nearest = cKDTree(xyz[kept]).query(got_xyz)
+    assert len(got_labels) == int(kept.sum()) and dist.max() < 1e-4
+    np.testing.assert_array_equal(got_labels, as_apollo(labels[kept])[nearest])

@@ -190,6 +190,8 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
                     results[name] = kill_and_recover(stack, loop, player, name, args.recovered_after,
                                                      args.timeout_s)
                     progress(f"  {name}: {results[name]}")
+                    if not results[name]["recovered"]:       # what the restarted node said: why it did not
+                        progress(f"  {name}'s last words:\n    " + "\n    ".join(list(stack.output[name])[-40:]))
             finally:
                 loop.stop()
             time.sleep(3.0)

@@ -8,11 +8,15 @@ the KITTI-360 ids that map to them (classes KITTI-360 lacks become its 0, unlabe
 Zpark (DeLS-3D's release): Images/<scene>/<camera>/ with its image list (not in time order, as the release's
 is not), camera_pose/ files, semantic_label PNGs (ids in three channels on Camera_1, color_v2.lst colours on
 Camera_2), the split lists, color_v2.lst and a semantic_3D_point PCD coloured by class.
+
+ApolloScape self-localization: Road<RR>/pose/<date>/<record>/Camera 5.txt ('<image> roll,pitch,yaw,x,y,z', not
+in time order), image/ and label/ beside it, camera_params/Camera_5.txt and pcd/Part01.pcd with a label field.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -20,7 +24,7 @@ import cv2
 import numpy as np
 import plyfile
 
-from ..labels import DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME
+from ..labels import APOLLOSCAPE_TO_NAME, DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME
 from ..semantic_map import map_origin, map_tile_points
 from .format import Dataset
 
@@ -141,10 +145,8 @@ def write_zpark_layout(ds: Dataset, root: Path, rounds: list[tuple[str, str, str
             d.mkdir(parents=True, exist_ok=True)
         names = []
         for f, stamp, pose in zip(r.frames, r.stamps_ns, r.poses, strict=True):
-            t = dt.datetime.fromtimestamp(stamp // 10**9, dt.UTC)
-            stem = f"{t:%y%m%d_%H%M%S}{stamp % 10**9 // 10**6:03d}_{cam}"
+            stem = _apollo_image(ds, round_name, f, stamp, cam, images)
             names.append(f"{stem}.jpg")
-            cv2.imwrite(str(images / names[-1]), ds.image(round_name, f)[..., ::-1])
             roll, pitch, yaw = pose.as_euler()
             (poses / f"{stem}.txt").write_text(" ".join(f"{v:.9f}" for v in (*pose.t, roll, pitch, yaw)) + "\n")
             zids = ids[ds.labels(round_name, f)].astype(np.uint8)
@@ -155,20 +157,66 @@ def write_zpark_layout(ds: Dataset, root: Path, rounds: list[tuple[str, str, str
         (images / f"{cam}.txt").write_text("index\tname\n" + "".join(f"{k}\t{names[k]}\n" for k in order))
     for split, lines in split_lines.items():
         (root / "split" / f"{split}.txt").write_text("".join(lines))
-    origin = map_origin(ds.map_path)
-    xyz, zids = [], []
+    xyz, zids = _map_points(ds, ids)
+    _write_color_pcd(root / "semantic_3D_point" / "BkgCloud.pcd", xyz, palette[zids])
+
+
+def _apollo_image(ds: Dataset, round_name: str, frame: int, stamp: int, camera: str, folder: Path) -> str:
+    """The frame's image as ApolloScape names it (yymmdd_hhmmssmmm_<camera>.jpg); its stem."""
+    t = dt.datetime.fromtimestamp(stamp // 10**9, dt.UTC)
+    stem = f"{t:%y%m%d_%H%M%S}{stamp % 10**9 // 10**6:03d}_{camera}"
+    if ds.image_path(round_name, frame).suffix == ".jpg":      # the very bytes: the import sees our images
+        shutil.copyfile(ds.image_path(round_name, frame), folder / f"{stem}.jpg")
+    else:
+        cv2.imwrite(str(folder / f"{stem}.jpg"), ds.image(round_name, frame)[..., ::-1])
+    return stem
+
+
+def write_apolloscape_layout(ds: Dataset, root: Path, road: int, rounds: list[tuple[str, str, str]]) -> None:
+    """Rounds (round, date, record) of a dataset and its map as ApolloScape self-localization road `road`."""
+    road_dir, ids, cam = Path(root) / f"Road{road:02d}", source_ids(APOLLOSCAPE_TO_NAME), "Camera_5"
+    for round_name, date, record in rounds:
+        r = ds.rounds[round_name]
+        poses = road_dir / "pose" / date / record
+        images, labels = (road_dir / d / date / record / "Camera 5" for d in ("image", "label"))
+        for d in (poses, images, labels):
+            d.mkdir(parents=True, exist_ok=True)
+        lines = []
+        for f, stamp, pose in zip(r.frames, r.stamps_ns, r.poses, strict=True):
+            stem = _apollo_image(ds, round_name, f, stamp, cam, images)
+            values = (*pose.as_euler(), *pose.t)
+            lines.append(f"{stem}.jpg " + ",".join(f"{v:.9f}" for v in values) + "\n")
+            cv2.imwrite(str(labels / f"{stem}.png"), ids[ds.labels(round_name, f)].astype(np.uint8))
+        order = np.random.default_rng(len(lines)).permutation(len(lines))     # the release's are not in time order
+        (poses / "Camera 5.txt").write_text("".join(lines[k] for k in order))
+    (road_dir / "camera_params").mkdir(parents=True, exist_ok=True)
+    c = ds.camera
+    (road_dir / "camera_params" / f"{cam}.txt").write_text(f"{c.fx!r} {c.fy!r} {c.cx!r} {c.cy!r}\n")
+    xyz, apollo = _map_points(ds, ids)
+    _write_pcd(road_dir / "pcd/Part01.pcd", xyz, "label", "U", apollo)
+
+
+def _map_points(ds: Dataset, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The dataset's map points in the survey's frame (float64) and their classes as a dataset's ids."""
+    origin, xyz, labels = map_origin(ds.map_path), [], []
     for _, t_xyz, t_labels in map_tile_points(ds.map_path):
         xyz.append(t_xyz.astype(np.float64) + origin)
-        zids.append(ids[t_labels])
-    _write_color_pcd(root / "semantic_3D_point" / "BkgCloud.pcd", np.concatenate(xyz), palette[np.concatenate(zids)])
+        labels.append(ids[t_labels])
+    return np.concatenate(xyz), np.concatenate(labels)
 
 
 def _write_color_pcd(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
     """A binary PCD of x y z and a packed rgb field (PCL's layout: 0x00RRGGBB read as a float)."""
-    rec = np.zeros(len(xyz), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
-    rec["x"], rec["y"], rec["z"] = np.asarray(xyz).T
     rgb = rgb.astype(np.uint32)
-    rec["rgb"] = rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2]
+    _write_pcd(path, xyz, "rgb", "F", rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2])
+
+
+def _write_pcd(path: Path, xyz: np.ndarray, field: str, pcd_type: str, values: np.ndarray) -> None:
+    """A binary PCD of float32 x y z and one 4-byte field (its PCD TYPE: F, or U for an unsigned id)."""
+    rec = np.zeros(len(xyz), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), (field, "<u4")])
+    rec["x"], rec["y"], rec["z"] = np.asarray(xyz).T
+    rec[field] = values
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes((f"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {len(xyz)}\n"
-                      f"HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(xyz)}\nDATA binary\n").encode() + rec.tobytes())
+    path.write_bytes((f"VERSION 0.7\nFIELDS x y z {field}\nSIZE 4 4 4 4\nTYPE F F F {pcd_type}\nCOUNT 1 1 1 1\n"
+                      f"WIDTH {len(xyz)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(xyz)}\nDATA binary\n"
+                      ).encode() + rec.tobytes())
