@@ -4,6 +4,7 @@ pose_cnn:
     threads: 1               # torch threads; the renderer and the GRU share the other core
     iterations: 2            # pose CNN passes (declared default 1); more than one renders again from map_path
     map_path: data/synthtown-small/map
+    tile_radius: 150.0       # m of map_path held around the pose for those renders (read on demand, as the renderer)
     pairing_capacity: 30     # frames waiting for their image or label map
     camera_reliability: best_effort   # camera drivers; reliable for a reliable publisher (bag_replay)
     image_transport: raw     # raw: sensor_msgs/Image (rgb8, bgr8, mono8, bayer_*); compressed: JPEG/PNG on /camera/image_raw/compressed

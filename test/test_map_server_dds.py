@@ -129,16 +129,26 @@ def test_bad_tile_requests_get_an_error_and_the_server_keeps_serving(server, cli
     assert errors >= 2
 
 
-def test_unusable_map_stops_the_server_with_a_clear_error(ros, small_map, tmp_path):
+def test_a_bad_tile_is_refused_and_counted_and_the_rest_served_and_an_unusable_map_stops_the_server(
+        ros, small_map, tmp_path):
     bad = tmp_path / "bad"
     shutil.copytree(small_map, bad)
     doc = yaml.safe_load((bad / "map.yaml").read_text())
-    doc["tiles"][0]["points"] += 1
+    doc["tiles"][0]["points"] += 1                       # the index and the file disagree
     (bad / "map.yaml").write_text(yaml.safe_dump(doc))
+    truncated = bad / doc["tiles"][1]["file"]
+    truncated.write_bytes(truncated.read_bytes()[:-100])
+    proc = NodeProcess("map_server", {"map_path": str(bad)})
+    assert proc.wait_for("serving"), proc.output
+    out = proc.output
+    assert f"{doc['tiles'][0]['file']}: field points" in out and truncated.name in out and "Traceback" not in out
+    n = len(doc["tiles"])
+    assert f"in {n - 2} tiles" in out, out                # served without the two
+    assert stop(proc.p) == 0, proc.output
+    (bad / "map.yaml").write_text("format: dels3d-map\nversion: 7\n")
     proc = NodeProcess("map_server", {"map_path": str(bad)})
     assert proc.p.wait(30) == 2
-    out = proc.output
-    assert f"{doc['tiles'][0]['file']}: field points" in out and "Traceback" not in out
+    assert "field version: 7 is not supported" in proc.output and "Traceback" not in proc.output
     missing = NodeProcess("map_server", {"map_path": str(tmp_path / "nowhere")})
     assert missing.p.wait(30) == 2
     assert "does not exist" in missing.output

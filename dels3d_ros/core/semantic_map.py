@@ -65,6 +65,22 @@ def tile_id(ix: int, iy: int) -> str:
     return f"{ix}_{iy}"
 
 
+def tile_index(tid: str) -> tuple[int, int]:
+    ix, iy = tid.split("_")
+    return int(ix), int(iy)
+
+
+@dataclass(frozen=True)
+class TileEntry:
+    """A tile as map.yaml lists it: enough to place and count it without reading its file."""
+
+    id: str
+    file: Path
+    points: int
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+
 def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> dict[str, Tile]:
     """Group points into square XY tiles (one sort, no per-point Python), each tile in LOD order."""
     cell = np.floor(xyz[:, :2] / tile_size).astype(np.int64)
@@ -150,6 +166,8 @@ class SemanticMap:
     # the map frame's origin in the frame it was surveyed in (UTM/ENU), m: points, tiles and poses are the map
     # frame's, numbers small enough for float32 to hold millimetres
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # map.yaml's index when the tiles are read on demand (map_store.open_map); empty for a map held whole
+    entries: dict[str, TileEntry] = field(default_factory=dict)
 
     @property
     def default_splat_range(self) -> tuple[float, float]:
@@ -175,7 +193,16 @@ class SemanticMap:
 
     @property
     def num_points(self) -> int:
-        return sum(len(t.labels) for t in self.tiles.values())
+        return sum(self.tile_points(t) for t in self.tiles)
+
+    def tile_points(self, tid: str) -> int:
+        return self.entries[tid].points if self.entries else len(self.tiles[tid].labels)
+
+    def tile_bounds(self, tid: str) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners of the tile (Tile.bounds), from the index when the tiles are read on demand."""
+        if self.entries:
+            return np.array(self.entries[tid].lo), np.array(self.entries[tid].hi)
+        return self.tiles[tid].bounds(self.tile_size)
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """All points, concatenated in tile-id order."""
@@ -183,6 +210,9 @@ class SemanticMap:
         return np.concatenate([t.xyz for t in tiles]), np.concatenate([t.labels for t in tiles])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.entries:            # the index's (the cells' x, y; the points' z)
+            return (np.min([e.lo for e in self.entries.values()], axis=0),
+                    np.max([e.hi for e in self.entries.values()], axis=0))
         xyz_lo = np.min([t.xyz.min(axis=0) for t in self.tiles.values()], axis=0)
         xyz_hi = np.max([t.xyz.max(axis=0) for t in self.tiles.values()], axis=0)
         return xyz_lo.astype(np.float64), xyz_hi.astype(np.float64)
@@ -195,7 +225,7 @@ class SemanticMap:
         if not (np.isfinite(radius) and radius >= 0):
             raise ValueError(f"tile query: radius must be finite and >= 0, got {radius}")
         ids = sorted(self.tiles)
-        idx = np.array([self.tiles[k].index for k in ids], dtype=np.float64).reshape(-1, 2)
+        idx = np.array([tile_index(k) for k in ids], dtype=np.float64).reshape(-1, 2)
         lo, hi = idx * self.tile_size, (idx + 1) * self.tile_size
         c = np.array([cx, cy])
         gap = np.maximum(np.maximum(lo - c, c - hi), 0.0)
@@ -343,9 +373,23 @@ def _origin(doc: dict, where: str) -> np.ndarray:
 
 
 def _load_map(path: Path) -> SemanticMap:
+    header, point_order = load_header(path)
+    tiles = {tid: read_tile(e, header, point_order) for tid, e in header.entries.items()}
+    spacing = header.point_spacing
+    if spacing < 0:
+        spacing = estimate_point_spacing(tiles.values())
+        log.warning("%s has no point_spacing (written before the field existed, or imported): estimated %.4f m "
+                    "from the points", path / "map.yaml", spacing)
+    return SemanticMap(tiles, header.tile_size, header.classes, header.splat_sizes, header.road_grid,
+                       header.frame_id, spacing, header.origin)
+
+
+def load_header(path: Path) -> tuple[SemanticMap, str | None]:
+    """map.yaml validated, the road grid read, no tile file opened: a SemanticMap without tiles whose `entries`
+    are the index (point_spacing -1 when the file lacks it), and the file's point_order."""
+    path = Path(path)
     doc = _map_doc(path)
-    meta = path / "map.yaml"
-    where = str(meta)
+    where = str(path / "map.yaml")
     frame_id = _field(doc, "frame_id", str, where)
     tile_size = float(_field(doc, "tile_size", (int, float), where))
     if not tile_size > 0:
@@ -365,7 +409,7 @@ def _load_map(path: Path) -> SemanticMap:
     tiles_doc = _field(doc, "tiles", list, where)
     if not tiles_doc:
         raise MapFormatError(f"{where}: field tiles: the map has no tile")
-    tiles = {}
+    entries: dict[str, TileEntry] = {}
     for i, entry in enumerate(tiles_doc):
         tw = f"{where}: tiles[{i}]"
         if not isinstance(entry, dict):
@@ -373,30 +417,19 @@ def _load_map(path: Path) -> SemanticMap:
         _check_keys(entry, _TILE_KEYS, tw)
         tid = _field(entry, "id", str, tw)
         try:
-            ix, iy = (int(v) for v in tid.split("_"))
+            ix, iy = tile_index(tid)
         except ValueError:
             raise MapFormatError(f"{tw}: field id: {tid!r} is not '<ix>_<iy>'") from None
-        if tid in tiles or tile_id(ix, iy) != tid:
+        if tid in entries or tile_id(ix, iy) != tid:
             raise MapFormatError(f"{tw}: field id: {tid!r} is duplicated or not canonical")
         file = path / _field(entry, "file", str, tw)
         if not file.is_file():
             raise MapFormatError(f"{file}: tile file missing (listed in {tw})")
         count = _field(entry, "points", int, tw)
-        _field(entry, "bounds", list, tw)
-        xyz, labels = read_ply(file)
-        if len(labels) != count:
-            raise MapFormatError(f"{file}: field points: index says {count}, file has {len(labels)}")
-        check_points(xyz, labels, classes, str(file))
-        x0, y0, x1, y1 = Tile(tid, xyz, labels).cell_bounds(tile_size)
-        slack = 1e-3 * max(1.0, tile_size)
-        outside = ((xyz[:, 0] < x0 - slack) | (xyz[:, 0] > x1 + slack)
-                   | (xyz[:, 1] < y0 - slack) | (xyz[:, 1] > y1 + slack))
-        if outside.any():
-            raise MapFormatError(f"{file}: field x/y: {int(outside.sum())} points lie outside tile {tid}")
-        if point_order != "lod":
-            order = lod_order(xyz, seed=count)
-            xyz, labels = xyz[order], labels[order]
-        tiles[tid] = Tile(tid, xyz, labels)
+        bounds = _field(entry, "bounds", list, tw)
+        if len(bounds) != 6 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bounds):
+            raise MapFormatError(f"{tw}: field bounds: expected 6 numbers (min x y z, max x y z)")
+        entries[tid] = TileEntry(tid, file, count, tuple(map(float, bounds[:3])), tuple(map(float, bounds[3:])))
     grid = None
     grid_file = doc.get("road_grid", None)
     if grid_file is not None:
@@ -408,15 +441,32 @@ def _load_map(path: Path) -> SemanticMap:
             grid = RoadGrid.load(path / grid_file)
         except ValueError as e:
             raise MapFormatError(str(e)) from None
+    spacing = -1.0
     if "point_spacing" in doc:
         spacing = float(_field(doc, "point_spacing", (int, float), where))
         if not (np.isfinite(spacing) and spacing >= 0):
             raise MapFormatError(f"{where}: field point_spacing: must be finite and >= 0 metres, got {spacing}")
-    else:
-        spacing = estimate_point_spacing(tiles.values())
-        log.warning("%s has no point_spacing (written before the field existed, or imported): estimated %.4f m "
-                    "from the points", meta, spacing)
-    return SemanticMap(tiles, tile_size, classes, sizes, grid, frame_id, spacing, _origin(doc, where))
+    return SemanticMap({}, tile_size, classes, sizes, grid, frame_id, spacing, _origin(doc, where), entries), \
+        point_order
+
+
+def read_tile(entry: TileEntry, header: SemanticMap, point_order: str | None = "lod") -> Tile:
+    """One tile's file, checked against its index entry and the map (count, classes, finite, inside its cell)."""
+    xyz, labels = read_ply(entry.file)
+    if len(labels) != entry.points:
+        raise MapFormatError(f"{entry.file}: field points: index says {entry.points}, file has {len(labels)}")
+    check_points(xyz, labels, header.classes, str(entry.file))
+    tile_size = header.tile_size
+    x0, y0, x1, y1 = Tile(entry.id, xyz, labels).cell_bounds(tile_size)
+    slack = 1e-3 * max(1.0, tile_size)
+    outside = ((xyz[:, 0] < x0 - slack) | (xyz[:, 0] > x1 + slack)
+               | (xyz[:, 1] < y0 - slack) | (xyz[:, 1] > y1 + slack))
+    if outside.any():
+        raise MapFormatError(f"{entry.file}: field x/y: {int(outside.sum())} points lie outside tile {entry.id}")
+    if point_order != "lod":
+        order = lod_order(xyz, seed=entry.points)
+        xyz, labels = xyz[order], labels[order]
+    return Tile(entry.id, xyz, labels)
 
 
 def road_grid_or_none(cells: np.ndarray, resolution: float, classes: ClassTable) -> RoadGrid | None:
@@ -468,11 +518,12 @@ def nearest_tiles_first(smap: SemanticMap, ids: Iterable[str], center_xy, max_po
     c = np.asarray(center_xy[:2], dtype=np.float64)
 
     def distance(tid: str) -> float:
-        x0, y0, x1, y1 = smap.tiles[tid].cell_bounds(smap.tile_size)
+        ix, iy = tile_index(tid)
+        x0, y0, x1, y1 = ix * smap.tile_size, iy * smap.tile_size, (ix + 1) * smap.tile_size, (iy + 1) * smap.tile_size
         return float(np.hypot((x0 + x1) / 2 - c[0], (y0 + y1) / 2 - c[1]))
 
     ordered = sorted(ids, key=lambda t: (distance(t), t))
     if max_points <= 0:
         return ordered
-    sizes = np.cumsum([len(smap.tiles[t].labels) for t in ordered])
+    sizes = np.cumsum([smap.tile_points(t) for t in ordered])
     return ordered[: max(1, int(np.searchsorted(sizes, max_points, side="right")))]

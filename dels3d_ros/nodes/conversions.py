@@ -214,8 +214,8 @@ def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: H
                for c in smap.classes.classes]
     tiles = []
     for tid in sorted(smap.tiles):
-        lo, hi = smap.tiles[tid].bounds(smap.tile_size)
-        tiles.append(TileInfo(id=tid, min=point(lo), max=point(hi), num_points=len(smap.tiles[tid].labels)))
+        lo, hi = smap.tile_bounds(tid)
+        tiles.append(TileInfo(id=tid, min=point(lo), max=point(hi), num_points=smap.tile_points(tid)))
     lo, hi = smap.bounds()
     return MapInfo(header=hdr, map_path=map_path, classes=classes, tile_size=float(smap.tile_size),
                    point_spacing=float(smap.point_spacing), has_road_grid=smap.road_grid is not None, tiles=tiles,

@@ -1,5 +1,5 @@
-"""map_server: loads a semantic map folder, latches a viewer cloud, the road grid and the map info,
-and serves tiles differentially."""
+"""map_server: opens a semantic map folder (its index; tiles read on demand into a bounded cache), latches a
+viewer cloud built tile by tile, the road grid and the map info, and serves tiles differentially."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from dels3d_msgs.msg import MapInfo, RoadGrid
 from dels3d_msgs.srv import GetTiles
 from sensor_msgs.msg import PointCloud2
 
-from ..core.semantic_map import MapFormatError, SemanticMap, differential_tiles, nearest_tiles_first, voxel_downsample
+from ..core.map_store import CACHE_POINTS, drop_tile, open_map, viewer_cloud
+from ..core.semantic_map import MapFormatError, differential_tiles, nearest_tiles_first
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
@@ -26,12 +27,15 @@ class MapServer(ManagedNode):
                              "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")
         self.max_points = declare(self, "viewer_max_points", 1_000_000,
                                   "Upper bound on points published on /dels3d/map/points")
+        self.cache_points = declare(self, "tile_cache_points", CACHE_POINTS,
+                                    "Points of the most recently served tiles kept in memory (the rest is read "
+                                    "from disk when asked for)")
 
     def configure(self) -> None:
         map_path, voxel, max_points = self.map_path, self.voxel, self.max_points
         t0 = time.perf_counter()
         try:
-            self.map = SemanticMap.load(map_path)
+            self.map = open_map(map_path, int(self.cache_points))
         except MapFormatError as e:
             raise StartupError(f"map_server: parameter map_path={map_path!r}: {e}") from None
         if self.map.road_grid is None:
@@ -42,19 +46,22 @@ class MapServer(ManagedNode):
         self.service_stats = self.diag.group("tile_service")
 
         hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
-        xyz, labels = voxel_downsample(*self.map.points(), voxel, max_points)
+        xyz, labels, refused = viewer_cloud(self.map, voxel, max_points)     # reads (and checks) every tile once
+        for tid in refused:
+            stats.error(self.map.tiles.refused[tid])
+            drop_tile(self.map, tid)
+        if not self.map.entries:
+            raise StartupError(f"map_server: {map_path}: no tile of the map could be read")
         self._latched = [
             (self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED), conv.cloud_to_msg(xyz, labels, hdr)),
+            *([(self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
+                conv.road_grid_to_msg(self.map.road_grid, hdr))] if self.map.road_grid is not None else []),
             (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
              conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
         ]
-        if self.map.road_grid is not None:
-            self._latched.append((self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
-                                  conv.road_grid_to_msg(self.map.road_grid, hdr)))
-        self._tile_msgs: dict[str, object] = {}
         self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
         stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles), published_points=len(labels),
-                            load_s=round(time.perf_counter() - t0, 3))
+                            tiles_refused=len(refused), load_s=round(time.perf_counter() - t0, 3))
         self.get_logger().info(f"serving {map_path}: {self.map.num_points} points in {len(self.map.tiles)} tiles, "
                                f"{len(labels)} on /dels3d/map/points")
 
@@ -74,7 +81,13 @@ class MapServer(ManagedNode):
             response.success, response.message = False, str(e)
             return response
         send = nearest_tiles_first(self.map, new, (request.center.x, request.center.y), request.max_points)
-        response.new_tiles = [self._tile_msg(t) for t in send]
+        response.new_tiles = []
+        for tid in send:
+            try:
+                response.new_tiles.append(self._tile_msg(tid))
+            except MapFormatError as e:       # became unreadable since start-up: refused, the rest sent
+                self.service_stats.error(str(e))
+                drop_tile(self.map, tid)
         response.ids_to_remove = drop
         response.tiles_left = len(new) - len(send)
         response.success = True
@@ -83,10 +96,8 @@ class MapServer(ManagedNode):
         return response
 
     def _tile_msg(self, tid: str):
-        if tid not in self._tile_msgs:
-            hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
-            self._tile_msgs[tid] = conv.tile_to_msg(self.map.tiles[tid], self.map.tile_size, hdr)
-        return self._tile_msgs[tid]
+        hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
+        return conv.tile_to_msg(self.map.tiles[tid], self.map.tile_size, hdr)     # the cache holds the tile
 
 
 NODE = MapServer   # for `dels3d stack --single-process`

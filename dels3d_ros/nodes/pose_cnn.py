@@ -13,9 +13,9 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import Image
 
 from ..core.inference import PoseCorrector, ResidualCovariance
+from ..core.map_store import TileWindow, open_map
 from ..core.pairing import ExactStampPairer
-from ..core.render import renderer_for_map
-from ..core.semantic_map import SemanticMap
+from ..core.render import map_splat_table, open_renderer
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv
@@ -36,6 +36,8 @@ PARAMS = (
     Param("iterations", 1, "pose CNN passes: each one after the first renders the map again at the last "
                            "pass's pose (needs map_path)", (1, 5)),
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
+    Param("tile_radius", 150.0, "tiles of map_path within this distance (m) of the pose are held for those "
+                                "renders, read from disk as the vehicle moves", (10.0, 10000.0)),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
     *CAMERA_IMAGE_PARAMS,
@@ -62,7 +64,8 @@ class PoseCNNNode(ManagedNode):
             if not p["map_path"]:
                 raise StartupError(f"iterations {self.iterations} needs map_path (the map to render again from)")
             try:
-                self.renderer = renderer_for_map(SemanticMap.load(p["map_path"]))
+                smap = open_map(p["map_path"])        # the index: tiles are read around the pose, not all
+                self.renderer = TileWindow(smap, open_renderer(map_splat_table(smap)), float(p["tile_radius"]))
             except (OSError, ValueError) as e:
                 raise StartupError(f"map_path {p['map_path']}: {e}") from None
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))

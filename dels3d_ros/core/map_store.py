@@ -1,0 +1,138 @@
+"""A map folder served in constant memory: map.yaml's index held, tiles read from disk when asked for and kept
+in a least-recently-used cache bounded in points, so a process that serves or renders a city holds the tiles
+around the car, not the city.
+
+Tiles stay the folder's binary PLY files (semantic_map.py): one read per tile (a few ms for 10^5 points), and the
+format Open3D, PCL and CloudCompare open. A tile that cannot be read (missing, truncated, not matching its index
+entry) is refused, counted and left out; the rest is served.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .semantic_map import (
+    MapFormatError,
+    SemanticMap,
+    Tile,
+    differential_tiles,
+    estimate_point_spacing,
+    load_header,
+    read_tile,
+)
+
+log = logging.getLogger(__name__)
+CACHE_POINTS = 4_000_000          # default cache: about 52 MB of points (13 bytes each) and their arrays
+
+
+class TileCache(Mapping[str, Tile]):
+    """Tiles by id, read on first use and evicted least recently used once more than capacity_points are held."""
+
+    def __init__(self, header: SemanticMap, point_order: str | None, capacity_points: int = CACHE_POINTS) -> None:
+        self.header, self.point_order, self.capacity = header, point_order, int(capacity_points)
+        self._held: OrderedDict[str, Tile] = OrderedDict()
+        self._held_points = 0
+        self.reads = 0
+        self.refused: dict[str, str] = {}         # tile id -> why
+
+    def __getitem__(self, tid: str) -> Tile:
+        if tid in self._held:
+            self._held.move_to_end(tid)
+            return self._held[tid]
+        if tid in self.refused:
+            raise MapFormatError(self.refused[tid])
+        entry = self.header.entries[tid]            # KeyError for an id the map lacks, as a dict's
+        try:
+            tile = read_tile(entry, self.header, self.point_order)
+        except MapFormatError as e:
+            self.refused[tid] = str(e)
+            log.error("tile %s refused, the rest of the map is served: %s", tid, e)
+            raise
+        self.reads += 1
+        self._held[tid] = tile
+        self._held_points += len(tile.labels)
+        while self._held_points > self.capacity and len(self._held) > 1:
+            _, old = self._held.popitem(last=False)
+            self._held_points -= len(old.labels)
+        return tile
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.header.entries)
+
+    def __len__(self) -> int:
+        return len(self.header.entries)
+
+    def __contains__(self, tid: object) -> bool:
+        return tid in self.header.entries
+
+    @property
+    def held_points(self) -> int:
+        return self._held_points
+
+
+def open_map(path: Path, cache_points: int = CACHE_POINTS) -> SemanticMap:
+    """The map folder with its tiles read on demand (map.yaml and the road grid read and validated now)."""
+    header, point_order = load_header(Path(path))
+    cache = TileCache(header, point_order, cache_points)
+    smap = SemanticMap(cache, header.tile_size, header.classes, header.splat_sizes, header.road_grid,
+                       header.frame_id, header.point_spacing, header.origin, header.entries)
+    if smap.point_spacing < 0:           # a map without the field: estimated from its largest tiles
+        largest = sorted(header.entries, key=lambda t: -header.entries[t].points)[:16]
+        smap.point_spacing = estimate_point_spacing(cache[t] for t in largest)
+    return smap
+
+
+def drop_tile(smap: SemanticMap, tid: str) -> None:
+    """Leave a refused tile out of the map's index (queries, MapInfo), as if it had never been listed."""
+    smap.entries.pop(tid, None)
+
+
+class TileWindow:
+    """A renderer holding only the tiles of an on-demand map within `radius` m of the pose it last rendered at
+    (differential loading, as the renderer node's from map_server)."""
+
+    def __init__(self, smap: SemanticMap, renderer, radius: float) -> None:
+        self.map, self.renderer, self.radius = smap, renderer, float(radius)
+        self.loaded: set[str] = set()
+
+    def render(self, pose, camera, **kw):
+        new, drop = differential_tiles(self.map, pose.t[:2], self.radius, self.loaded)
+        for tid in drop:
+            self.renderer.drop_tile(tid)
+            self.loaded.discard(tid)
+        for tid in new:
+            try:
+                tile = self.map.tiles[tid]
+            except MapFormatError:
+                continue                     # refused (logged once by the cache): rendered without it
+            self.renderer.add_tile(tid, tile.xyz, tile.labels)
+            self.loaded.add(tid)
+        return self.renderer.render(pose, camera, **kw)
+
+    def release(self) -> None:
+        self.renderer.release()
+
+
+def viewer_cloud(smap: SemanticMap, voxel: float, max_points: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The map thinned to one point per voxel, tile by tile (one tile read at a time), then strided down to
+    max_points; and the ids of tiles refused on the way."""
+    from .semantic_map import voxel_downsample
+
+    xyz, labels, refused = [], [], []
+    for tid in sorted(smap.tiles):
+        try:
+            tile = smap.tiles[tid]
+        except MapFormatError:
+            refused.append(tid)
+            continue
+        x, lab = voxel_downsample(tile.xyz, tile.labels, voxel)
+        xyz.append(x)
+        labels.append(lab)
+    if not xyz:
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), refused
+    return (*voxel_downsample(np.concatenate(xyz), np.concatenate(labels), 0.0, max_points), refused)

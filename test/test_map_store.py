@@ -1,0 +1,58 @@
+"""The map store: a map folder served from its index with tiles read on demand into a bounded cache."""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from dels3d_ros.core.camera import PinholeCamera
+from dels3d_ros.core.geometry import Pose
+from dels3d_ros.core.map_store import TileWindow, open_map, viewer_cloud
+from dels3d_ros.core.render import ReferenceRenderer, map_splat_table
+from dels3d_ros.core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
+
+
+def test_an_opened_map_answers_like_the_loaded_one_while_holding_at_most_its_cache(small_map):
+    whole = SemanticMap.load(small_map)
+    biggest = max(len(t.labels) for t in whole.tiles.values())
+    lazy = open_map(small_map, cache_points=2 * biggest)
+    assert lazy.tiles.reads == 0 and sorted(lazy.tiles) == sorted(whole.tiles)
+    assert lazy.num_points == whole.num_points and lazy.point_spacing == whole.point_spacing
+    np.testing.assert_allclose(lazy.bounds()[0][:2], [min(t.cell_bounds(30.0)[0] for t in whole.tiles.values()),
+                                                      min(t.cell_bounds(30.0)[1] for t in whole.tiles.values())])
+    for center in ((10.0, 10.0), (60.0, 95.0)):
+        assert lazy.tiles_in_radius(center, 40.0) == whole.tiles_in_radius(center, 40.0)
+        assert differential_tiles(lazy, center, 40.0, ["0_0"]) == differential_tiles(whole, center, 40.0, ["0_0"])
+    assert lazy.tiles.reads == 0                          # queries come from the index
+    for tid in sorted(whole.tiles):
+        np.testing.assert_array_equal(lazy.tiles[tid].xyz, whole.tiles[tid].xyz)
+        assert lazy.tiles.held_points <= 2 * biggest
+    assert lazy.tiles.reads == len(whole.tiles)
+    lazy.tiles[sorted(whole.tiles)[-1]]                   # the most recent is held: no read
+    assert lazy.tiles.reads == len(whole.tiles)
+    xyz, labels, refused = viewer_cloud(lazy, 1.0, 5000)
+    want = voxel_downsample(*whole.points(), 1.0, 5000)  # tile by tile is the whole map's thinning
+    np.testing.assert_array_equal(xyz, want[0])
+    np.testing.assert_array_equal(labels, want[1])
+    assert refused == []
+
+
+def test_a_truncated_tile_is_refused_once_and_the_window_renders_without_it(small_map, tmp_path):
+    path = tmp_path / "map"
+    shutil.copytree(small_map, path)
+    lazy = open_map(path)
+    victim = lazy.tiles_in_radius((60.0, 60.0), 10.0)[0]
+    file = lazy.entries[victim].file
+    file.write_bytes(file.read_bytes()[:200])
+    with pytest.raises(MapFormatError, match=file.name):
+        lazy.tiles[victim]
+    with pytest.raises(MapFormatError, match=file.name):   # remembered, not read again
+        lazy.tiles[victim]
+    assert victim in lazy.tiles.refused
+    window = TileWindow(lazy, ReferenceRenderer(map_splat_table(lazy)), radius=40.0)
+    pose = Pose.from_euler(-np.pi / 2, 0.0, -np.pi / 2, [60.0, 60.0, 1.6])      # looking along +x
+    window.render(pose, PinholeCamera(60.0, 60.0, 32.0, 24.0, 64, 48))
+    assert victim not in window.loaded and window.loaded == set(lazy.tiles_in_radius((60.0, 60.0), 40.0)) - {victim}
+    far = Pose(pose.q, np.array([5.0, 5.0, 1.6]))
+    window.render(far, PinholeCamera(60.0, 60.0, 32.0, 24.0, 64, 48))
+    assert window.loaded == set(lazy.tiles_in_radius((5.0, 5.0), 40.0)) - {victim}
