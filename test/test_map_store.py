@@ -1,6 +1,9 @@
 """The map store: a map folder served from its index with tiles read on demand into a bounded cache."""
 
+import json
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -56,3 +59,13 @@ def test_a_truncated_tile_is_refused_once_and_the_window_renders_without_it(smal
     far = Pose(pose.q, np.array([5.0, 5.0, 1.6]))
     window.render(far, PinholeCamera(60.0, 60.0, 32.0, 24.0, 64, 48))
     assert window.loaded == set(lazy.tiles_in_radius((5.0, 5.0), 40.0)) - {victim}
+
+
+def test_bench_memory_reports_each_map_holding_nodes_resident_memory(small_map):
+    res = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "bench", "memory", str(small_map), "--settle-s",
+                          "0", "--json"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["map_points"] == SemanticMap.load(small_map).num_points
+    for node in ("map_server", "pose_cnn"):
+        assert 50 < out[node]["rss_mb"] < 4096 and out[node]["up_s"] > 0
