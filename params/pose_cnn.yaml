@@ -2,6 +2,7 @@ pose_cnn:
   ros__parameters:
     weights: ""              # empty: the weights the package ships (dels3d_ros/weights/pose_cnn.safetensors)
     threads: 1               # torch threads; the renderer and the GRU share the other core
+    device: auto             # auto: CUDA when torch sees it, else the CPU; cpu; cuda; cuda:N
     iterations: 2            # pose CNN passes (declared default 1); more than one renders again from map_path
     map_path: data/synthtown-small/map
     tile_radius: 150.0       # m of map_path held around the pose for those renders (read on demand, as the renderer)

@@ -2,6 +2,7 @@ pose_gru:
   ros__parameters:
     weights: ""              # empty: the weights the package ships (dels3d_ros/weights/pose_gru.safetensors)
     threads: 1
+    device: auto             # auto: CUDA when torch sees it, else the CPU; cpu; cuda; cuda:N
     max_gap_s: 1.0           # a longer silence restarts the GRU
     max_jump_m: 15.0         # so does a pose this far from the last estimate
     map_frame: map           # poses in another frame are dropped

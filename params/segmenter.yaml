@@ -3,6 +3,7 @@ segmenter:
     weights: ""              # empty: the package's segnet_pose_rnn (the segment CNN with the label prior)
     fallback_weights: ""     # empty: the package's segnet (the image alone, for frames without a label map)
     threads: 1               # torch threads
+    device: auto             # auto: CUDA when torch sees it, else the CPU; cpu; cuda; cuda:N
     prior_timeout_s: 0.5     # an image waits this long for its label map, then is segmented alone
     overlay_alpha: 0.5       # class colours over the image on /dels3d/segmentation/color
     pairing_capacity: 30     # frames waiting for their image or label map

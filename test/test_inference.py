@@ -102,3 +102,18 @@ def test_shipped_weights_keep_big_matrices_as_int8_and_load_back_within_their_ro
     step = w.abs().amax(1, keepdim=True) / 127          # one int8 step per row (its scale is float16: +6 %)
     assert ((loaded["fc.0.weight"] - w).abs() <= 0.6 * step).all()
     assert torch.equal(loaded["stages.0.1.num_batches_tracked"], state["stages.0.1.num_batches_tracked"])
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks a machine without CUDA")
+def test_device_auto_is_the_cpu_here_and_a_device_that_is_not_there_is_a_clear_error(tmp_path):
+    from dels3d_ros.core.devices import resolve_device
+
+    assert resolve_device("auto") == torch.device("cpu") and resolve_device("CPU") == torch.device("cpu")
+    for name, why in (("cuda", "sees no CUDA device"), ("cuda:1", "sees no CUDA device"), ("tpu", "not a device"),
+                      ("mps", "not a device this package runs on")):
+        with pytest.raises(ValueError, match=why):
+            resolve_device(name)
+    save_weights(tmp_path / "cnn.safetensors", PoseCNN(SMALL).state_dict(), {"config": vars(SMALL)})
+    with pytest.raises(ValueError, match="device 'cuda': torch .* sees no CUDA device"):
+        PoseCorrector(tmp_path / "cnn.safetensors", device="cuda")
+    assert PoseCorrector(tmp_path / "cnn.safetensors", device="auto").device.type == "cpu"

@@ -181,3 +181,14 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_a_device_that_is_not_there_stops_the_node_at_configure_with_a_clear_error():
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("checks a machine without CUDA")
+    gru = NodeProcess("pose_gru", {"device": "cuda"})
+    assert gru.p.wait(60) == 2, gru.output
+    assert "device 'cuda': torch" in gru.output and "sees no CUDA device" in gru.output
+    assert "Traceback" not in gru.output

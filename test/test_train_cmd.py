@@ -1,7 +1,11 @@
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 from cli_in_process import dels3d
+from safetensors.torch import load_file
 
 torch = pytest.importorskip("torch")
 
@@ -113,3 +117,23 @@ def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_pri
     missing = dels3d("train", "segnet", str(tiny_dataset), "--prior", "gt", "--init", str(tmp_path / "none"),
                   "--out", str(tmp_path / "gt"), *small)
     assert missing.returncode == 2 and "--prior none" in missing.stderr
+
+
+def test_two_torchrun_processes_on_gloo_train_the_weights_one_process_does_with_the_same_global_batch(
+        tiny_dataset, tmp_path):
+    args = ["train", "pose-gru", str(tiny_dataset), "--variant", "no-cnn", "--simulations", "1", "--length", "10",
+            "--batch-size", "4", "--steps", "4", "--validate-every", "2", "--threads", "1", "--quiet"]
+    one = dels3d(*args, "--out", str(tmp_path / "one"))
+    assert one.returncode == 0, one.stderr
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
+                str(29500 + os.getpid() % 1000)]
+    two = subprocess.run([*torchrun, "-m", "dels3d_ros.cli", *args, "--out", str(tmp_path / "two")],
+                         capture_output=True, text=True, timeout=600, env=env)
+    assert two.returncode == 0, two.stderr[-3000:]
+    a = load_file(tmp_path / "one" / "pose_gru_no_cnn.safetensors")
+    b = load_file(tmp_path / "two" / "pose_gru_no_cnn.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:        # float16 on disk; the gradients summed in another order
+        assert torch.allclose(a[k].float(), b[k].float(), atol=2e-3), (k, (a[k].float() - b[k].float()).abs().max())
+    assert json.loads((tmp_path / "two" / "pose_gru_no_cnn.json").read_text())["steps"] == 4

@@ -10,6 +10,7 @@ from importlib.metadata import version
 from pathlib import Path
 
 from .bench_common import case_stats, machine_info, progress
+from .options import add_device_argument
 
 
 def add_parser(bsub) -> None:
@@ -22,6 +23,7 @@ def add_parser(bsub) -> None:
     b.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     b.add_argument("--weights", type=Path, default=None, help="weights folder (default: the shipped ones)")
     b.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the nodes')")
+    add_device_argument(b)
     b.add_argument("--iterations", type=int, default=2,
                    help="pose CNN passes in the correction case (default %(default)s, the params file's)")
     b.add_argument("--render-size", default="152x128", help="the renderer node's coarse output (default %(default)s)")
@@ -48,8 +50,8 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
     try:
         ds = Dataset.load(args.dataset)
         size = parse_size(args.render_size)
-        cnn = PoseCorrector(weights / "pose_cnn.safetensors", args.threads)
-        gru = PoseSmoother(weights / "pose_gru.safetensors", args.threads)
+        cnn = PoseCorrector(weights / "pose_cnn.safetensors", args.threads, args.device)
+        gru = PoseSmoother(weights / "pose_gru.safetensors", args.threads, device=args.device)
     except (DatasetError, ValueError) as e:          # WeightsError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -87,7 +89,8 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
             results.append(case_stats(case, times))
     finally:
         renderer.release()
-    out = {"bench": "pose", "results": results, "threads": args.threads, "iterations": args.iterations,
+    out = {"bench": "pose", "results": results, "threads": args.threads, "device": str(cnn.device),
+           "iterations": args.iterations,
            "cnn_input": list(cnn.input_size), "render_size": list(size), **machine_info()}
     out["versions"]["torch"] = version("torch")
     if not args.json:

@@ -11,6 +11,7 @@ from importlib.metadata import version
 from pathlib import Path
 
 from .bench_common import case_stats, machine_info, progress
+from .options import add_device_argument
 
 CASES = {"segcnn": "segnet_pose_rnn", "segcnn_wo_pose": "segnet", "lraspp": "lraspp"}
 
@@ -27,13 +28,14 @@ def add_parser(bsub) -> None:
     b.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     b.add_argument("--weights", type=Path, default=None, help="weights folder (default: the shipped ones)")
     b.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the node's)")
+    add_device_argument(b)
     b.add_argument("--frames", type=int, default=60)
     b.add_argument("--warmup", type=int, default=5)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench_seg)
 
 
-def _segmenter(path: Path, stem: str, threads: int):
+def _segmenter(path: Path, stem: str, threads: int, device: str):
     """The Segmenter from path, or one around an untrained network of the same architecture."""
     from ..core.inference import Segmenter
     from ..core.models.lraspp import LRASPP
@@ -41,14 +43,14 @@ def _segmenter(path: Path, stem: str, threads: int):
     from ..core.weights import save_weights
 
     if path.is_file():
-        return Segmenter(path, threads), str(path)
+        return Segmenter(path, threads, device), str(path)
     import tempfile
 
     net = LRASPP() if stem == "lraspp" else SegCNN(SegCNNConfig(with_prior=stem != "segnet"))
     with tempfile.TemporaryDirectory() as tmp:
         side = {"model": "lraspp" if stem == "lraspp" else "segnet", "config": vars(net.config)}
         save_weights(Path(tmp) / "net.safetensors", net.state_dict(), side)
-        return Segmenter(Path(tmp) / "net.safetensors", threads), "none (untrained; timed for speed only)"
+        return Segmenter(Path(tmp) / "net.safetensors", threads, device), "none (untrained; timed for speed only)"
 
 
 def cmd_bench_seg(args: argparse.Namespace) -> int:
@@ -63,7 +65,7 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
     weights = args.weights or SHIPPED_WEIGHTS
     try:
         ds = Dataset.load(args.dataset)
-        models = {case: _segmenter(weights / f"{stem}.safetensors", stem, args.threads)
+        models = {case: _segmenter(weights / f"{stem}.safetensors", stem, args.threads, args.device)
                   for case, stem in CASES.items()}
     except (DatasetError, ValueError) as e:          # WeightsError is a ValueError
         print(f"error: {e}", file=sys.stderr)
@@ -90,7 +92,7 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
             if i >= args.warmup:
                 times[case].append(time.perf_counter() - t)
     results = [case_stats(case, t) for case, t in times.items()]
-    out = {"bench": "seg", "results": results, "threads": args.threads, "input_size": list(size),
+    out = {"bench": "seg", "results": results, "threads": args.threads, "device": args.device, "input_size": list(size),
            "weights": {case: source for case, (_, source) in models.items()},
            **machine_info()}
     out["versions"]["torch"] = version("torch")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..core.evaluation import POSE_METHODS, SEG_METHODS
 from .bag_cmd import add_car_arguments, car_recording
+from .options import add_device_argument, checked_device
 
 
 def add_parser(sub) -> None:
@@ -48,6 +49,7 @@ def add_parser(sub) -> None:
     po.add_argument("--weights", type=Path, default=None,
                     help="folder of the learned methods' weights (default: the ones the package ships)")
     po.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    add_device_argument(po)
     po.add_argument("--split", default="test", help="rounds to evaluate (tune on 'train', report 'test')")
     po.add_argument("--accel-sigma", type=float,
                     help="kalman: white acceleration noise, m/s^2 (default: the filter's, tuned on SynthTown)")
@@ -77,6 +79,7 @@ def add_parser(sub) -> None:
     se.add_argument("--weights", type=Path, default=None,
                     help="folder of the segmentation and localization weights (default: the package's)")
     se.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the node's)")
+    add_device_argument(se)
     se.add_argument("--split", default="test")
     se.add_argument("--every", type=int, default=1, help="use every N-th frame (default %(default)s)")
     se.add_argument("--simulations", type=int, default=10)
@@ -192,8 +195,11 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     tuning = {"accel_sigma": args.accel_sigma, "angular_accel_sigma": args.angular_accel_sigma}
     kalman = ConstantVelocityKalman(**{k: v for k, v in tuning.items() if v is not None})
     view = CarView(car_recording(args), ds.camera)
+    device = checked_device(args)
+    if device is None:
+        return 2
     methods = PoseMethods(ds, smap, args.weights, args.threads, kalman,
-                          image_view=None if view.identity else view.image)
+                          image_view=None if view.identity else view.image, device=device)
     wanted = list(POSE_METHODS) if args.method == "all" else [args.method]
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
     rows = []
@@ -217,7 +223,7 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
         methods.release()
         if render is not None:
             render.release()
-    common = {"eval": "pose", "dataset": str(args.dataset), "split": args.split,
+    common = {"eval": "pose", "dataset": str(args.dataset), "split": args.split, "device": device,
               "frames": sum(len(r.poses) for r in rounds), "simulations": args.simulations, "seed": args.seed}
     if not view.identity:          # base_link's errors, from the car's GPS/IMU clock, lens and JPEG
         common["car"] = view.car.name
@@ -288,7 +294,10 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     folder = Path(args.weights or SHIPPED_WEIGHTS)
-    methods = PoseMethods(ds, SemanticMap.load(ds.map_path), args.weights, args.threads)
+    device = checked_device(args)
+    if device is None:
+        return 2
+    methods = PoseMethods(ds, SemanticMap.load(ds.map_path), args.weights, args.threads, device=device)
     wanted = list(SEG_METHODS) if args.method == "all" else [args.method]
     evaluation, rows = None, []
     try:
@@ -305,7 +314,7 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
                     continue
                 return 2
             try:
-                segmenter = Segmenter(needs[0], args.threads) if method in SEG_WEIGHT_FILES else None
+                segmenter = Segmenter(needs[0], args.threads, device) if method in SEG_WEIGHT_FILES else None
             except WeightsError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
@@ -325,7 +334,7 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
         return 2
     common = {"eval": "seg", "dataset": str(args.dataset), "split": args.split,
               "frames": len(evaluation.images), "every": args.every, "simulations": args.simulations,
-              "seed": args.seed, "threads": args.threads}
+              "seed": args.seed, "threads": args.threads, "device": device}
     if not args.json:
         print(_seg_table(rows, common))
     print(json.dumps({**common, "rows": rows} if args.method == "all" else {**common, **rows[0]}))

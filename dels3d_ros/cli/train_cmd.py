@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from .options import add_device_argument
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train a network on a dataset's train rounds")
@@ -35,6 +37,7 @@ def add_parser(sub) -> None:
     c.add_argument("--validate-every", type=int, default=250)
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    add_device_argument(c)
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_train_pose_cnn)
 
@@ -61,6 +64,7 @@ def add_parser(sub) -> None:
     g.add_argument("--validate-every", type=int, default=250)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    add_device_argument(g)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_train_pose_gru)
 
@@ -113,12 +117,13 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
+    from ..core.devices import model_device, on_device
     from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
-    from ..core.train import TrainConfig, train
+    from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
     from .render_cmd import parse_size
 
@@ -126,7 +131,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         ds = Dataset.load(args.dataset)
         size = parse_size(args.size)
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                             threads=args.threads)
+                             threads=args.threads, device=args.device)
         if args.batch_size < 1:
             raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     except (DatasetError, ValueError) as e:
@@ -147,7 +152,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             print(f"rendering the loss points of {sum(len(ds.rounds[n].frames) for n in ds.split('train'))} "
                   f"train frames ...", file=sys.stderr, flush=True)
             frames = PoseFrames.build(ds, ds.split("train"), renderer, samples_config, args.seed)
-            frames.save(cache)
+            if is_main_process():     # torchrun's others computed the same: one writer
+                frames.save(cache)
         samples = PoseSamples(frames, renderer, ds.camera, smap.road_grid, samples_config,
                               augment=PhotometricAugment())
         val_ids = np.arange(0, len(frames), 10)
@@ -166,7 +172,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             return loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"], batch["k"][0])
 
         def validate(model) -> float:
-            return float(np.mean([loss_of(model, b).item() for b in val_batches]))
+            return float(np.mean([loss_of(model, on_device(b, model_device(model))).item() for b in val_batches]))
 
         def validation_projection_px(model) -> float:
             with torch.no_grad():
@@ -200,6 +206,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                 return absolute_pose_loss(out[:, :4] + out.new_tensor(IDENTITY_QUATERNION), out[:, 4:],
                                           batch["q"], batch["t"])
 
+        torch.manual_seed(args.seed)       # the initial weights too: every process and rerun starts alike
         model = PoseCNN(model_config)
         result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                              show_progress=not args.quiet)
@@ -216,6 +223,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                "best_step": result.best_step, **figures, "history": [list(h) for h in result.history],
                "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+    if not is_main_process():          # torchrun's other processes: rank 0 writes
+        return 0
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, **figures}))
@@ -241,18 +250,19 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import PoseSequences
+    from ..core.devices import model_device, on_device
     from ..core.inference import PoseCorrector, RenderAndCorrect
     from ..core.losses import pose_sequence_loss
     from ..core.models.pose_gru import PoseGRU, PoseGRUConfig
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
-    from ..core.train import TrainConfig, train
+    from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
 
     try:
         ds = Dataset.load(args.dataset)
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                             threads=args.threads)
+                             threads=args.threads, device=args.device)
         if args.batch_size < 1 or args.length < 2 or args.simulations < 1 or args.iterations < 1:
             raise ValueError("--batch-size, --simulations and --iterations must be >= 1 and --length >= 2")
         rounds = [ds.rounds[n] for n in ds.split("train")]
@@ -289,7 +299,8 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         finally:
             if renderer:
                 renderer.release()
-        seqs.save(cache)
+        if is_main_process():     # torchrun's others computed the same: one writer
+            seqs.save(cache)
     n_val = VALIDATION_SIMULATIONS * len(rounds)
     train_ids, val_ids = np.arange(len(seqs) - n_val), np.arange(len(seqs) - n_val, len(seqs))
     lengths = np.diff(seqs.offsets)
@@ -314,8 +325,10 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"],
                                   metres_per_radian=args.rotation_weight)
 
+    torch.manual_seed(args.seed)           # the initial weights too: every process and rerun starts alike
     model = PoseGRU(PoseGRUConfig())
-    result, best = train(model, batch_at, lambda m, b: losses(m, b)[0], lambda m: losses(m, val_batch)[1].item(),
+    result, best = train(model, batch_at, lambda m, b: losses(m, b)[0],
+                         lambda m: losses(m, on_device(val_batch, model_device(m)))[1].item(),
                          config, out / "checkpoint.pt", show_progress=not args.quiet)
     sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(PoseGRUConfig()),
                "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
@@ -324,6 +337,8 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
                "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4),
                "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
                "validation_drives": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+    if not is_main_process():          # torchrun's other processes: rank 0 writes
+        return 0
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from .options import add_device_argument
+
 # --prior -> the weights file stem (data/train/<stem>/<stem>.safetensors)
 SEG_STEMS = {"none": "segnet", "gt": "segnet_gt", "pose-cnn": "segnet_pose_cnn", "pose-rnn": "segnet_pose_rnn"}
 # the localization rows (core/evaluation.POSE_METHODS) whose poses a prior is rendered at: the nodes' defaults
@@ -28,6 +30,7 @@ def _common(p, steps: int) -> None:
     p.add_argument("--validate-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -65,6 +68,7 @@ def _frames(args, ds, size, out: Path):
     from ..core.noise import GpsImuNoise
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
+    from ..core.train import is_main_process
     from .train_cmd import _file_digest
 
     rounds = ds.split("train")
@@ -103,7 +107,8 @@ def _frames(args, ds, size, out: Path):
     finally:
         if renderer:
             renderer.release()
-    frames.save(cache)
+    if is_main_process():     # torchrun's others computed the same: one writer
+        frames.save(cache)
     return frames
 
 
@@ -113,11 +118,12 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import PhotometricAugment
+    from ..core.devices import model_device, on_device
     from ..core.losses import segmentation_loss
     from ..core.metrics import confusion, segmentation_scores
     from ..core.models.lraspp import LRASPP, LRASPPConfig
     from ..core.models.segnet import SegCNN, SegCNNConfig
-    from ..core.train import TrainConfig, train
+    from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import WeightsError, init_from_narrower, save_weights
     from .render_cmd import parse_size
     from .train_cmd import _commit, collate
@@ -126,11 +132,12 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
         ds = Dataset.load(args.dataset)
         size, crop = parse_size(args.size), parse_size(args.crop)
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                             threads=args.threads)
+                             threads=args.threads, device=args.device)
         if args.batch_size < 1 or crop[0] > size[0] or crop[1] > size[1]:
             raise ValueError(f"--batch-size must be >= 1 and --crop {args.crop} fit in --size {args.size}")
         if args.prior in PRIOR_POSE_METHODS and args.simulations < 1:
             raise ValueError("--simulations must be >= 1")
+        torch.manual_seed(args.seed)       # the initial weights too: every process and rerun starts alike
         if args.model == "segnet":
             model_config = SegCNNConfig(with_prior=args.prior != "none")
             model = SegCNN(model_config)
@@ -165,7 +172,8 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
         return segmentation_loss(scores, batch["labels"], intermediate)
 
     def validate(m) -> float:
-        return float(np.mean([segmentation_loss(forward(m, b)[0], b["labels"]).item() for b in val_batches]))
+        on = lambda b: on_device(b, model_device(m))         # noqa: E731
+        return float(np.mean([segmentation_loss(forward(m, on(b))[0], on(b)["labels"]).item() for b in val_batches]))
 
     result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                          show_progress=not args.quiet)
@@ -185,6 +193,8 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
                "validation_loss": round(result.best_validation, 4), "validation_scores_percent": val,
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+    if not is_main_process():          # torchrun's other processes: rank 0 writes
+        return 0
     save_weights(out / f"{stem}.safetensors", best, sidecar)
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, "validation_loss": round(result.best_validation, 4),

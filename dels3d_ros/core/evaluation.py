@@ -166,10 +166,11 @@ class PoseMethods:
     shared by the rows built on them (cnn_kf, cnn_rnn)."""
 
     def __init__(self, dataset, smap, weights_dir, threads: int = 0, kalman=None, cnn_kalman=None,
-                 image_view: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 image_view: Callable[[np.ndarray], np.ndarray] | None = None, device: str = "cpu") -> None:
         from .models.kalman import ConstantVelocityKalman
 
         self.dataset, self.smap, self.weights_dir, self.threads = dataset, smap, weights_dir, threads
+        self.device = device
         self.image_view = image_view        # an image as the nodes see it (a car's lens, JPEG; None: as stored)
         self.kalman = kalman or ConstantVelocityKalman()
         # the CNN's errors are centimetres to a metre, not GPS/IMU's metres: the filter is told so
@@ -193,7 +194,7 @@ class PoseMethods:
 
     def _model(self, method: str, make):
         if method not in self._models:
-            self._models[method] = make(self.weights(method), self.threads)
+            self._models[method] = make(self.weights(method), self.threads, device=self.device)
         return self._models[method]
 
     @property

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from .devices import inference_precision, resolve_device
 from .geometry import Pose
 from .models.lraspp import LRASPP, LRASPPConfig
 from .models.pose_cnn import PoseCNN, PoseCNNConfig
@@ -29,9 +30,9 @@ def _sidecar(path: Path) -> dict:
         raise WeightsError(f"{side}: not JSON: {e}") from None
 
 
-def load_model(path: Path, config_cls, model_cls):
-    """(model in eval mode, batch norms folded, its sidecar): the architecture from the sidecar's config
-    (strictly), the weights from the file (strictly); WeightsError names what does not fit."""
+def load_model(path: Path, config_cls, model_cls, device: torch.device | None = None):
+    """(model in eval mode, batch norms folded, on `device`, its sidecar): the architecture from the sidecar's
+    config (strictly), the weights from the file (strictly); WeightsError names what does not fit."""
     side = _sidecar(path)
     try:
         config = config_cls.from_dict(side.get("config", {}))
@@ -39,7 +40,7 @@ def load_model(path: Path, config_cls, model_cls):
         raise WeightsError(f"{path}: sidecar config: {e}") from None
     model = model_cls(config).eval()
     load_weights(model, path)
-    return fold_batch_norms(model), side
+    return fold_batch_norms(model).to(device or torch.device("cpu")), side
 
 
 def fold_batch_norms(model: torch.nn.Module) -> torch.nn.Module:
@@ -64,8 +65,9 @@ class PoseCorrector:
     """The pose CNN from a weights file: the camera image and the label map rendered at a coarse pose ->
     the corrected pose (the coarse pose composed with the network's correction, in float64)."""
 
-    def __init__(self, path: Path, threads: int = 0) -> None:
-        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN)
+    def __init__(self, path: Path, threads: int = 0, device: str = "cpu") -> None:
+        self.device = resolve_device(device)
+        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN, self.device)
         self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))       # width, height
         set_threads(threads)
 
@@ -77,13 +79,14 @@ class PoseCorrector:
             return a if a.shape[1::-1] == size else cv2.resize(a, size, interpolation=interpolation)
         image = np.stack([fit(im, cv2.INTER_AREA) for im in images]).astype(np.float32) / 255.0
         label = np.stack([fit(lb, cv2.INTER_NEAREST) for lb in labels])
-        return torch.from_numpy(image).permute(0, 3, 1, 2), torch.from_numpy(label.astype(np.int64))
+        return (torch.from_numpy(image).permute(0, 3, 1, 2).to(self.device),
+                torch.from_numpy(label.astype(np.int64)).to(self.device))
 
     def correct(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray],
                 coarse: Sequence[Pose]) -> list[Pose]:
         """One pass: each label map was rendered at its coarse pose; T = T_coarse o Delta (rigid.apply_correction)."""
-        with torch.inference_mode():
-            out = self.model(*self.preprocess(images, labels)).double().numpy()
+        with torch.inference_mode(), inference_precision(self.device):
+            out = self.model(*self.preprocess(images, labels)).double().cpu().numpy()
         q = out[:, :4] + IDENTITY_QUATERNION
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         return [c @ Pose(qk, o[4:]) for c, qk, o in zip(coarse, q, out, strict=True)]
@@ -119,8 +122,10 @@ class PoseSmoother:
     """The pose GRU from a weights file, streaming: update(stamp, measurement) -> (pose, 6 x 6 covariance,
     whether the state was reset first). Positions are kept relative to the stream's first pose (float32)."""
 
-    def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy()) -> None:
-        self.model, self.sidecar = load_model(path, PoseGRUConfig, PoseGRU)
+    def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy(),
+                 device: str = "cpu") -> None:
+        self.device = resolve_device(device)      # float32 always: a GRU step is small, its poses need the bits
+        self.model, self.sidecar = load_model(path, PoseGRUConfig, PoseGRU, self.device)
         self.policy = policy
         set_threads(threads)
         self.reset()
@@ -134,11 +139,12 @@ class PoseSmoother:
     def _tensors(self, poses: Sequence[Pose]) -> tuple[torch.Tensor, torch.Tensor]:
         r = torch.tensor(np.stack([p.rotation.as_matrix() for p in poses]), dtype=torch.float32)[None]
         t = torch.tensor(np.stack([p.t - self.origin for p in poses]), dtype=torch.float32)[None]
-        return r, t
+        return r.to(self.device), t.to(self.device)
 
     def _poses(self, r: torch.Tensor, t: torch.Tensor, log_var: torch.Tensor) -> list[tuple[Pose, np.ndarray]]:
         out = []
-        for rk, tk, vk in zip(r[0].double().numpy(), t[0].double().numpy(), log_var[0].double().numpy(), strict=True):
+        for rk, tk, vk in zip(r[0].double().cpu().numpy(), t[0].double().cpu().numpy(),
+                              log_var[0].double().cpu().numpy(), strict=True):
             m = np.eye(4)
             m[:3, :3] = _orthonormal(rk)
             m[:3, 3] = tk + self.origin
@@ -162,7 +168,8 @@ class PoseSmoother:
         dt = 0.0 if self.last_stamp is None else stamp_s - self.last_stamp
         r, t = self._tensors([measurement])
         with torch.inference_mode():
-            er, et, lv, self.state = self.model(r, t, torch.tensor([[dt]], dtype=torch.float32), self.state)
+            er, et, lv, self.state = self.model(r, t, torch.tensor([[dt]], dtype=torch.float32, device=self.device),
+                                                self.state)
         pose, cov = self._poses(er, et, lv)[0]
         self.last_stamp, self.last_pose = stamp_s, pose
         return pose, cov, reset
@@ -174,7 +181,7 @@ class PoseSmoother:
         dt = np.diff(np.asarray(stamps_s, dtype=np.float64), prepend=stamps_s[0])
         r, t = self._tensors(measurements)
         with torch.inference_mode():
-            er, et, lv, _ = self.model(r, t, torch.tensor(dt[None], dtype=torch.float32))
+            er, et, lv, _ = self.model(r, t, torch.tensor(dt[None], dtype=torch.float32, device=self.device))
         out = self._poses(er, et, lv)
         self.reset()
         return out
@@ -282,8 +289,9 @@ class ResidualCovariance:
 class PoseRegressor:
     """The PoseNet baseline from a weights file: the camera image alone -> an absolute pose in the map."""
 
-    def __init__(self, path: Path, threads: int = 0) -> None:
-        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN)
+    def __init__(self, path: Path, threads: int = 0, device: str = "cpu") -> None:
+        self.device = resolve_device(device)
+        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN, self.device)
         try:
             self.center = np.asarray(self.sidecar["frame"]["center"], dtype=np.float64)
             self.scale = float(self.sidecar["frame"]["scale_m"])
@@ -296,8 +304,8 @@ class PoseRegressor:
         size = self.input_size
         x = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) if im.shape[1::-1] != size else im
                       for im in images]).astype(np.float32) / 255.0
-        with torch.inference_mode():
-            out = self.model(torch.from_numpy(x).permute(0, 3, 1, 2)).double().numpy()
+        with torch.inference_mode(), inference_precision(self.device):
+            out = self.model(torch.from_numpy(x).permute(0, 3, 1, 2).to(self.device)).double().cpu().numpy()
         q = out[:, :4] + IDENTITY_QUATERNION
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         return [Pose(qk, self.center + self.scale * o[4:]) for qk, o in zip(q, out, strict=True)]
@@ -311,12 +319,13 @@ class Segmenter:
     """A segmentation model from a weights file (the segment CNN, with or without a label prior, or the
     LR-ASPP baseline): camera images (+ label maps rendered at their poses) -> class ids at the input size."""
 
-    def __init__(self, path: Path, threads: int = 0) -> None:
+    def __init__(self, path: Path, threads: int = 0, device: str = "cpu") -> None:
+        self.device = resolve_device(device)
         kind = _sidecar(path).get("model", "segnet")
         if kind not in SEGMENTATION_MODELS:
             raise WeightsError(f"{path}: sidecar model {kind!r} is not a segmentation model "
                                f"({', '.join(SEGMENTATION_MODELS)})")
-        self.model, self.sidecar = load_model(path, *SEGMENTATION_MODELS[kind])
+        self.model, self.sidecar = load_model(path, *SEGMENTATION_MODELS[kind], self.device)
         self.model = self.model.to(memory_format=torch.channels_last)     # faster convolutions on CPU, both models
         self.input_size = tuple(self.sidecar.get("input_size", (304, 256)))          # width, height
         self.uses_prior = bool(getattr(self.model.config, "with_prior", False))
@@ -334,10 +343,10 @@ class Segmenter:
                 raise ValueError("this segment CNN needs a label map per image")
             prior = torch.from_numpy(np.stack([
                 lb if lb.shape[1::-1] == size else cv2.resize(lb, size, interpolation=cv2.INTER_NEAREST)
-                for lb in priors]).astype(np.int64))
-        image = torch.from_numpy(x).permute(0, 3, 1, 2)                  # channels-last already
-        with torch.inference_mode():
+                for lb in priors]).astype(np.int64)).to(self.device)
+        image = torch.from_numpy(x).permute(0, 3, 1, 2).to(self.device)   # channels-last already
+        with torch.inference_mode(), inference_precision(self.device):
             if isinstance(self.model, SegCNN):
-                return self.model.labels(image, prior).to(torch.uint8).numpy()
+                return self.model.labels(image, prior).to(torch.uint8).cpu().numpy()
             scores = self.model(image)
-        return (scores[:, 1:].argmax(1) + 1).to(torch.uint8).numpy()
+        return (scores[:, 1:].argmax(1) + 1).to(torch.uint8).cpu().numpy()

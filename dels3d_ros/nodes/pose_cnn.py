@@ -33,6 +33,8 @@ from .runner import Param, StartupError, declare_params, run_node
 PARAMS = (
     Param("weights", "", "pose CNN weights (.safetensors); empty: the ones the package ships"),
     Param("threads", 1, "torch threads for the network", (1, 64)),
+    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
+                            "cuda:N; a device that is not there stops the node at configure"),
     Param("iterations", 1, "pose CNN passes: each one after the first renders the map again at the last "
                            "pass's pose (needs map_path)", (1, 5)),
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
@@ -55,8 +57,8 @@ class PoseCNNNode(ManagedNode):
         p = self.params
         path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_cnn.safetensors")
         try:
-            self.corrector = PoseCorrector(path, int(p["threads"]))
-        except WeightsError as e:
+            self.corrector = PoseCorrector(path, int(p["threads"]), str(p["device"]))
+        except (WeightsError, ValueError) as e:
             raise StartupError(str(e)) from None
         self.iterations = int(p["iterations"])
         self.renderer = None

@@ -32,6 +32,8 @@ from .tf_frames import TF_PARAMS, TfPublisher
 PARAMS = (
     Param("weights", "", "pose GRU weights (.safetensors); empty: the ones the package ships"),
     Param("threads", 1, "torch threads for the network", (1, 64)),
+    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
+                            "cuda:N; a device that is not there stops the node at configure"),
     Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
     Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
     Param("map_frame", "map", "the frame of the poses taken and published (the map's); others are dropped"),
@@ -76,8 +78,8 @@ class PoseGRUNode(ManagedNode):
         path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_gru.safetensors")
         try:
             self.smoother = PoseSmoother(path, int(p["threads"]),
-                                         StreamPolicy(float(p["max_gap_s"]), float(p["max_jump_m"])))
-        except WeightsError as e:
+                                         StreamPolicy(float(p["max_gap_s"]), float(p["max_jump_m"])), str(p["device"]))
+        except (WeightsError, ValueError) as e:
             raise StartupError(str(e)) from None
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_gru")

@@ -36,6 +36,8 @@ PARAMS = (
     Param("fallback_weights", "", "image-only segment CNN for frames without a label map; empty: the package's "
                                   "segnet"),
     Param("threads", 1, "torch threads for the networks", (1, 64)),
+    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
+                            "cuda:N; a device that is not there stops the node at configure"),
     Param("prior_timeout_s", 0.5, "how long an image waits for its label map before it is segmented alone, s",
           (0.0, 10.0)),
     Param("overlay_alpha", 0.5, "weight of the class colours over the image on /dels3d/segmentation/color",
@@ -57,8 +59,8 @@ class SegmenterNode(ManagedNode):
         paths = (p["weights"] or str(SHIPPED_WEIGHTS / "segnet_pose_rnn.safetensors"),
                  p["fallback_weights"] or str(SHIPPED_WEIGHTS / "segnet.safetensors"))
         try:
-            self.with_prior, self.image_only = (Segmenter(path, int(p["threads"])) for path in paths)
-        except WeightsError as e:
+            self.with_prior, self.image_only = (Segmenter(path, int(p["threads"]), str(p["device"])) for path in paths)
+        except (WeightsError, ValueError) as e:
             raise StartupError(str(e)) from None
         if not self.with_prior.uses_prior or self.image_only.uses_prior:
             raise StartupError(f"weights {paths[0]} must take a label prior and fallback_weights {paths[1]} not")
