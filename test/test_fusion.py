@@ -76,3 +76,34 @@ def test_map_build_command_fuses_ply_rounds_into_a_map(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", "map", "build", str(files[0]),
                           str(tmp_path / "nope.ply"), "--out", str(tmp_path / "m2")], capture_output=True, text=True)
     assert bad.returncode == 2 and "nope.ply" in bad.stderr
+
+
+def test_eq1_tile_by_tile_on_dask_workers_is_the_single_process_build_bit_for_bit(tmp_path):
+    from dels3d_ros.core.fusion_tiles import partition
+
+    rng = np.random.default_rng(4)
+    scans = []
+    for car_at in (0.0, 2.0, 1.0, 0.0):
+        xyz, labels = round_scan(rng, car_at)
+        xyz[:, 0] *= 6.0                                   # 24 m across: several 5 m tiles and their edges
+        scans.append((xyz, labels))
+    filt = ConsistencyFilter(0.6, 0.1)
+    tiles = partition(scans, 5.0, filt.eps_d)
+    assert len(tiles) > 4 and sum(len(c) for t in tiles.values() for c, _ in t) == sum(len(s[1]) for s in scans)
+    files = []
+    for k, scan in enumerate(scans):
+        files.append(tmp_path / f"r{k}.ply")
+        write_ply(files[-1], *scan)
+    run = lambda out, *extra: subprocess.run(
+        [sys.executable, "-m", "dels3d_ros.cli", "map", "build", *map(str, files), "--out", str(tmp_path / out),
+         "--eps-d", "0.1", "--tile-size", "5", "--json", *extra], capture_output=True, text=True, timeout=300)
+    one, two = run("one"), run("two", "--scheduler", "local", "--workers", "2")
+    assert one.returncode == 0 and two.returncode == 0, (one.stderr, two.stderr[-3000:])
+    assert json.loads(one.stdout.strip().splitlines()[-1]) == json.loads(two.stdout.strip().splitlines()[-1])
+    a, b = SemanticMap.load(tmp_path / "one"), SemanticMap.load(tmp_path / "two")
+    assert sorted(a.tiles) == sorted(b.tiles)
+    for tid in a.tiles:
+        np.testing.assert_array_equal(a.tiles[tid].xyz, b.tiles[tid].xyz)
+        np.testing.assert_array_equal(a.tiles[tid].labels, b.tiles[tid].labels)
+    bad = run("three", "--scheduler", "udp://nowhere")
+    assert bad.returncode == 2 and "expected 'local' or tcp://HOST:PORT" in bad.stderr

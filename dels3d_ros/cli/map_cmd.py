@@ -43,6 +43,9 @@ def add_parser(sub) -> None:
                    help="a confirming point of another round must carry the same class (stricter than the paper)")
     b.add_argument("--voxel", type=float, default=0.05, help="output thinning voxel, metres; 0 keeps all")
     b.add_argument("--tile-size", type=float, default=40.0)
+    b.add_argument("--scheduler", help="run Eq. 1 tile by tile on Dask: 'local' (a cluster of --workers processes "
+                   "on this machine) or a scheduler's address, tcp://HOST:PORT (default: one process)")
+    b.add_argument("--workers", type=int, default=2, help="with --scheduler local: worker processes (default 2)")
     b.add_argument("--json", action="store_true", help="print the fusion report as JSON on the last line")
     b.set_defaults(func=cmd_build)
 
@@ -104,12 +107,20 @@ def cmd_build(args: argparse.Namespace) -> int:
             xyz, labels = read_ply(path)
             check_points(xyz, labels, DEFAULT_TABLE, str(path))
             scans.append((xyz, labels))
-        xyz, labels, report = temporal_consistency(scans, filt)
+        if args.scheduler:
+            from ..core.fusion_tiles import dask_compute, temporal_consistency_tiled
+
+            if args.scheduler != "local" and not args.scheduler.startswith("tcp://"):
+                raise ValueError(f"--scheduler {args.scheduler!r}: expected 'local' or tcp://HOST:PORT")
+            xyz, labels, report = temporal_consistency_tiled(scans, filt, args.tile_size,
+                                                             dask_compute(args.scheduler, args.workers))
+        else:
+            xyz, labels, report = temporal_consistency(scans, filt)
         if not len(labels):
             raise MapFormatError("Eq. 1 kept no point: are the rounds aligned, and eps_d above their spacing?")
         xyz, labels = voxel_downsample(xyz, labels, args.voxel)
         smap = SemanticMap.from_points(xyz, labels, args.tile_size)
-    except (MapFormatError, ValueError) as e:
+    except (MapFormatError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     smap.save(args.out)

@@ -55,34 +55,51 @@ def temporal_consistency(scans: list[tuple[np.ndarray, np.ndarray]], filt: Consi
     """Eq. 1 over labelled scan rounds; returns the kept points of all rounds and a report."""
     if len(scans) < 2:
         raise ValueError(f"Eq. 1 needs at least 2 scan rounds, got {len(scans)}")
+    return fused(scans, consistency_masks(scans, [s[0] for s in scans], [s[1] for s in scans], filt), table)
+
+
+def consistency_masks(scans: list[tuple[np.ndarray, np.ndarray]], query_xyz: list[np.ndarray],
+                      query_labels: list[np.ndarray], filt: ConsistencyFilter, workers: int = -1) -> list[np.ndarray]:
+    """Eq. 1's keep flag of each query point of each round: seen (within eps_d) by at least delta of the rounds,
+    its own counted; the other rounds' points are `scans` (all of them, or those of a tile and its halo)."""
     n = len(scans)
     # one tree per round, or per round and class: the confirming point is then always of the same class
-    groups = [{None: np.arange(len(lab))} if not filt.same_class else
-              {int(c): np.flatnonzero(lab == c) for c in np.unique(lab)} for _, lab in scans]
-    trees = [{c: cKDTree(np.asarray(xyz[idx], np.float64), balanced_tree=False, compact_nodes=False)
-              for c, idx in g.items()} for (xyz, _), g in zip(scans, groups, strict=True)]
-    kept_xyz, kept_labels, per_round = [], [], []
-    points_in = movers_in = movers_removed = static_in = static_lost = 0
-    for i, (xyz, labels) in enumerate(scans):
+    trees = []
+    for xyz, lab in scans:
+        groups = {None: np.arange(len(lab))} if not filt.same_class else \
+            {int(c): np.flatnonzero(lab == c) for c in np.unique(lab)}
+        trees.append({c: cKDTree(np.asarray(xyz[idx], np.float64), balanced_tree=False, compact_nodes=False)
+                      for c, idx in groups.items() if len(idx)})
+    masks = []
+    for i, (xyz, labels) in enumerate(zip(query_xyz, query_labels, strict=True)):
         seen = np.ones(len(xyz), np.int32)                       # its own round
+        groups = {None: np.arange(len(labels))} if not filt.same_class else \
+            {int(c): np.flatnonzero(labels == c) for c in np.unique(labels)}
         for j in range(n):
             if j == i:
                 continue
-            for c, idx in groups[i].items():
-                if c in trees[j]:
-                    d, _ = trees[j][c].query(xyz[idx], k=1, distance_upper_bound=filt.eps_d, workers=-1)
+            for c, idx in groups.items():
+                if c in trees[j] and len(idx):
+                    d, _ = trees[j][c].query(xyz[idx], k=1, distance_upper_bound=filt.eps_d, workers=workers)
                     seen[idx] += d < filt.eps_d
-        keep = seen >= filt.delta * n - 1e-9
+        masks.append(seen >= filt.delta * n - 1e-9)
+    return masks
+
+
+def fused(scans: list[tuple[np.ndarray, np.ndarray]], masks: list[np.ndarray],
+          table: ClassTable = DEFAULT_TABLE) -> tuple[np.ndarray, np.ndarray, FusionReport]:
+    """The kept points of every round (in round and point order) and the report of what Eq. 1 removed."""
+    points_in = movers_in = movers_removed = static_in = static_lost = 0
+    per_round = []
+    for (xyz, labels), keep in zip(scans, masks, strict=True):
         static = table.static_mask(labels)
         points_in += len(xyz)
         movers_in += int((~static).sum())
         movers_removed += int((~static & ~keep).sum())
         static_in += int(static.sum())
         static_lost += int((static & ~keep).sum())
-        kept_xyz.append(xyz[keep])
-        kept_labels.append(labels[keep])
         per_round.append(int(keep.sum()))
-    xyz = np.concatenate(kept_xyz).astype(np.float32)
-    labels = np.concatenate(kept_labels)
-    return xyz, labels, FusionReport(n, points_in, len(labels), movers_in, movers_removed, static_in, static_lost,
-                                     per_round)
+    xyz = np.concatenate([x[k] for (x, _), k in zip(scans, masks, strict=True)]).astype(np.float32)
+    labels = np.concatenate([lab[k] for (_, lab), k in zip(scans, masks, strict=True)])
+    return xyz, labels, FusionReport(len(scans), points_in, len(labels), movers_in, movers_removed, static_in,
+                                     static_lost, per_round)
