@@ -17,31 +17,47 @@ Scan = tuple[np.ndarray, np.ndarray]
 
 
 def partition(scans: list[Scan], tile_size: float, halo: float) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """tile id -> per round (indices of its points in the tile, indices of its points in the tile's halo box)."""
+    """tile id -> per round (indices of its points in the tile, indices of its points in the tile's halo box: the
+    tile's own and those of its neighbours within `halo` of the shared edge)."""
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     empty = np.zeros(0, np.int64)
     for r, (xyz, _) in enumerate(scans):
         xy = np.asarray(xyz[:, :2], np.float64)
-        core = _groups(np.floor(xy / tile_size).astype(np.int64))
+        cell = np.floor(xy / tile_size).astype(np.int64)
+        frac = xy - cell * tile_size
+        low, high = frac < halo, frac >= tile_size - halo          # near an edge: in the neighbour's halo
+        core = _groups(cell, np.arange(len(xy)))
         near: dict[tuple[int, int], list[np.ndarray]] = {}
-        for dx in (-halo, halo):              # the box's corners: every cell the point's halo touches
-            for dy in (-halo, halo):
-                for key, idx in _groups(np.floor((xy + [dx, dy]) / tile_size).astype(np.int64)).items():
-                    near.setdefault(key, []).append(idx)
+        for ox in (-1, 0, 1):
+            for oy in (-1, 0, 1):
+                if ox == oy == 0:
+                    continue
+                m = np.ones(len(xy), bool)
+                for axis, o in ((0, ox), (1, oy)):
+                    if o:
+                        m &= (low if o < 0 else high)[:, axis]
+                idx = np.flatnonzero(m)
+                for key, members in _groups(cell[idx] + [ox, oy], idx).items():
+                    near.setdefault(key, []).append(members)
         for key in core.keys() | near.keys():
-            tid = tile_id(*key)
-            rounds = parts.setdefault(tid, [(empty, empty)] * len(scans))
-            halo_idx = np.unique(np.concatenate(near[key])) if key in near else empty
-            rounds[r] = (core.get(key, empty), halo_idx)
+            own = core.get(key, empty)
+            rounds = parts.setdefault(tile_id(*key), [(empty, empty)] * len(scans))
+            rounds[r] = (own, np.sort(np.concatenate([own, *near.get(key, [])])))
     return {tid: p for tid, p in parts.items() if any(len(c) for c, _ in p)}
 
 
-def _groups(cells: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
-    order = np.lexsort((cells[:, 1], cells[:, 0]))
-    cells = cells[order]
-    starts = np.flatnonzero(np.r_[True, np.any(cells[1:] != cells[:-1], axis=1)])
-    return {tuple(cells[s].tolist()): np.sort(order[s:e]) for s, e in zip(starts, np.r_[starts[1:], len(order)],
-                                                                            strict=True)}
+def _groups(cells: np.ndarray, idx: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+    """idx grouped by their (x, y) cell, each group in increasing order (one argsort of one int64 key)."""
+    if not len(idx):
+        return {}
+    lo = cells.min(axis=0)
+    ny = int(cells[:, 1].max() - lo[1]) + 1
+    key = (cells[:, 0] - lo[0]) * ny + (cells[:, 1] - lo[1])
+    order = np.argsort(key, kind="stable")                       # stable: indices stay increasing in a group
+    key = key[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    return {(int(lo[0] + key[s] // ny), int(lo[1] + key[s] % ny)): idx[order[s:e]]
+            for s, e in zip(starts, np.r_[starts[1:], len(order)], strict=True)}
 
 
 def tile_masks(halo_scans: list[Scan], core_scans: list[Scan], filt: ConsistencyFilter) -> list[np.ndarray]:
