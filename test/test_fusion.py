@@ -99,7 +99,8 @@ def test_eq1_tile_by_tile_on_dask_workers_is_the_single_process_build_bit_for_bi
          "--eps-d", "0.1", "--tile-size", "5", "--json", *extra], capture_output=True, text=True, timeout=300)
     one, two = run("one"), run("two", "--scheduler", "local", "--workers", "2")
     assert one.returncode == 0 and two.returncode == 0, (one.stderr, two.stderr[-3000:])
-    assert json.loads(one.stdout.strip().splitlines()[-1]) == json.loads(two.stdout.strip().splitlines()[-1])
+    reports = [json.loads(r.stdout.strip().splitlines()[-1]) for r in (one, two)]
+    assert reports[0].pop("eq1_s") > 0 and reports[1].pop("eq1_s") > 0 and reports[0] == reports[1]
     a, b = SemanticMap.load(tmp_path / "one"), SemanticMap.load(tmp_path / "two")
     assert sorted(a.tiles) == sorted(b.tiles)
     for tid in a.tiles:

@@ -107,6 +107,7 @@ def cmd_build(args: argparse.Namespace) -> int:
             xyz, labels = read_ply(path)
             check_points(xyz, labels, DEFAULT_TABLE, str(path))
             scans.append((xyz, labels))
+        t_eq1 = time.perf_counter()
         if args.scheduler:
             from ..core.fusion_tiles import dask_compute, temporal_consistency_tiled
 
@@ -116,6 +117,7 @@ def cmd_build(args: argparse.Namespace) -> int:
                                                              dask_compute(args.scheduler, args.workers))
         else:
             xyz, labels, report = temporal_consistency(scans, filt)
+        eq1_s = time.perf_counter() - t_eq1
         if not len(labels):
             raise MapFormatError("Eq. 1 kept no point: are the rounds aligned, and eps_d above their spacing?")
         xyz, labels = voxel_downsample(xyz, labels, args.voxel)
@@ -127,7 +129,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     print(report.summary())
     print(f"wrote {args.out}: {smap.num_points} points in {len(smap.tiles)} tiles")
     if args.json:
-        print(json.dumps(report.as_dict()))
+        print(json.dumps({**report.as_dict(), "eq1_s": round(eq1_s, 2)}))
     return 0
 
 

@@ -66,12 +66,10 @@ def tile_masks(halo_scans: list[Scan], core_scans: list[Scan], filt: Consistency
 
 
 def temporal_consistency_tiled(scans: list[Scan], filt: ConsistencyFilter, tile_size: float,
-                               compute: Callable[[dict[str, object]], dict[str, list[np.ndarray]]],
+                               compute: Callable[[dict[str, tuple]], dict[str, list[np.ndarray]]],
                                table: ClassTable = DEFAULT_TABLE) -> tuple[np.ndarray, np.ndarray, FusionReport]:
-    """temporal_consistency's result, its tiles' tasks run by compute({tile id: dask.delayed task}) -> {tile id:
-    masks}; a failed tile's error names it."""
-    import dask
-
+    """temporal_consistency's result, its tiles' tasks (tile id -> tile_masks' arguments) run by compute, which
+    returns each tile's masks; a failed tile's error names it."""
     if len(scans) < 2:
         raise ValueError(f"Eq. 1 needs at least 2 scan rounds, got {len(scans)}")
     parts = partition(scans, tile_size, filt.eps_d)
@@ -79,7 +77,7 @@ def temporal_consistency_tiled(scans: list[Scan], filt: ConsistencyFilter, tile_
     for tid, rounds in parts.items():
         halo = [(xyz[h], lab[h]) for (xyz, lab), (_, h) in zip(scans, rounds, strict=True)]
         core = [(xyz[c], lab[c]) for (xyz, lab), (c, _) in zip(scans, rounds, strict=True)]
-        tasks[tid] = dask.delayed(tile_masks, pure=True, name=f"eq1-tile-{tid}")(halo, core, filt)
+        tasks[tid] = (halo, core, filt)
     results = compute(tasks)
     masks = [np.zeros(len(lab), bool) for _, lab in scans]
     for tid, rounds in parts.items():
@@ -88,18 +86,23 @@ def temporal_consistency_tiled(scans: list[Scan], filt: ConsistencyFilter, tile_
     return fused(scans, masks, table)
 
 
-def dask_compute(scheduler: str, workers: int = 2) -> Callable[[dict[str, object]], dict[str, list[np.ndarray]]]:
-    """compute() on a local cluster of `workers` processes (`local`) or the scheduler at a tcp:// address."""
-    def compute(tasks: dict[str, object]) -> dict[str, list[np.ndarray]]:
+def dask_compute(scheduler: str, workers: int = 2) -> Callable[[dict[str, tuple]], dict[str, list[np.ndarray]]]:
+    """compute() on a local cluster of `workers` processes (`local`) or the scheduler at a tcp:// address: each
+    tile's points scattered to a worker (not through the scheduler), its task submitted under the tile's name,
+    retried by Dask if its worker is lost."""
+    def compute(tasks: dict[str, tuple]) -> dict[str, list[np.ndarray]]:
         from distributed import Client, LocalCluster
 
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) \
             if scheduler == "local" else None
         try:
             with Client(cluster if cluster is not None else scheduler) as client:
-                futures = client.compute(list(tasks.values()))
+                ids = list(tasks)
+                data = client.scatter([tasks[t][:2] for t in ids], hash=False)       # one round trip for all
+                futures = {t: client.submit(_run_tile, d, tasks[t][2], key=f"eq1-tile-{t}")
+                           for t, d in zip(ids, data, strict=True)}
                 out = {}
-                for tid, future in zip(tasks, futures, strict=True):
+                for tid, future in futures.items():
                     try:
                         out[tid] = future.result()
                     except Exception as e:
@@ -110,3 +113,7 @@ def dask_compute(scheduler: str, workers: int = 2) -> Callable[[dict[str, object
             if cluster is not None:
                 cluster.close()
     return compute
+
+
+def _run_tile(data: tuple[list[Scan], list[Scan]], filt: ConsistencyFilter) -> list[np.ndarray]:
+    return tile_masks(*data, filt)
