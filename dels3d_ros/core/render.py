@@ -151,7 +151,7 @@ class PreparedTile:
 
     origin: np.ndarray          # tile-local coordinates are relative to this (float32 precision far from 0)
     corners: np.ndarray         # (8, 3) bounding box corners in map coordinates
-    vertices: np.ndarray        # (N, 4) float32: tile-local x, y, z and the label
+    vertices: np.ndarray | None  # (N, 4) float32: tile-local x, y, z and the label; None once uploaded
     cell_first: np.ndarray      # (C,) first vertex of each LOD cell
     cell_count: np.ndarray      # (C,) points of each cell
     cell_center: np.ndarray     # (C, 3) map coordinates
@@ -159,7 +159,7 @@ class PreparedTile:
 
     @property
     def count(self) -> int:
-        return len(self.vertices)
+        return int(self.cell_count.sum())
 
 
 def prepare_tile(xyz: np.ndarray, labels: np.ndarray) -> PreparedTile:
@@ -221,6 +221,7 @@ class LabelRenderer:
             return
         buf = self.ctx.buffer(tile.vertices)
         vao = self.ctx.vertex_array(self.prog, [(buf, "3f 1f", "in_pos", "in_label")])
+        tile.vertices = None           # the buffer holds them: a second copy would double the tiles' memory
         self.tiles[tile_id] = _GLTile(tile, vao, buf)
 
     def drop_tile(self, tile_id: str) -> None:

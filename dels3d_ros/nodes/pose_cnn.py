@@ -66,7 +66,7 @@ class PoseCNNNode(ManagedNode):
             if not p["map_path"]:
                 raise StartupError(f"iterations {self.iterations} needs map_path (the map to render again from)")
             try:
-                smap = open_map(p["map_path"])        # the index: tiles are read around the pose, not all
+                smap = open_map(p["map_path"], cache_points=0)   # the index; tiles read around the pose into GL
                 self.renderer = TileWindow(smap, open_renderer(map_splat_table(smap)), float(p["tile_radius"]))
             except (OSError, ValueError) as e:
                 raise StartupError(f"map_path {p['map_path']}: {e}") from None
