@@ -28,6 +28,23 @@ def test_nearest_road_cell_is_exact(seed):
     assert np.all(off[:, grid.mask] == 0)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_the_nearest_road_cell_searched_around_a_cell_is_the_whole_grids_transforms(seed):
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((700, 900), bool)
+    for r, c in rng.integers(0, [700, 900], (6, 2)):          # a few roads, far apart: windows must grow
+        mask[max(0, r - 2):r + 3, :] |= rng.random() < 0.5
+        mask[:, max(0, c - 2):c + 3] |= rng.random() < 0.5
+    mask[rng.integers(700), rng.integers(900)] = True
+    grid = RoadGrid((0.0, 0.0), 0.05, mask)
+    table = RoadGrid((0.0, 0.0), 0.05, mask).nearest_road_cell
+    for r, c in rng.integers(0, [700, 900], (300, 2)):
+        nr, nc = grid.nearest_road_cell_of(int(r), int(c))
+        assert mask[nr, nc]
+        assert np.hypot(nr - r, nc - c) == pytest.approx(np.hypot(table[0, r, c] - r, table[1, r, c] - c))
+    assert grid._nearest is None                              # no table was made
+
+
 def test_off_road_translation_moves_onto_the_nearest_road_cell_and_keeps_height():
     # A 4 m wide road along x at y in [0, 4), points every 2 cm, and a building at y = 10.
     xs, ys = np.meshgrid(np.arange(0, 20, 0.02), np.arange(0, 4, 0.02))

@@ -65,7 +65,8 @@ class RoadGrid:
 
     @property
     def nearest_road_cell(self) -> np.ndarray:
-        """(2, H, W) int32: (row, col) of the nearest road cell of every cell, exact Euclidean."""
+        """(2, H, W) int32: (row, col) of the nearest road cell of every cell, exact Euclidean (8 bytes a cell:
+        for offsets(); a single cell's is nearest_road_cell_of's, which needs no table)."""
         if self._nearest is None:
             self._nearest = ndimage.distance_transform_edt(
                 ~self.mask, return_distances=False, return_indices=True).astype(np.int32, copy=False)
@@ -86,13 +87,34 @@ class RoadGrid:
         inside = (rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < h)
         return np.clip(rc[:, 1], 0, h - 1), np.clip(rc[:, 0], 0, w - 1), inside
 
+    def nearest_road_cell_of(self, row: int, col: int) -> tuple[int, int]:
+        """The nearest road cell to cell (row, col), exact, without the whole grid's table: the road cells of a
+        window around it, the window doubled until the nearest found is no further than the window's edge (any
+        cell outside it is further), or the window is the grid."""
+        if self._nearest is not None:
+            return int(self._nearest[0, row, col]), int(self._nearest[1, row, col])
+        h, w = self.mask.shape
+        half = 64
+        while True:
+            r0, r1, c0, c1 = max(0, row - half), min(h, row + half + 1), max(0, col - half), min(w, col + half + 1)
+            cells = np.argwhere(self.mask[r0:r1, c0:c1]) + [r0, c0]
+            whole = (r0, c0, r1, c1) == (0, 0, h, w)
+            if len(cells):
+                d2 = ((cells - [row, col]) ** 2).sum(axis=1)
+                k = int(np.argmin(d2))
+                edge = min(row - r0 if r0 else np.inf, r1 - 1 - row if r1 < h else np.inf,
+                           col - c0 if c0 else np.inf, c1 - 1 - col if c1 < w else np.inf)
+                if whole or d2[k] <= edge * edge:
+                    return int(cells[k, 0]), int(cells[k, 1])
+            half *= 2
+
     def move_onto_road(self, t: np.ndarray) -> tuple[np.ndarray, bool]:
         """Road rectification (Sec. 4.2): t with x, y moved to the nearest road cell centre when off road."""
         t = np.asarray(t, dtype=np.float64)
         row, col, _ = self.cell_of(t[None, :2])
         if self.mask[row[0], col[0]]:
             return t.copy(), False
-        near_row, near_col = self.nearest_road_cell[:, row[0], col[0]]
+        near_row, near_col = self.nearest_road_cell_of(int(row[0]), int(col[0]))
         out = t.copy()
         out[0] = self.origin[0] + (near_col + 0.5) * self.resolution
         out[1] = self.origin[1] + (near_row + 0.5) * self.resolution

@@ -356,8 +356,8 @@ class Renderer(ManagedNode):
         self._in_worker(self._prepare_road_grid, grid)
 
     def _prepare_road_grid(self, grid) -> None:
-        """Worker: the exact transform (seconds for a town) before the grid is used; until then, no road prior."""
-        _ = grid.nearest_road_cell        # computed here, cached in the grid
+        """Worker: hand the unpacked grid to the GL thread (a pose's nearest road cell is searched around it when
+        needed: no table of the whole grid)."""
         self._post_to_gl(lambda: setattr(self, "road_grid", grid))
 
     def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
