@@ -74,3 +74,15 @@ def case_stats(case: str, times_s: list[float]) -> dict:
     ms = np.array(times_s) * 1e3
     return {"case": case, "median_ms": round(float(np.median(ms)), 3),
             "p95_ms": round(float(np.percentile(ms, 95)), 3), "frames": len(ms)}
+
+
+def print_result(result: dict, json_only: bool) -> None:
+    """A benchmark's figures one per line (unless json_only), then the JSON object on the last line."""
+    import json
+
+    if not json_only:
+        width = max(len(k) for k in result)
+        for k, v in result.items():
+            if k != "versions":
+                print(f"{k:>{width}}: {v}")
+    print(json.dumps(result))

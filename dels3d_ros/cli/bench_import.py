@@ -4,7 +4,6 @@ release's layout (core/datasets/layouts.py): a 26 m wide street with facades and
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import shutil
 import subprocess
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .bench_common import machine_info, progress
+from .bench_common import machine_info, print_result, progress
 
 WINDOW_M = 100.0          # metres of street per window
 OVERLAP_M = 2.0           # each window reaches this far into the next, as the release's do
@@ -106,9 +105,5 @@ def cmd_bench_import(args: argparse.Namespace) -> int:
               "window_points": args.window_points, "voxel": args.voxel, **layout,
               "import_s": round(import_s, 1), "import_peak_rss_mb": round(rss_mb, 1), "peak_rss_target_mb": 4096,
               "map_points": meta["map"]["points"], "map_tiles": meta["map"]["tiles"], **machine_info()}
-    if not args.json:
-        for k, v in result.items():
-            if k != "versions":
-                print(f"{k:>20}: {v}")
-    print(json.dumps(result))
+    print_result(result, args.json)
     return 0

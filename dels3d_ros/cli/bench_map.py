@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .bench_common import machine_info, median_time, peak_rss_mb, progress
+from .bench_common import machine_info, median_time, peak_rss_mb, print_result, progress
 
 
 def add_parser(bsub) -> None:
@@ -81,9 +80,5 @@ def cmd_bench_map(args: argparse.Namespace) -> int:
         "peak_rss_mb": round(peak_rss_mb(), 1), "input_rss_mb": round(rss_input, 1),
         "repeats": args.repeats, **machine_info(),
     }
-    if not args.json:
-        for k, v in result.items():
-            if k != "versions":
-                print(f"{k:>28}: {v}")
-    print(json.dumps(result))
+    print_result(result, args.json)
     return 0
