@@ -10,7 +10,16 @@ export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: setup demo test lint train colcon-check clean
-setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm $(VENV)/.stamp-browser
+setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm $(VENV)/.stamp-browser $(if $(filter 1,$(GPU)),$(VENV)/.stamp-gpu)
+
+# GPU=1: torch from PyTorch's CUDA index instead of the CPU build, the version constraints.txt pins (the nodes,
+# eval and train then run on `--device auto`'s CUDA). Not run on this machine kind (no GPU).
+TORCH_CUDA_INDEX ?= https://download.pytorch.org/whl/cu128
+$(VENV)/.stamp-gpu: $(VENV)/.stamp-pip
+	@echo "pip: torch from $(TORCH_CUDA_INDEX) (CUDA)"
+	@$(PY) -m pip install -q --index-url $(TORCH_CUDA_INDEX) "$$(grep '^torch==' constraints.txt)"
+	@$(PY) -c 'import torch; print("torch", torch.__version__, "CUDA", torch.cuda.is_available())'
+	@touch $@
 
 # Debian packages: installed only when one is missing, so a set-up machine skips apt entirely.
 $(VENV)/.stamp-apt: Makefile
