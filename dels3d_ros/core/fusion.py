@@ -64,17 +64,12 @@ def consistency_masks(scans: list[tuple[np.ndarray, np.ndarray]], query_xyz: lis
     its own counted; the other rounds' points are `scans` (all of them, or those of a tile and its halo)."""
     n = len(scans)
     # one tree per round, or per round and class: the confirming point is then always of the same class
-    trees = []
-    for xyz, lab in scans:
-        groups = {None: np.arange(len(lab))} if not filt.same_class else \
-            {int(c): np.flatnonzero(lab == c) for c in np.unique(lab)}
-        trees.append({c: cKDTree(np.asarray(xyz[idx], np.float64), balanced_tree=False, compact_nodes=False)
-                      for c, idx in groups.items() if len(idx)})
+    trees = [{c: cKDTree(np.asarray(xyz[idx], np.float64), balanced_tree=False, compact_nodes=False)
+              for c, idx in _groups(lab, filt.same_class).items() if len(idx)} for xyz, lab in scans]
     masks = []
     for i, (xyz, labels) in enumerate(zip(query_xyz, query_labels, strict=True)):
         seen = np.ones(len(xyz), np.int32)                       # its own round
-        groups = {None: np.arange(len(labels))} if not filt.same_class else \
-            {int(c): np.flatnonzero(labels == c) for c in np.unique(labels)}
+        groups = _groups(labels, filt.same_class)
         for j in range(n):
             if j == i:
                 continue
@@ -84,6 +79,13 @@ def consistency_masks(scans: list[tuple[np.ndarray, np.ndarray]], query_xyz: lis
                     seen[idx] += d < filt.eps_d
         masks.append(seen >= filt.delta * n - 1e-9)
     return masks
+
+
+def _groups(labels: np.ndarray, by_class: bool) -> dict[int | None, np.ndarray]:
+    """The points' indices by class (or all under None): with same_class a point meets only its own class."""
+    if not by_class:
+        return {None: np.arange(len(labels))}
+    return {int(c): np.flatnonzero(labels == c) for c in np.unique(labels)}
 
 
 def fused(scans: list[tuple[np.ndarray, np.ndarray]], masks: list[np.ndarray],

@@ -24,6 +24,7 @@ from .semantic_map import (
     estimate_point_spacing,
     load_header,
     read_tile,
+    voxel_downsample,
 )
 
 log = logging.getLogger(__name__)
@@ -121,8 +122,6 @@ class TileWindow:
 def viewer_cloud(smap: SemanticMap, voxel: float, max_points: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """The map thinned to one point per voxel, tile by tile (one tile read at a time), then strided down to
     max_points; and the ids of tiles refused on the way."""
-    from .semantic_map import voxel_downsample
-
     xyz, labels, refused = [], [], []
     for tid in sorted(smap.tiles):
         try:

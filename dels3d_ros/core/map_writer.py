@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .labels import DEFAULT_TABLE, ClassTable, LabelMapping
 from .lod import lod_order
@@ -108,6 +109,8 @@ class StreamingMapWriter:
             raise ValueError(f"{self.out}: no point to write a map of")
         (self._stage / "tiles").mkdir()
         index, sizes_of, distances, road = [], {}, {}, []
+        # the cameras in the map frame, one tree for every tile's Eq. 2 distances
+        cameras = None if self._cameras is None else cKDTree(self._cameras - self.origin)
         for path in spills:
             tile = self._finish_tile(path)
             index.append(write_tile(self._stage, tile, self.config.tile_size))
@@ -115,8 +118,8 @@ class StreamingMapWriter:
             # int32 halves what the road cells hold (a cell index fits it for 100 000 km at 5 cm)
             road.append(road_cells(tile.xyz, tile.labels, self.config.classes, self.config.road_resolution)
                         .astype(np.int32))
-            if self._cameras is not None:
-                self._add_distances(distances, tile)
+            if cameras is not None:
+                self._add_distances(distances, tile, cameras)
             path.unlink()
         shutil.rmtree(self._stage / "spill")
         index.sort(key=lambda e: e["id"])
@@ -149,8 +152,7 @@ class StreamingMapWriter:
         order = lod_order(xyz, seed=len(labels))
         return Tile(path.stem, np.ascontiguousarray(xyz[order]), np.ascontiguousarray(labels[order]))
 
-    def _add_distances(self, acc: dict[int, tuple[float, int]], tile: Tile) -> None:
-        cameras = self._cameras - self.origin
+    def _add_distances(self, acc: dict[int, tuple[float, int]], tile: Tile, cameras: cKDTree) -> None:
         for c, (mean, n) in class_distances(tile.xyz, tile.labels, cameras,
                                             self.config.splat_samples_per_tile).items():
             total, count = acc.get(c, (0.0, 0))

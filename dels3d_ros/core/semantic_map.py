@@ -105,19 +105,19 @@ def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> d
 def splat_sizes(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarray,
                 size_range: tuple[float, float] = SPLAT_RANGE, max_samples: int = 200_000) -> dict[int, float]:
     """Class splat sizes, paper Eq. 2, from the points' distances to the nearest ground-truth camera centre."""
-    means = {c: d for c, (d, _) in class_distances(xyz, labels, camera_positions, max_samples).items()}
+    tree = cKDTree(np.asarray(camera_positions, dtype=np.float64))
+    means = {c: d for c, (d, _) in class_distances(xyz, labels, tree, max_samples).items()}
     return splat_sizes_from_distances(means, size_range)
 
 
-def class_distances(xyz: np.ndarray, labels: np.ndarray, camera_positions: np.ndarray,
+def class_distances(xyz: np.ndarray, labels: np.ndarray, cameras: cKDTree,
                     max_samples: int = 200_000) -> dict[int, tuple[float, int]]:
-    """Per class: (mean distance of its points to the nearest camera centre, its number of points)."""
-    tree = cKDTree(np.asarray(camera_positions, dtype=np.float64))
+    """Per class: (mean distance of its points to the nearest camera centre, a KD-tree of them; its points)."""
     out = {}
     for c in np.unique(labels).tolist():
         idx = np.flatnonzero(labels == c)
         sample = idx[:: max(1, len(idx) // max_samples)]   # an even subsample estimates the mean
-        out[c] = (float(tree.query(xyz[sample].astype(np.float64))[0].mean()), len(idx))
+        out[c] = (float(cameras.query(xyz[sample].astype(np.float64))[0].mean()), len(idx))
     return out
 
 

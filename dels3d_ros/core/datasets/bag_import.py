@@ -28,7 +28,7 @@ from ..pose_track import PoseTrack, TrackLimits
 from ..semantic_map import map_origin, map_tile_points
 from ..stamps import stamp_ns
 from .format import DatasetError
-from .importers import ImportOptions, NewRound, _write_dataset, id_png_reader
+from .importers import ImportOptions, NewRound, id_png_reader, write_dataset
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPES = ("geometry_msgs/msg/PoseWithCovarianceStamped", "geometry_msgs/msg/PoseStamped",
@@ -83,7 +83,7 @@ def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = 
         ours = LabelMapping({c.id: c.id for c in DEFAULT_TABLE.classes}, "our class table")
         new = NewRound(name or bag.stem, opts.split, frames, id_png_reader(ours))
         opts = replace(opts, map_voxel=0.0)          # the map is already thinned: its points are kept as they are
-        summary = _write_dataset(out, camera, [new], clouds, opts,
+        summary = write_dataset(out, camera, [new], clouds, opts,
                                  {"dataset": "rosbag2", "bag": str(bag), "topics": {"image": image_topic,
                                   "camera_info": topics.camera_info, "pose": topics.pose, "labels": topics.labels},
                                   "map": str(source_map), "mounting": [float(v) for v in (

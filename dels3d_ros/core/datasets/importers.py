@@ -80,7 +80,7 @@ class NewRound:
     read_label: Callable[[Path], np.ndarray]     # a label file -> our class ids (H, W)
 
 
-def _write_dataset(out: Path, camera: PinholeCamera, rounds: list[NewRound],
+def write_dataset(out: Path, camera: PinholeCamera, rounds: list[NewRound],
                    clouds: Iterable[tuple[str, np.ndarray, np.ndarray]], opts: ImportOptions, source: dict,
                    origin: np.ndarray | None = None) -> dict:
     """The shared tail of every importer: the rounds' images and labels staged, the clouds (where, xyz, our
@@ -249,7 +249,7 @@ def import_kitti360(root: Path, seq: int, out: Path, opts: ImportOptions = Impor
             for f, s in zip(frames, stamps, strict=True)]
     mapping = LabelMapping.from_names(KITTI360_TO_NAME, "the KITTI-360 class table", strict=False)
     clouds = ((str(w), xyz, mapping(ids, str(w))) for w in windows for xyz, ids in [read_kitti360_window(w)])
-    return _write_dataset(out, camera, [NewRound(name, opts.split, rows, id_png_reader(mapping))], clouds, opts,
+    return write_dataset(out, camera, [NewRound(name, opts.split, rows, id_png_reader(mapping))], clouds, opts,
                           {"dataset": "KITTI-360", "root": str(root), "sequence": seq, "camera": camera_name})
 
 
@@ -360,7 +360,7 @@ def import_apolloscape(root: Path, road: int, out: Path, intrinsics: tuple[float
     if not files:
         raise DatasetError(f"{road_dir / 'pcd'}: no Part*.pcd clouds")
     clouds = ((str(f), xyz, mapping(ids, str(f))) for f in files for xyz, ids in read_chunks(f, "label"))
-    return _write_dataset(out, camera, rounds, clouds, opts,
+    return write_dataset(out, camera, rounds, clouds, opts,
                           {"dataset": "ApolloScape", "root": str(root), "road": road,
                            "records": [r.name for r in rounds]})
 
@@ -486,7 +486,7 @@ def import_zpark(root: Path, out: Path, opts: ImportOptions = ImportOptions(),
     if not files:
         raise DatasetError(f"{root / 'semantic_3D_point'}: no .pcd cloud")
     clouds = ((str(f), xyz, labels) for f in files for xyz, labels in _zpark_cloud(f, ids, by_color))
-    return _write_dataset(out, camera, rounds, clouds, opts,
+    return write_dataset(out, camera, rounds, clouds, opts,
                           {"dataset": "Zpark (DeLS-3D)", "root": str(root), "scenes": scenes,
                            "unsplit_scenes": sorted(set(scenes) - test - train)})
 

@@ -145,7 +145,7 @@ def write_zpark_layout(ds: Dataset, root: Path, rounds: list[tuple[str, str, str
             d.mkdir(parents=True, exist_ok=True)
         names = []
         for f, stamp, pose in zip(r.frames, r.stamps_ns, r.poses, strict=True):
-            stem = _apollo_image(ds, round_name, f, stamp, cam, images)
+            stem = _image_named_by_stamp(ds, round_name, f, stamp, cam, images)
             names.append(f"{stem}.jpg")
             roll, pitch, yaw = pose.as_euler()
             (poses / f"{stem}.txt").write_text(" ".join(f"{v:.9f}" for v in (*pose.t, roll, pitch, yaw)) + "\n")
@@ -161,7 +161,7 @@ def write_zpark_layout(ds: Dataset, root: Path, rounds: list[tuple[str, str, str
     _write_color_pcd(root / "semantic_3D_point" / "BkgCloud.pcd", xyz, palette[zids])
 
 
-def _apollo_image(ds: Dataset, round_name: str, frame: int, stamp: int, camera: str, folder: Path) -> str:
+def _image_named_by_stamp(ds: Dataset, round_name: str, frame: int, stamp: int, camera: str, folder: Path) -> str:
     """The frame's image as ApolloScape names it (yymmdd_hhmmssmmm_<camera>.jpg); its stem."""
     t = dt.datetime.fromtimestamp(stamp // 10**9, dt.UTC)
     stem = f"{t:%y%m%d_%H%M%S}{stamp % 10**9 // 10**6:03d}_{camera}"
@@ -183,7 +183,7 @@ def write_apolloscape_layout(ds: Dataset, root: Path, road: int, rounds: list[tu
             d.mkdir(parents=True, exist_ok=True)
         lines = []
         for f, stamp, pose in zip(r.frames, r.stamps_ns, r.poses, strict=True):
-            stem = _apollo_image(ds, round_name, f, stamp, cam, images)
+            stem = _image_named_by_stamp(ds, round_name, f, stamp, cam, images)
             values = (*pose.as_euler(), *pose.t)
             lines.append(f"{stem}.jpg " + ",".join(f"{v:.9f}" for v in values) + "\n")
             cv2.imwrite(str(labels / f"{stem}.png"), ids[ds.labels(round_name, f)].astype(np.uint8))
