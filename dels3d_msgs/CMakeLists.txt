@@ -12,7 +12,6 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TileInfo.msg"
   "msg/MapInfo.msg"
   "msg/MapTile.msg"
-  "msg/RoadGrid.msg"
   "msg/LabelMap.msg"
   "srv/GetTiles.srv"
   "srv/SetPose.srv"

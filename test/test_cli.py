@@ -1,4 +1,5 @@
 import json
+import shutil
 
 import pytest
 from cli_in_process import dels3d
@@ -87,9 +88,15 @@ def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and
 
 def test_map_info_validates_and_names_the_bad_field(small_map, tmp_path):
     ok = dels3d("map", "info", str(small_map))
-    assert ok.returncode == 0 and "road grid" in ok.stdout
+    assert ok.returncode == 0 and "road prior: cells of 0.05 m in" in ok.stdout
     bad = dels3d("map", "info", str(tmp_path / "missing"))
     assert bad.returncode == 2 and "does not exist" in bad.stderr
+    copy = tmp_path / "copy"
+    shutil.copytree(small_map, copy)
+    road = sorted((copy / "tiles").glob("*.road.npy"))[0]
+    road.write_bytes(road.read_bytes()[:-10])                 # truncated: every tile is read to find it
+    bad = dels3d("map", "info", str(copy))
+    assert bad.returncode == 2 and str(road) in bad.stderr and "points" in bad.stdout
 
 
 @pytest.mark.parametrize("args", [["--help"], ["map", "simple", "--help"], ["bench", "map", "--help"],

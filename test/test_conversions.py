@@ -4,7 +4,7 @@ from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from dels3d_ros.core.camera import PinholeCamera
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.road_prior import RoadGrid
+from dels3d_ros.core.semantic_map import Tile
 from dels3d_ros.nodes import conversions as conv
 
 HDR = conv.header(frame_id="map")
@@ -60,15 +60,19 @@ def test_image_rows_with_padding_are_honoured():
         conv.msg_to_image(msg)
 
 
-def test_pose_camera_and_road_grid_round_trips():
+def test_pose_camera_and_a_tiles_road_cells_round_trip():
     p = Pose.from_euler(0.1, 0.2, 0.3, [1, 2, 3])
     q = conv.msg_to_pose(conv.pose_to_msg(p))
     np.testing.assert_allclose(q.as_matrix(), p.as_matrix(), atol=1e-12)
     cam = PinholeCamera(500, 480, 303.5, 255.5, 608, 512)
     assert conv.msg_to_camera(conv.camera_to_msg(cam, HDR)) == cam
-    mask = np.random.default_rng(2).random((17, 23)) < 0.2
-    grid = conv.msg_to_road_grid(conv.road_grid_to_msg(RoadGrid((1.5, -2.0), 0.05, mask, (2, 3, 4)), HDR))
-    assert np.array_equal(grid.mask, mask) and grid.origin == (1.5, -2.0) and grid.road_classes == (2, 3, 4)
+    xyz, labels = np.zeros((3, 3), np.float32), np.ones(3, np.uint8)
+    mask = np.random.default_rng(2).random((23, 23)) < 0.2
+    msg = conv.tile_to_msg(Tile("1_-2", xyz, labels), 1.15, HDR, mask)
+    assert np.array_equal(conv.msg_to_road_block(msg, 23), mask)
+    assert conv.msg_to_road_block(conv.tile_to_msg(Tile("1_-2", xyz, labels), 1.15, HDR), 23) is None
+    with pytest.raises(ValueError, match="road_bits"):
+        conv.msg_to_road_block(msg, 24)
 
 
 def test_zero_focal_length_camera_info_is_refused():

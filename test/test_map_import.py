@@ -59,8 +59,10 @@ def test_a_map_streamed_in_chunks_equals_the_map_of_the_whole_cloud(world, tmp_p
     assert written.points == streamed.num_points == whole.num_points < len(labels)
     assert_same_tiles(streamed, whole)
     assert streamed.point_spacing == pytest.approx(whole.point_spacing, abs=1e-5)
-    np.testing.assert_array_equal(streamed.road_grid.mask, whole.road_grid.mask)
-    assert streamed.road_grid.origin == whole.road_grid.origin
+    road = [tid for tid in whole.tiles if whole.road_block(tid) is not None]
+    assert road and road == [tid for tid in streamed.tiles if streamed.road_block(tid) is not None]
+    for tid in road:                 # each tile's gaps closed over its neighbours' cells: the whole grid's
+        np.testing.assert_array_equal(streamed.road_block(tid), whole.road_block(tid), err_msg=tid)
     assert streamed.splat_sizes.keys() == whole.splat_sizes.keys()
     for c, size in whole.splat_sizes.items():       # Eq. 2 from a per-tile subsample
         assert streamed.splat_sizes[c] == pytest.approx(size, abs=0.002), DEFAULT_TABLE[c].name

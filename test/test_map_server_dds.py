@@ -64,7 +64,7 @@ def test_late_subscriber_still_receives_the_latched_map(server, client, small_ma
     assert node.info.num_points == smap.num_points
     assert sorted(t.id for t in node.info.tiles) == sorted(smap.tiles)
     assert node.cloud.width == node.info.num_points_published and 0 < node.cloud.width < smap.num_points
-    assert (node.road_grid.width, node.road_grid.height) == smap.road_grid.mask.shape[::-1]
+    assert node.info.road_resolution == smap.road_resolution > 0
     by_id = {c.id: c for c in node.info.classes}
     assert by_id[9].name == "light-pole" and by_id[9].loss_weight == 100.0
     assert by_id[9].splat_size == pytest.approx(smap.splat_sizes[9], abs=1e-6)
@@ -154,16 +154,18 @@ def test_a_bad_tile_is_refused_and_counted_and_the_rest_served_and_an_unusable_m
     assert "does not exist" in missing.output
 
 
-def test_a_map_without_a_road_grid_is_served_with_the_road_prior_off(ros, small_map, tmp_path):
+def test_a_map_without_a_road_prior_is_served_with_the_road_prior_off(ros, small_map, tmp_path):
     roadless = tmp_path / "roadless"
     shutil.copytree(small_map, roadless)
     doc = yaml.safe_load((roadless / "map.yaml").read_text())
-    doc["road_grid"] = None
+    doc["road_resolution"] = None
+    for entry in doc["tiles"]:
+        if entry.pop("road", None):
+            (roadless / "tiles" / f"{entry['id']}.road.npy").unlink()
     (roadless / "map.yaml").write_text(yaml.safe_dump(doc))
-    (roadless / "road_grid.npz").unlink()
     proc = NodeProcess("map_server", {"map_path": str(roadless)})
     assert proc.wait_for("serving"), proc.output
-    assert "no road grid" in proc.output and "road prior off" in proc.output
+    assert "no road prior" in proc.output and "road prior off" in proc.output
     assert stop(proc.p) == 0, proc.output
 
 

@@ -87,3 +87,72 @@ def test_road_grid_round_trips_through_packed_bits_and_npz(tmp_path):
     np.savez(tmp_path / "bad.npz", format=np.array("something else"))
     with pytest.raises(ValueError, match="bad.npz"):
         RoadGrid.load(tmp_path / "bad.npz")
+
+
+def streets(seed: int, n: int = 2000) -> np.ndarray:
+    """Road cells (col, row) of a few streets, sparse (one cell in three), crossing block edges at odd places."""
+    rng = np.random.default_rng(seed)
+    cells = []
+    for _ in range(4):
+        r, c = rng.integers(-150, 250, 2)
+        cells.append(np.c_[np.arange(-200, 300, 3), np.full(167, r)])
+        cells.append(np.c_[np.full(167, c), np.arange(-200, 300, 3)])
+    cells.append(rng.integers(-200, 300, (n, 2)))
+    return np.concatenate(cells)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_block_closed_over_its_neighbours_cells_is_the_whole_grids_block(seed):
+    from dels3d_ros.core.road_prior import closed_block
+
+    cells = streets(seed)
+    whole = RoadGrid.from_cells(cells, 0.05).blocks(64)
+    for block, mask in whole.items():
+        near = cells[np.all(np.abs(cells // 64 - block) <= 1, axis=1)]
+        np.testing.assert_array_equal(closed_block(block, near, 64, 0.05), mask, err_msg=str(block))
+
+
+def test_the_road_of_the_blocks_held_moves_a_pose_as_the_whole_grid_does():
+    from dels3d_ros.core.road_prior import RoadBlocks
+
+    grid = RoadGrid.from_cells(streets(4), 0.05)
+    held = RoadBlocks(64, 0.05)
+    for block, mask in grid.blocks(64).items():
+        held.add(block, mask)
+    rng = np.random.default_rng(0)
+    lo = np.array(grid.origin)
+    for xy in rng.uniform(lo, lo + np.array(grid.mask.shape[::-1]) * 0.05, (200, 2)):
+        t = np.array([*xy, 1.5])
+        np.testing.assert_array_equal(held.move_onto_road(t)[0], grid.move_onto_road(t)[0])
+    empty = RoadBlocks(64, 0.05)
+    assert empty.move_onto_road(np.array([1.0, 2.0, 3.0]))[1] is False
+
+
+def test_an_older_maps_road_raster_is_cut_into_tiles_by_map_upgrade(tmp_path):
+    import yaml
+
+    from dels3d_ros.core.semantic_map import SemanticMap, upgrade_road_prior
+
+    rng = np.random.default_rng(5)
+    xy = np.concatenate([np.c_[rng.uniform(0, 90, 20000), rng.uniform(10, 14, 20000)],
+                         np.c_[rng.uniform(40, 44, 8000), rng.uniform(0, 60, 8000)]])
+    xyz = np.c_[xy, np.zeros(len(xy))]
+    smap = SemanticMap.from_points(xyz, np.full(len(xyz), ROAD, np.uint8), 20.0)
+    smap.save(tmp_path / "m")
+    old = tmp_path / "m"                         # as maps were written before: one raster, no per-tile files
+    doc = yaml.safe_load((old / "map.yaml").read_text())
+    for entry in doc["tiles"]:
+        if entry.pop("road", None):
+            (old / "tiles" / f"{entry['id']}.road.npy").unlink()
+    doc.pop("road_resolution")
+    doc["road_grid"] = "road_grid.npz"
+    smap.road_grid.save(old / "road_grid.npz")
+    (old / "map.yaml").write_text(yaml.safe_dump(doc))
+    as_is = SemanticMap.load(old)                # still loads
+    assert np.array_equal(as_is.road_grid.mask, smap.road_grid.mask)
+    assert upgrade_road_prior(old) == sum(smap.road_block(t) is not None for t in smap.tiles) > 0
+    assert not (old / "road_grid.npz").exists() and upgrade_road_prior(old) is None
+    upgraded = SemanticMap.load(old)
+    for tid in smap.tiles:
+        a, b = smap.road_block(tid), upgraded.road_block(tid)
+        assert (a is None and b is None) or np.array_equal(a, b), tid

@@ -48,7 +48,17 @@ def test_map_folder_round_trips_exactly(tmp_path):
     for tid, t in smap.tiles.items():
         assert np.array_equal(loaded.tiles[tid].xyz, t.xyz) and np.array_equal(loaded.tiles[tid].labels, t.labels)
     assert loaded.splat_sizes == pytest.approx(smap.splat_sizes, abs=1e-6)
-    assert np.array_equal(loaded.road_grid.mask, smap.road_grid.mask)
+    assert smap.road_grid is not None and loaded.road_resolution == smap.road_resolution
+    for tid in smap.tiles:                  # the road prior stored per tile, cell for cell
+        a, b = smap.road_block(tid), loaded.road_block(tid)
+        assert (a is None and b is None) or np.array_equal(a, b), tid
+    assert {tid for tid in smap.tiles if smap.road_block(tid) is not None}
+    # the whole grid made of the blocks puts an off-road position where the cloud's own grid does
+    grid = smap.road_grid
+    lo = np.array(grid.origin)
+    for xy in np.random.default_rng(1).uniform(lo, lo + np.array(grid.mask.shape[::-1]) * grid.resolution, (40, 2)):
+        t = np.array([*xy, 1.0])
+        np.testing.assert_array_equal(loaded.road_grid.move_onto_road(t)[0], smap.road_grid.move_onto_road(t)[0])
 
 
 def test_a_utm_sized_cloud_is_stored_relative_to_an_origin_and_keeps_its_millimetres(tmp_path):

@@ -4,7 +4,7 @@ string map_path
 ClassInfo[] classes
 float64 tile_size        # metres, edge of the square XY tile cells
 float32 point_spacing    # metres, median nearest-neighbour distance of the map points; 0 if unknown
-bool has_road_grid       # true when /dels3d/map/road_grid is published for this map
+float64 road_resolution  # metres of a road prior cell (each MapTile carries its cells); 0: no road prior
 TileInfo[] tiles
 geometry_msgs/Point min  # bounds of all points
 geometry_msgs/Point max

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.semantic_map import MapFormatError, SemanticMap
+from ..core.map_store import open_map
+from ..core.semantic_map import MapFormatError, SemanticMap, upgrade_road_prior
 from ..core.synth.simple_world import SimpleWorld
 
 DEFAULT_TEST_MAP = Path("data/test-map")
@@ -71,9 +72,19 @@ def add_parser(sub) -> None:
     m.add_argument("--force", action="store_true", help="replace an existing map folder at --out")
     m.set_defaults(func=cmd_import)
 
-    i = msub.add_parser("info", help="validate a map folder and print a summary")
+    i = msub.add_parser("info", help="validate a map folder and print a summary",
+                        description="Check map.yaml, then read every tile and road block once (one at a time: a "
+                                    "city's map checks in constant memory); exit 2 naming the files at fault.")
     i.add_argument("map", type=Path)
     i.set_defaults(func=cmd_info)
+
+    u = msub.add_parser("upgrade", help="store an older map's road prior per tile",
+                        description="Maps written before the road prior was tiled hold it in one road_grid.npz, "
+                                    "which every process that serves the map reads whole. This cuts it into one "
+                                    "file per tile beside the points (the cells the same) and rewrites map.yaml. "
+                                    "Older maps also load as they are.")
+    u.add_argument("map", type=Path)
+    u.set_defaults(func=cmd_upgrade)
 
 
 def write_simple_map(out: Path, points: int = 300_000, extent: float = 120.0, tile_size: float = 30.0,
@@ -174,29 +185,51 @@ def cmd_import(args: argparse.Namespace) -> int:
     except (MapFormatError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    grid = "yes" if written.header.road_grid is not None else "none (no road class)"
+    grid = "yes" if written.header.has_road else "none (no road class)"
     print(f"wrote {args.out}: {written.points} points in {written.tiles} tiles, origin "
-          f"{written.header.origin.tolist()}, road grid {grid} "
+          f"{written.header.origin.tolist()}, road prior {grid} "
           f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     try:
-        smap = SemanticMap.load(args.map)
+        smap = open_map(args.map)             # the index: no tile is read
     except MapFormatError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    bad = []
+    for tid in sorted(smap.entries):        # each read once; the cache evicts
+        try:
+            smap.tiles[tid]
+            if smap.has_road:
+                smap.road_block(tid)
+        except MapFormatError as e:
+            bad.append(str(e))
+    for why in bad:
+        print(f"error: {why}", file=sys.stderr)
     lo, hi = smap.bounds()
-    grid = smap.road_grid
     print(f"{args.map}: {smap.num_points} points, {len(smap.tiles)} tiles of {smap.tile_size} m, "
           f"bounds {lo.round(2).tolist()} .. {hi.round(2).tolist()}")
     if np.any(smap.origin):
         print(f"origin: {smap.origin.tolist()} (the map frame's origin in the survey's UTM/ENU frame; points and "
               "poses are relative to it)")
-    if grid is not None:
-        print(f"road grid: {grid.mask.shape[1]}x{grid.mask.shape[0]} cells of {grid.resolution} m, "
-              f"{int(grid.mask.sum())} road cells")
+    if smap.road_grid is not None:
+        print(f"road prior: one raster of {smap.road_grid.resolution} m cells (an older map: `dels3d map upgrade` "
+              "stores it per tile)")
+    elif smap.has_road:
+        print(f"road prior: cells of {smap.road_resolution} m in "
+              f"{sum(e.road is not None for e in smap.entries.values())} tiles")
     for cid, size in sorted(smap.splat_sizes.items()):
         print(f"  splat {smap.classes[cid].name:>15}: {size:.4f} m")
+    return 2 if bad else 0
+
+
+def cmd_upgrade(args: argparse.Namespace) -> int:
+    try:
+        tiles = upgrade_road_prior(args.map)
+    except MapFormatError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.map}: " + (f"road prior stored in {tiles} tiles" if tiles is not None else "nothing to upgrade"))
     return 0

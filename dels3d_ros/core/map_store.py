@@ -81,7 +81,7 @@ def open_map(path: Path, cache_points: int = CACHE_POINTS) -> SemanticMap:
     header, point_order = load_header(Path(path))
     cache = TileCache(header, point_order, cache_points)
     smap = SemanticMap(cache, header.tile_size, header.classes, header.splat_sizes, header.road_grid,
-                       header.frame_id, header.point_spacing, header.origin, header.entries)
+                       header.frame_id, header.point_spacing, header.origin, header.entries, header.road_resolution)
     if smap.point_spacing < 0:           # a map without the field: estimated from its largest tiles
         largest = sorted(header.entries, key=lambda t: -header.entries[t].points)[:16]
         smap.point_spacing = estimate_point_spacing(cache[t] for t in largest)

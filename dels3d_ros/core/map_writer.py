@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from .labels import DEFAULT_TABLE, ClassTable, LabelMapping
 from .lod import lod_order
-from .road_prior import road_cells
+from .road_prior import closed_block, closing_reach, road_cells
 from .semantic_map import (
     FLOAT32_MM,
     PLY_DTYPE,
@@ -31,10 +31,12 @@ from .semantic_map import (
     class_distances,
     estimate_point_spacing,
     read_ply,
-    road_grid_or_none,
+    road_block_cells,
     splat_sizes_from_distances,
     tile_id,
+    tile_index,
     voxel_downsample,
+    write_road_block,
     write_tile,
 )
 
@@ -47,6 +49,7 @@ class MapWriterConfig:
     tile_size: float = 40.0
     voxel: float = 0.05                 # metres; 0 keeps every point
     road_resolution: float = 0.05
+    road_fill_gaps: float = 0.3         # metres of gap closed between road cells (road_prior.close_gaps)
     classes: ClassTable = DEFAULT_TABLE
     splat_samples_per_tile: int = 2000  # per class and tile, for Eq. 2's mean distances
 
@@ -65,6 +68,7 @@ class StreamingMapWriter:
     def __init__(self, out: Path, config: MapWriterConfig = MapWriterConfig(), origin: np.ndarray | None = None,
                  camera_positions: np.ndarray | None = None, replace: bool = False):
         self.out, self.config = Path(out), config
+        road_block_cells(config.tile_size, config.road_resolution)
         if self.out.exists() and not replace:
             raise FileExistsError(f"{self.out}: exists (not replaced)")
         self.origin = None if origin is None else np.asarray(origin, np.float64)
@@ -108,28 +112,27 @@ class StreamingMapWriter:
             self.abort()
             raise ValueError(f"{self.out}: no point to write a map of")
         (self._stage / "tiles").mkdir()
-        index, sizes_of, distances, road = [], {}, {}, []
+        (self._stage / "road-spill").mkdir()
+        index, sizes_of, distances = [], {}, {}
         # the cameras in the map frame, one tree for every tile's Eq. 2 distances
         cameras = None if self._cameras is None else cKDTree(self._cameras - self.origin)
         for path in spills:
             tile = self._finish_tile(path)
             index.append(write_tile(self._stage, tile, self.config.tile_size))
             sizes_of[tile.id] = len(tile.labels)
-            # int32 halves what the road cells hold (a cell index fits it for 100 000 km at 5 cm)
-            road.append(road_cells(tile.xyz, tile.labels, self.config.classes, self.config.road_resolution)
-                        .astype(np.int32))
+            spill_road_cells(self._stage / "road-spill", road_cells(tile.xyz, tile.labels, self.config.classes,
+                                                                    self.config.road_resolution), self._block_cells)
             if cameras is not None:
                 self._add_distances(distances, tile, cameras)
             path.unlink()
         shutil.rmtree(self._stage / "spill")
         index.sort(key=lambda e: e["id"])
+        has_road = add_road_blocks(self._stage, index, self.config)
         largest = sorted(sizes_of, key=lambda t: (-sizes_of[t], t))[:SPACING_TILES]   # estimate_point_spacing's
         spacing = estimate_point_spacing(Tile(t, *read_ply(self._stage / "tiles" / f"{t}.ply")) for t in largest)
         sizes = splat_sizes_from_distances({c: total / n for c, (total, n) in sorted(distances.items())})
-        road = np.concatenate(road)          # a cell twice (on a tile edge) only marks it twice
-        header = SemanticMap({}, float(self.config.tile_size), self.config.classes, sizes,
-                             road_grid_or_none(road, self.config.road_resolution, self.config.classes), frame_id,
-                             spacing, self.origin)
+        header = SemanticMap({}, float(self.config.tile_size), self.config.classes, sizes, None, frame_id,
+                             spacing, self.origin, road_resolution=self.config.road_resolution if has_road else 0.0)
         header.write_index(self._stage, index)
         if self.out.exists():
             old = self.out.with_name(f".{self.out.name}.old")
@@ -140,6 +143,10 @@ class StreamingMapWriter:
         else:
             self._stage.rename(self.out)
         return WrittenMap(header, sum(sizes_of.values()), len(sizes_of))
+
+    @property
+    def _block_cells(self) -> int:
+        return road_block_cells(self.config.tile_size, self.config.road_resolution)
 
     def abort(self) -> None:
         """Remove what was staged; `out` is left as it was."""
@@ -164,6 +171,45 @@ class StreamingMapWriter:
     def __exit__(self, exc_type, *_) -> None:
         if exc_type is not None:
             self.abort()
+
+
+def spill_road_cells(spill: Path, cells: np.ndarray, block_cells: int, part: str = "") -> None:
+    """Append road cells (N, 2) to their blocks' spill files (`part` names a writer's own files)."""
+    # int32 halves what the cells hold (a cell index fits it for 100 000 km at 5 cm)
+    cells = np.asarray(cells).astype(np.int32)
+    block = cells // block_cells
+    for b in np.unique(block, axis=0):
+        with open(spill / f"{tile_id(*b.tolist())}{part}.bin", "ab") as f:
+            cells[np.all(block == b, axis=1)].tofile(f)
+
+
+def add_road_blocks(folder: Path, index: list[dict], config: MapWriterConfig) -> bool:
+    """Each indexed tile's road block, closed over its neighbours' spilled cells (road_prior.closed_block) so it
+    equals the whole map's grid's; writes the files, adds `road` to the entries, removes the spill. False (said
+    once) when the map has no road cell."""
+    spill = folder / "road-spill"
+    n = road_block_cells(config.tile_size, config.road_resolution)
+    if closing_reach(config.road_resolution, config.road_fill_gaps) > n:
+        raise ValueError(f"road_fill_gaps {config.road_fill_gaps} m reaches past a tile of {n} road cells")
+    files: dict[str, list[Path]] = {}
+    for f in spill.glob("*.bin"):
+        files.setdefault(f.stem.split(".")[0], []).append(f)
+    found = False
+    for entry in index:
+        ix, iy = tile_index(entry["id"])
+        near = [f for dx in (-1, 0, 1) for dy in (-1, 0, 1) for f in files.get(tile_id(ix + dx, iy + dy), [])]
+        if not near:
+            continue
+        cells = np.concatenate([np.fromfile(f, np.int32).reshape(-1, 2) for f in near])
+        block = closed_block((ix, iy), cells, n, config.road_resolution, config.road_fill_gaps)
+        if block.any():
+            entry["road"] = write_road_block(folder, entry["id"], block)
+            found = True
+    shutil.rmtree(spill)
+    if not found:
+        log.warning("the map has no road-class points (%s): it is written without a road prior and served with "
+                    "it off", ", ".join(c.name for c in config.classes.classes if c.is_road))
+    return found
 
 
 def map_from_files(files: list[Path], out: Path, mapping: LabelMapping | None = None, label_field: str | None = None,

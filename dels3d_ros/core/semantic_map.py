@@ -1,8 +1,9 @@
 """The semantic 3D map: labelled points in square XY tiles, stored as a folder.
 
-    MAP/map.yaml            frame, class table, tile size, point spacing, splat sizes, road grid file, tile index
+    MAP/map.yaml            frame, class table, tile size, point spacing, splat sizes, road resolution, tile index
     MAP/tiles/<id>.ply      binary PLY, x y z float32 + label uint8 (Open3D, PCL, CloudCompare read it)
-    MAP/road_grid.npz       the road prior (road_prior.RoadGrid)
+    MAP/tiles/<id>.road.npy the tile's road prior cells (road_prior.py), packed bits; only for tiles with road
+    MAP/road_grid.npz       older maps: the whole road prior in one raster (still read)
 
 Tile ids are "<ix>_<iy>", the tile cell covering x in [ix*size, (ix+1)*size), same for y.
 Points inside a tile are in level-of-detail order (core/lod.py; map.yaml says `point_order: lod`);
@@ -23,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from .labels import DEFAULT_TABLE, ClassTable
 from .lod import lod_order
-from .road_prior import RoadGrid, road_cells
+from .road_prior import RoadGrid, pack_block, road_cells, road_ids, unpack_block
 
 log = logging.getLogger(__name__)
 FORMAT = "dels3d-map"
@@ -79,6 +80,7 @@ class TileEntry:
     points: int
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
+    road: Path | None = None          # the tile's road block file, if it has road
 
 
 def split_into_tiles(xyz: np.ndarray, labels: np.ndarray, tile_size: float) -> dict[str, Tile]:
@@ -168,6 +170,32 @@ class SemanticMap:
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
     # map.yaml's index when the tiles are read on demand (map_store.open_map); empty for a map held whole
     entries: dict[str, TileEntry] = field(default_factory=dict)
+    road_resolution: float = 0.0   # metres of a road prior cell; 0: the map has no road prior
+    _road_blocks: dict | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.road_grid is not None and not self.road_resolution:
+            self.road_resolution = self.road_grid.resolution
+
+    @property
+    def has_road(self) -> bool:
+        return self.road_resolution > 0
+
+    @property
+    def road_block_cells(self) -> int:
+        return road_block_cells(self.tile_size, self.road_resolution)
+
+    def road_block(self, tid: str) -> np.ndarray | None:
+        """Tile tid's road prior cells, (n, n) bool (row = y), or None where it has no road: read from the tile's
+        file when the map is read on demand, cut from the whole grid when it is held."""
+        if self.road_grid is not None:
+            if self._road_blocks is None:
+                self._road_blocks = self.road_grid.blocks(self.road_block_cells)
+            return self._road_blocks.get(tile_index(tid))
+        entry = self.entries.get(tid)
+        if entry is None or entry.road is None:
+            return None
+        return read_road_block(entry.road, self.road_block_cells)
 
     @property
     def default_splat_range(self) -> tuple[float, float]:
@@ -187,6 +215,8 @@ class SemanticMap:
             camera_positions = None if camera_positions is None else np.asarray(camera_positions) - origin
         sizes = splat_sizes(xyz, labels, camera_positions) if camera_positions is not None else {}
         grid = road_grid_or_none(road_cells(xyz, labels, classes, road_resolution), road_resolution, classes)
+        if grid is not None:
+            road_block_cells(tile_size, road_resolution)      # refused now, not when it is saved
         tiles = split_into_tiles(xyz, labels, tile_size)
         return cls(tiles, float(tile_size), classes, sizes, grid, point_spacing=estimate_point_spacing(tiles.values()),
                    origin=origin)
@@ -235,18 +265,17 @@ class SemanticMap:
     def save(self, path: Path) -> None:
         path = Path(path)
         (path / "tiles").mkdir(parents=True, exist_ok=True)
-        self.write_index(path, [write_tile(path, self.tiles[tid], self.tile_size) for tid in sorted(self.tiles)])
+        self.write_index(path, [write_tile(path, self.tiles[tid], self.tile_size, self.road_block(tid))
+                                for tid in sorted(self.tiles)])
 
     def write_index(self, path: Path, index: list[dict]) -> None:
-        """map.yaml (and the road grid) for tiles already written (write_tile's entries)."""
-        if self.road_grid is not None:
-            self.road_grid.save(path / "road_grid.npz")
+        """map.yaml for tiles (and road blocks) already written (write_tile's entries)."""
         doc = {
             "format": FORMAT, "version": VERSION, "frame_id": self.frame_id,
             "tile_size": self.tile_size, "point_spacing": round(float(self.point_spacing), 5),
             "classes": self.classes.to_records(),
             "splat_sizes": {int(k): round(float(v), 6) for k, v in sorted(self.splat_sizes.items())},
-            "road_grid": "road_grid.npz" if self.road_grid is not None else None,
+            "road_resolution": float(self.road_resolution) if self.has_road else None,
             "point_order": "lod",
             "origin": [float(v) for v in self.origin],
             "tiles": index,
@@ -259,12 +288,42 @@ class SemanticMap:
         return _load_map(Path(path))
 
 
-def write_tile(path: Path, tile: Tile, tile_size: float) -> dict:
-    """The tile's PLY in MAP/tiles/ and its map.yaml index entry."""
+def write_tile(path: Path, tile: Tile, tile_size: float, road: np.ndarray | None = None) -> dict:
+    """The tile's PLY (and road block) in MAP/tiles/ and its map.yaml index entry."""
     write_ply(path / "tiles" / f"{tile.id}.ply", tile.xyz, tile.labels)
     lo, hi = tile.bounds(tile_size)
-    return {"id": tile.id, "file": f"tiles/{tile.id}.ply", "points": len(tile.labels),
-            "bounds": [round(float(v), 4) for v in (*lo, *hi)]}
+    entry = {"id": tile.id, "file": f"tiles/{tile.id}.ply", "points": len(tile.labels),
+             "bounds": [round(float(v), 4) for v in (*lo, *hi)]}
+    if road is not None:
+        entry["road"] = write_road_block(path, tile.id, road)
+    return entry
+
+
+def write_road_block(path: Path, tid: str, block: np.ndarray) -> str:
+    """A tile's road block as MAP/tiles/<id>.road.npy (packed bits); its map.yaml name."""
+    name = f"tiles/{tid}.road.npy"
+    np.save(path / name, pack_block(block), allow_pickle=False)
+    return name
+
+
+def read_road_block(file: Path, block_cells: int) -> np.ndarray:
+    """A tile's road block; MapFormatError naming the file when it is unreadable or of the wrong size."""
+    try:
+        bits = np.load(file, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise MapFormatError(f"{file}: not a road block: {e}") from None
+    try:
+        return unpack_block(bits, block_cells, str(file))
+    except ValueError as e:
+        raise MapFormatError(str(e)) from None
+
+
+def road_block_cells(tile_size: float, resolution: float) -> int:
+    """Road cells along a tile's edge; ValueError unless the tile is a whole number of cells."""
+    n = int(round(tile_size / resolution))
+    if n < 1 or abs(n * resolution - tile_size) > 1e-6 * tile_size:
+        raise ValueError(f"tile size {tile_size} m is not a whole number of road cells of {resolution} m")
+    return n
 
 
 def check_points(xyz: np.ndarray, labels: np.ndarray, classes: ClassTable, where: str) -> None:
@@ -306,9 +365,9 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 _KEYS = {"format", "version", "frame_id", "tile_size", "point_spacing", "classes", "splat_sizes", "road_grid",
-         "point_order", "origin", "tiles"}
+         "road_resolution", "point_order", "origin", "tiles"}
 FLOAT32_MM = 8192.0     # metres from the origin where float32's step reaches 1 mm (2^13 * 2^-23)
-_TILE_KEYS = {"id", "file", "points", "bounds"}
+_TILE_KEYS = {"id", "file", "points", "bounds", "road"}
 
 
 def _field(doc: dict, key: str, types, where: str):
@@ -380,7 +439,11 @@ def _load_map(path: Path) -> SemanticMap:
         spacing = estimate_point_spacing(tiles.values())
         log.warning("%s has no point_spacing (written before the field existed, or imported): estimated %.4f m "
                     "from the points", path / "map.yaml", spacing)
-    return SemanticMap(tiles, header.tile_size, header.classes, header.splat_sizes, header.road_grid,
+    grid = header.road_grid
+    if grid is None and header.has_road:
+        grid = RoadGrid.from_blocks({tile_index(t): header.road_block(t) for t, e in header.entries.items() if e.road},
+                                    header.road_block_cells, header.road_resolution, road_ids(header.classes))
+    return SemanticMap(tiles, header.tile_size, header.classes, header.splat_sizes, grid,
                        header.frame_id, spacing, header.origin)
 
 
@@ -429,7 +492,14 @@ def load_header(path: Path) -> tuple[SemanticMap, str | None]:
         bounds = _field(entry, "bounds", list, tw)
         if len(bounds) != 6 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bounds):
             raise MapFormatError(f"{tw}: field bounds: expected 6 numbers (min x y z, max x y z)")
-        entries[tid] = TileEntry(tid, file, count, tuple(map(float, bounds[:3])), tuple(map(float, bounds[3:])))
+        road = entry.get("road", None)
+        if road is not None:
+            if not isinstance(road, str):
+                raise MapFormatError(f"{tw}: field road: expected a file name")
+            road = path / road
+            if not road.is_file():
+                raise MapFormatError(f"{road}: road block file missing (listed in {tw})")
+        entries[tid] = TileEntry(tid, file, count, tuple(map(float, bounds[:3])), tuple(map(float, bounds[3:])), road)
     grid = None
     grid_file = doc.get("road_grid", None)
     if grid_file is not None:
@@ -446,8 +516,42 @@ def load_header(path: Path) -> tuple[SemanticMap, str | None]:
         spacing = float(_field(doc, "point_spacing", (int, float), where))
         if not (np.isfinite(spacing) and spacing >= 0):
             raise MapFormatError(f"{where}: field point_spacing: must be finite and >= 0 metres, got {spacing}")
-    return SemanticMap({}, tile_size, classes, sizes, grid, frame_id, spacing, _origin(doc, where), entries), \
-        point_order
+    resolution = grid.resolution if grid is not None else 0.0
+    if doc.get("road_resolution") is not None:
+        resolution = float(_field(doc, "road_resolution", (int, float), where))
+        try:
+            road_block_cells(tile_size, resolution)
+        except ValueError as e:
+            raise MapFormatError(f"{where}: field road_resolution: {e}") from None
+    if grid is None and any(e.road for e in entries.values()) and not resolution:
+        raise MapFormatError(f"{where}: field road_resolution: missing, and tiles list road blocks")
+    return SemanticMap({}, tile_size, classes, sizes, grid, frame_id, spacing, _origin(doc, where), entries,
+                       resolution), point_order
+
+
+def upgrade_road_prior(path: Path) -> int | None:
+    """An older map's road_grid.npz cut into per-tile road blocks (the same cells), map.yaml rewritten to list
+    them (replaced in one rename) and the raster removed; the tiles that got one, or None when nothing was to do."""
+    path = Path(path)
+    header, _ = load_header(path)
+    if header.road_grid is None:
+        return None
+    doc = _map_doc(path)
+    with_road = 0
+    for entry in doc["tiles"]:
+        block = header.road_block(entry["id"])
+        entry.pop("road", None)
+        if block is not None:
+            entry["road"] = write_road_block(path, entry["id"], block)
+            with_road += 1
+    grid_file = path / doc["road_grid"]
+    doc["road_grid"] = None
+    doc["road_resolution"] = float(header.road_resolution)
+    tmp = path / "map.yaml.upgrade"
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
+    tmp.replace(path / "map.yaml")
+    grid_file.unlink()
+    return with_road
 
 
 def read_tile(entry: TileEntry, header: SemanticMap, point_order: str | None = "lod") -> Tile:

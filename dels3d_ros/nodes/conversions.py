@@ -8,7 +8,6 @@ import sys
 import numpy as np
 from builtin_interfaces.msg import Time
 from dels3d_msgs.msg import ClassInfo, MapInfo, MapTile, TileInfo
-from dels3d_msgs.msg import RoadGrid as RoadGridMsg
 from geometry_msgs.msg import Point, PoseWithCovarianceStamped, TransformStamped
 from geometry_msgs.msg import Pose as PoseMsg
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
@@ -17,7 +16,7 @@ from std_msgs.msg import Header
 from ..core.camera import PinholeCamera
 from ..core.distortion import Lens
 from ..core.geometry import Pose
-from ..core.road_prior import RoadGrid
+from ..core.road_prior import pack_block, unpack_block
 from ..core.semantic_map import SemanticMap, Tile
 
 # PointField datatype -> numpy base type (sensor_msgs/PointField constants 1..8).
@@ -190,22 +189,17 @@ def point(v) -> Point:
     return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]) if len(v) > 2 else 0.0)
 
 
-def road_grid_to_msg(grid: RoadGrid, hdr: Header) -> RoadGridMsg:
-    h, w = grid.mask.shape
-    return RoadGridMsg(header=hdr, resolution=float(grid.resolution), origin=point((*grid.origin, 0.0)),
-                       width=w, height=h, road_bits=grid.packed_mask().tobytes(),
-                       road_classes=bytes(grid.road_classes))
-
-
-def msg_to_road_grid(msg: RoadGridMsg) -> RoadGrid:
-    return RoadGrid.from_packed((msg.origin.x, msg.origin.y), msg.resolution, msg.width, msg.height,
-                                np.frombuffer(msg.road_bits, dtype=np.uint8),
-                                tuple(np.frombuffer(msg.road_classes, dtype=np.uint8).tolist()))
-
-
-def tile_to_msg(tile: Tile, tile_size: float, hdr: Header) -> MapTile:
+def tile_to_msg(tile: Tile, tile_size: float, hdr: Header, road: np.ndarray | None = None) -> MapTile:
     lo, hi = tile.bounds(tile_size)
-    return MapTile(id=tile.id, min=point(lo), max=point(hi), cloud=cloud_to_msg(tile.xyz, tile.labels, hdr))
+    return MapTile(id=tile.id, min=point(lo), max=point(hi), cloud=cloud_to_msg(tile.xyz, tile.labels, hdr),
+                   road_bits=b"" if road is None else pack_block(road).tobytes())
+
+
+def msg_to_road_block(msg: MapTile, block_cells: int) -> np.ndarray | None:
+    """A MapTile's road cells, (n, n) bool, or None where it has none; ValueError when they do not fit n."""
+    if not len(msg.road_bits):
+        return None
+    return unpack_block(np.frombuffer(msg.road_bits, dtype=np.uint8), block_cells, f"tile {msg.id}: road_bits")
 
 
 def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: Header) -> MapInfo:
@@ -218,7 +212,7 @@ def map_info_to_msg(smap: SemanticMap, map_path: str, num_published: int, hdr: H
         tiles.append(TileInfo(id=tid, min=point(lo), max=point(hi), num_points=smap.tile_points(tid)))
     lo, hi = smap.bounds()
     return MapInfo(header=hdr, map_path=map_path, classes=classes, tile_size=float(smap.tile_size),
-                   point_spacing=float(smap.point_spacing), has_road_grid=smap.road_grid is not None, tiles=tiles,
+                   point_spacing=float(smap.point_spacing), road_resolution=float(smap.road_resolution), tiles=tiles,
                    min=point(lo), max=point(hi), num_points=smap.num_points, num_points_published=num_published,
                    origin=point(smap.origin))
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from dels3d_msgs.msg import MapInfo, RoadGrid
+from dels3d_msgs.msg import MapInfo
 from dels3d_msgs.srv import GetTiles
 from rclpy.executors import Executor
 from rclpy.node import Node
@@ -20,20 +20,19 @@ class MapClient(Node):
     def __init__(self, name: str = "map_client") -> None:
         super().__init__(name)
         self.cloud: PointCloud2 | None = None
-        self.road_grid: RoadGrid | None = None
         self.info: MapInfo | None = None
         self.tiles: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.road_bits: dict[str, bytes] = {}       # the tiles' packed road prior cells (empty: no road)
         self.create_subscription(PointCloud2, "/dels3d/map/points", lambda m: setattr(self, "cloud", m), LATCHED)
-        self.create_subscription(RoadGrid, "/dels3d/map/road_grid", lambda m: setattr(self, "road_grid", m), LATCHED)
         self.create_subscription(MapInfo, "/dels3d/map/info", lambda m: setattr(self, "info", m), LATCHED)
         self._tiles_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
 
     @property
     def has_map(self) -> bool:
-        return None not in (self.cloud, self.info) and (self.road_grid is not None or not self.info.has_road_grid)
+        return None not in (self.cloud, self.info)
 
     def wait_for_map(self, executor: Executor, timeout_s: float) -> bool:
-        """Spin until the latched cloud, info and (when the map has one) road grid have arrived."""
+        """Spin until the latched cloud and info have arrived."""
         deadline = time.monotonic() + timeout_s
         while not self.has_map and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
@@ -54,6 +53,8 @@ class MapClient(Node):
         if res.success:
             for tid in res.ids_to_remove:
                 self.tiles.pop(tid, None)
+                self.road_bits.pop(tid, None)
             for tile in res.new_tiles:
                 self.tiles[tile.id] = conv.msg_to_cloud(tile.cloud)
+                self.road_bits[tile.id] = bytes(tile.road_bits)
         return res

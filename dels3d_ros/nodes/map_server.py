@@ -1,12 +1,13 @@
 """map_server: opens a semantic map folder (its index; tiles read on demand into a bounded cache), latches a
-viewer cloud built tile by tile, the road grid and the map info, and serves tiles differentially."""
+viewer cloud built tile by tile and the map info, and serves tiles, each with its road prior cells,
+differentially."""
 
 from __future__ import annotations
 
 import sys
 import time
 
-from dels3d_msgs.msg import MapInfo, RoadGrid
+from dels3d_msgs.msg import MapInfo
 from dels3d_msgs.srv import GetTiles
 from sensor_msgs.msg import PointCloud2
 
@@ -38,9 +39,9 @@ class MapServer(ManagedNode):
             self.map = open_map(map_path, int(self.cache_points))
         except MapFormatError as e:
             raise StartupError(f"map_server: parameter map_path={map_path!r}: {e}") from None
-        if self.map.road_grid is None:
-            self.get_logger().warning(f"{map_path}: the map has no road grid (no road-class points): serving it with "
-                                      "the road prior off")
+        if not self.map.has_road:
+            self.get_logger().warning(f"{map_path}: the map has no road prior (no road-class points): serving it "
+                                      "with the road prior off")
         self.diag = Diagnostics(self)
         stats = self.diag.group("map")
         self.service_stats = self.diag.group("tile_service")
@@ -54,8 +55,6 @@ class MapServer(ManagedNode):
             raise StartupError(f"map_server: {map_path}: no tile of the map could be read")
         self._latched = [
             (self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED), conv.cloud_to_msg(xyz, labels, hdr)),
-            *([(self.create_publisher(RoadGrid, "/dels3d/map/road_grid", LATCHED),
-                conv.road_grid_to_msg(self.map.road_grid, hdr))] if self.map.road_grid is not None else []),
             (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
              conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
         ]
@@ -97,7 +96,8 @@ class MapServer(ManagedNode):
 
     def _tile_msg(self, tid: str):
         hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
-        return conv.tile_to_msg(self.map.tiles[tid], self.map.tile_size, hdr)     # the cache holds the tile
+        road = self.map.road_block(tid) if self.map.has_road else None
+        return conv.tile_to_msg(self.map.tiles[tid], self.map.tile_size, hdr, road)     # the cache holds the tile
 
 
 NODE = MapServer   # for `dels3d stack --single-process`

@@ -15,7 +15,7 @@ from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from dels3d_msgs.msg import LabelMap, MapInfo, RoadGrid
+from dels3d_msgs.msg import LabelMap, MapInfo
 from dels3d_msgs.srv import GetTiles
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
@@ -36,8 +36,8 @@ from ..core.render import (
     splat_table_in_range,
     visible_tiles,
 )
-from ..core.road_prior import rectify_pose
-from ..core.semantic_map import splat_range_for_spacing
+from ..core.road_prior import RoadBlocks, rectify_pose
+from ..core.semantic_map import road_block_cells, splat_range_for_spacing, tile_index
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -122,17 +122,16 @@ class Renderer(ManagedNode):
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
         self.map_frame = "map"          # the frame poses must be in: the map's, once its info comes
-        self.road_grid = None
+        self.road: RoadBlocks | None = None       # the road prior cells of the tiles held (None: no road prior)
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
         self._pending = None        # (future, sent_at)
         self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
         self._last_center: np.ndarray | None = None
         self._map_tiles: tuple[list[str], np.ndarray, dict[str, np.ndarray]] | None = None   # ids, xy boxes, corners
-        self._expects_road_grid = False
         self._uploads_pending = 0
         self._first_answer_complete = False     # every tile answer for the first center has arrived
         self.ready = False
-        # Slow work (tile preparation, the road grid's distance transform) runs on a worker thread and hands
+        # Slow work (tile preparation: decoding, sorting, unpacking road cells) runs on a worker thread and hands
         # its results to the GL thread through a queue drained between renders, so no frame waits for it.
         self._tile_ids: set[str] = set()              # uploaded or being prepared
         self._for_gl: queue.SimpleQueue = queue.SimpleQueue()     # callables for the GL thread
@@ -152,7 +151,6 @@ class Renderer(ManagedNode):
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", self.on_refined_pose, 100)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
-        self.create_subscription(RoadGrid, "/dels3d/map/road_grid", self.on_road_grid, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
                      "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
         self.tile_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
@@ -343,22 +341,18 @@ class Renderer(ManagedNode):
         boxes = np.array([[t.min.x, t.min.y, t.max.x, t.max.y] for t in tiles], np.float64).reshape(-1, 4)
         corners = {t.id: box_corners([t.min.x, t.min.y, t.min.z], [t.max.x, t.max.y, t.max.z]) for t in tiles}
         self._map_tiles = ([t.id for t in tiles], boxes, corners)
-        self._expects_road_grid = msg.has_road_grid
+        try:     # kept over a map server's restart: the tiles held keep their road cells
+            cells = road_block_cells(msg.tile_size, msg.road_resolution) if msg.road_resolution > 0 else 0
+        except ValueError as e:
+            cells = 0
+            self._reject("inputs", f"map info: road prior off: {e}")
+        if not cells:
+            self.road = None
+        elif self.road is None or (self.road.block_cells, self.road.resolution) != (cells, msg.road_resolution):
+            self.road = RoadBlocks(cells, msg.road_resolution)
         self._last_center = None       # a (re)started map server: ask again for the tiles around us
         self.map_frame = msg.header.frame_id or self.map_frame
         self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")
-
-    def on_road_grid(self, msg: RoadGrid) -> None:
-        try:
-            grid = conv.msg_to_road_grid(msg)
-        except ValueError as e:
-            return self._reject("inputs", f"road grid dropped: {e}")
-        self._in_worker(self._prepare_road_grid, grid)
-
-    def _prepare_road_grid(self, grid) -> None:
-        """Worker: hand the unpacked grid to the GL thread (a pose's nearest road cell is searched around it when
-        needed: no table of the whole grid)."""
-        self._post_to_gl(lambda: setattr(self, "road_grid", grid))
 
     def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -387,7 +381,7 @@ class Renderer(ManagedNode):
         input_pose = pose
         moved = False
         if use_road_prior:
-            pose, moved = rectify_pose(pose, self.road_grid)
+            pose, moved = rectify_pose(pose, self.road)
         camera = self.cameras[group]
         result = self.gl.render(pose, camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
@@ -459,6 +453,8 @@ class Renderer(ManagedNode):
         for tid in res.ids_to_remove:
             self._tile_ids.discard(tid)
             self.gl.drop_tile(tid)
+            if self.road is not None:
+                self.road.drop(tile_index(tid))
         self._tile_ids.update(t.id for t in res.new_tiles)
         self._uploads_pending += len(res.new_tiles)
         self._in_worker(self._prepare_tiles, list(res.new_tiles))
@@ -471,18 +467,23 @@ class Renderer(ManagedNode):
 
     def _prepare_tiles(self, tiles: list) -> None:
         """Worker: each tile queued for upload as soon as it is ready, in the answer's (nearest first) order."""
+        road = self.road
         for tile in tiles:
             try:
                 xyz, labels = conv.msg_to_cloud(tile.cloud)
+                block = None if road is None else conv.msg_to_road_block(tile, road.block_cells)
+                tile_index(tile.id)
             except ValueError as e:
                 self._post_to_gl(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
                 continue
             prepared = self.gl.prepare_tile(xyz, labels) if len(labels) else None
-            self._post_to_gl(lambda tid=tile.id, tile=prepared: self._upload(tid, tile))
+            self._post_to_gl(lambda tid=tile.id, tile=prepared, block=block: self._upload(tid, tile, block))
 
-    def _upload(self, tid: str, tile) -> None:
+    def _upload(self, tid: str, tile, road_block) -> None:
         self._uploads_pending -= 1
         if tid in self._tile_ids:      # not dropped while it was being prepared
+            if road_block is not None and self.road is not None:
+                self.road.add(tile_index(tid), road_block)
             self.gl.upload_tile(tid, tile)        # about 2 ms
             self.stats["tiles"].count("received")
             self.stats["tiles"].values["held"] = len(self.gl.tiles)
@@ -511,8 +512,7 @@ class Renderer(ManagedNode):
             except queue.Empty:
                 break
         if (not self.ready and self._map_tiles is not None and self._first_answer_complete
-                and self._pending is None and self._uploads_pending == 0
-                and (self.road_grid is not None or not self._expects_road_grid)):
+                and self._pending is None and self._uploads_pending == 0):
             self.ready = True
             self.stats["tiles"].values["ready"] = True
             self.ready_pub.publish(Bool(data=True))

@@ -213,13 +213,31 @@ def street_side(seg: Segment, side: int, rng: np.random.Generator) -> list[Mesh]
     return out
 
 
-def static_world(layout: TownLayout, seed: int) -> Mesh:
-    """The whole static town as one mesh (deterministic for a seed)."""
-    rng = np.random.default_rng(seed)
+SIDE_DEPTH = ROAD_HALF + 1.5 + 15.0 + 1.0      # metres from a street's centre line that its side's objects reach
+
+
+def static_world(layout: TownLayout, seed: int, region: tuple[float, float, float, float] | None = None) -> Mesh:
+    """The whole static town as one mesh (deterministic for a seed); with a region (x0, y0, x1, y1), only the
+    junctions and streets reaching into it, each drawn from its own generator so a region is the same wherever
+    it is cut from (a city's tiles are made apart: synth/city.py). The whole town's draws are one sequence."""
+    shared = np.random.default_rng(seed)
+
+    def rng_of(kind: int, k: int) -> np.random.Generator:
+        return shared if region is None else np.random.default_rng([seed, kind, k])
+
+    def reaches(lo, hi) -> bool:
+        return region is None or (lo[0] <= region[2] and hi[0] >= region[0] and lo[1] <= region[3]
+                                  and hi[1] >= region[1])
+
     w, h = layout.extent
     m = 0.8 * min(layout.block_size) + 60.0
-    parts = [quad((-m, -m, -0.03), (w + 2 * m, 0, 0), (0, h + 2 * m, 0), ID["plants"], (0.30, 0.45, 0.20), FOLIAGE)]
-    for node in layout.nodes():
+    x0, y0, x1, y1 = (-m, -m, w + m, h + m) if region is None else (
+        max(-m, region[0]), max(-m, region[1]), min(w + m, region[2]), min(h + m, region[3]))
+    parts = [quad((x0, y0, -0.03), (x1 - x0, 0, 0), (0, y1 - y0, 0), ID["plants"], (0.30, 0.45, 0.20), FOLIAGE)]
+    for k, node in enumerate(layout.nodes()):
+        rng = rng_of(0, k)
+        if not reaches(node - SIDE_DEPTH, node + SIDE_DEPTH):
+            continue
         parts.append(junction(node))
         if rng.random() < 0.9:
             for k in range(4):
@@ -230,7 +248,11 @@ def static_world(layout: TownLayout, seed: int) -> Mesh:
         if rng.random() < 0.2:
             parts.append(box((node[0] + ROAD_HALF + 2, node[1] + ROAD_HALF + 2, 1.25), (1.5, 1.5, 2.5),
                              ID["security-stand"], (0.2, 0.3, 0.5)))
-    for seg in layout.segments():
+    for k, seg in enumerate(layout.segments()):
+        rng = rng_of(1, k)
+        ends = np.array([seg.a, seg.b])
+        if not reaches(ends.min(axis=0) - SIDE_DEPTH, ends.max(axis=0) + SIDE_DEPTH):
+            continue
         parts += road_surface(seg)
         for side in (1, -1):
             parts += street_side(seg, side, rng)
