@@ -19,17 +19,23 @@ def add_parser(sub) -> None:
         description="Generate SynthTown, the embedded default world: LiDAR rounds fused into a semantic map "
                     "(paper Eq. 1) and camera drives with exact poses, RGB images and ground-truth labels. "
                     "Deterministic for a seed. Presets: tiny (unit tests), small (CI, demo, shipped weights), "
-                    "zpark (paper-sized).")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
+                    "zpark (paper-sized), city (2.1 x 2.0 km, 1.4 x 10^8 points, its map surveyed once and made "
+                    "tile-parallel on Dask; a test drive across it; about 10 minutes and 2 GB of disk on 2 cores).")
+    p.add_argument("--preset", choices=[*sorted(PRESETS), "city"], default="small")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, help=f"dataset folder (default {DEFAULT_OUT})")
     p.add_argument("--preview", action="store_true", help="also write OUT/preview.png, a contact sheet")
     p.add_argument("--force", action="store_true", help="regenerate even if OUT already holds a dataset")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--scheduler", default="local",
+                   help="city: the Dask cluster its map's chunks run on: 'local' (--workers processes here), a "
+                        "scheduler's tcp://HOST:PORT (its workers must see OUT's folder), or 'none' (this process)")
+    p.add_argument("--workers", type=int, default=2, help="city, with --scheduler local: worker processes")
     p.set_defaults(func=cmd_synth)
 
 
-def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None, quiet: bool = False) -> Path:
+def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None, quiet: bool = False,
+                   scheduler: str = "local", workers: int = 2) -> Path:
     """The dataset folder, generated first unless a complete one is already there."""
     from ..core.synth.synthtown import PRESETS, generate
 
@@ -41,6 +47,8 @@ def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None
     tmp = out.with_name(out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     t0 = time.perf_counter()
+    if preset == "city":
+        return _city(seed, out, tmp, quiet, scheduler, workers, t0)
     summary = generate(PRESETS[preset], seed, tmp, show_progress=not quiet)
     tmp.rename(out)
     fusion = summary["map"]["fusion"]
@@ -50,13 +58,33 @@ def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None
     return out
 
 
+def _city(seed: int, out: Path, tmp: Path, quiet: bool, scheduler: str, workers: int, t0: float) -> Path:
+    from ..core.dask_run import check_scheduler, dask_map
+    from ..core.synth.city import CityConfig, generate_city
+
+    if scheduler != "none":
+        check_scheduler(scheduler)
+    run = (lambda fn, items: map(fn, items)) if scheduler == "none" else dask_map(scheduler, workers, "city-chunk")
+    summary = generate_city(CityConfig(), seed, tmp, run, show_progress=not quiet)
+    tmp.rename(out)
+    m = summary["map"]
+    print(f"wrote {out} in {time.perf_counter() - t0:.1f} s: map {m['points']} points in {m['tiles']} tiles "
+          f"({m['chunks']} chunks, {m['rays']} rays), a test drive of {summary['world']['route_length_m']} m",
+          file=sys.stderr)
+    return out
+
+
 def cmd_synth(args: argparse.Namespace) -> int:
     out = Path(args.out or DEFAULT_OUT.format(preset=args.preset))
     if args.force and out.exists():
         shutil.rmtree(out)
     elif (out / "dataset.yaml").is_file():
         print(f"{out} already holds a dataset (use --force to regenerate)", file=sys.stderr)
-    ensure_dataset(args.preset, args.seed, out, args.quiet)
+    try:
+        ensure_dataset(args.preset, args.seed, out, args.quiet, args.scheduler, args.workers)
+    except (ValueError, RuntimeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.preview:
         import cv2
 

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .dask_run import dask_client
 from .fusion import ConsistencyFilter, FusionReport, consistency_masks, fused
 from .labels import DEFAULT_TABLE, ClassTable
 from .semantic_map import tile_id
@@ -91,27 +92,19 @@ def dask_compute(scheduler: str, workers: int = 2) -> Callable[[dict[str, tuple]
     tile's points scattered to a worker (not through the scheduler), its task submitted under the tile's name,
     retried by Dask if its worker is lost."""
     def compute(tasks: dict[str, tuple]) -> dict[str, list[np.ndarray]]:
-        from distributed import Client, LocalCluster
-
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) \
-            if scheduler == "local" else None
-        try:
-            with Client(cluster if cluster is not None else scheduler) as client:
-                ids = list(tasks)
-                data = client.scatter([tasks[t][:2] for t in ids], hash=False)       # one round trip for all
-                futures = {t: client.submit(_run_tile, d, tasks[t][2], key=f"eq1-tile-{t}")
-                           for t, d in zip(ids, data, strict=True)}
-                out = {}
-                for tid, future in futures.items():
-                    try:
-                        out[tid] = future.result()
-                    except Exception as e:
-                        raise RuntimeError(f"Eq. 1 of tile {tid} failed on the Dask workers ({type(e).__name__}: "
-                                           f"{e}); no map was written") from None
-                return out
-        finally:
-            if cluster is not None:
-                cluster.close()
+        with dask_client(scheduler, workers) as client:
+            ids = list(tasks)
+            data = client.scatter([tasks[t][:2] for t in ids], hash=False)       # one round trip for all
+            futures = {t: client.submit(_run_tile, d, tasks[t][2], key=f"eq1-tile-{t}")
+                       for t, d in zip(ids, data, strict=True)}
+            out = {}
+            for tid, future in futures.items():
+                try:
+                    out[tid] = future.result()
+                except Exception as e:
+                    raise RuntimeError(f"Eq. 1 of tile {tid} failed on the Dask workers ({type(e).__name__}: "
+                                       f"{e}); no map was written") from None
+            return out
     return compute
 
 

@@ -126,22 +126,8 @@ class StreamingMapWriter:
                 self._add_distances(distances, tile, cameras)
             path.unlink()
         shutil.rmtree(self._stage / "spill")
-        index.sort(key=lambda e: e["id"])
-        has_road = add_road_blocks(self._stage, index, self.config)
-        largest = sorted(sizes_of, key=lambda t: (-sizes_of[t], t))[:SPACING_TILES]   # estimate_point_spacing's
-        spacing = estimate_point_spacing(Tile(t, *read_ply(self._stage / "tiles" / f"{t}.ply")) for t in largest)
-        sizes = splat_sizes_from_distances({c: total / n for c, (total, n) in sorted(distances.items())})
-        header = SemanticMap({}, float(self.config.tile_size), self.config.classes, sizes, None, frame_id,
-                             spacing, self.origin, road_resolution=self.config.road_resolution if has_road else 0.0)
-        header.write_index(self._stage, index)
-        if self.out.exists():
-            old = self.out.with_name(f".{self.out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            self.out.rename(old)
-            self._stage.rename(self.out)
-            shutil.rmtree(old)
-        else:
-            self._stage.rename(self.out)
+        header = write_header(self._stage, index, sizes_of, distances, self.config, self.origin, frame_id)
+        move_into_place(self._stage, self.out)
         return WrittenMap(header, sum(sizes_of.values()), len(sizes_of))
 
     @property
@@ -160,10 +146,7 @@ class StreamingMapWriter:
         return Tile(path.stem, np.ascontiguousarray(xyz[order]), np.ascontiguousarray(labels[order]))
 
     def _add_distances(self, acc: dict[int, tuple[float, int]], tile: Tile, cameras: cKDTree) -> None:
-        for c, (mean, n) in class_distances(tile.xyz, tile.labels, cameras,
-                                            self.config.splat_samples_per_tile).items():
-            total, count = acc.get(c, (0.0, 0))
-            acc[c] = (total + mean * n, count + n)
+        add_distances(acc, tile, cameras, self.config.splat_samples_per_tile)
 
     def __enter__(self) -> StreamingMapWriter:
         return self
@@ -171,6 +154,40 @@ class StreamingMapWriter:
     def __exit__(self, exc_type, *_) -> None:
         if exc_type is not None:
             self.abort()
+
+
+def add_distances(acc: dict[int, tuple[float, int]], tile: Tile, cameras: cKDTree, samples: int) -> None:
+    """Eq. 2's running sums per class: the tile's subsampled distances to the nearest camera."""
+    for c, (mean, n) in class_distances(tile.xyz, tile.labels, cameras, samples).items():
+        total, count = acc.get(c, (0.0, 0))
+        acc[c] = (total + mean * n, count + n)
+
+
+def write_header(folder: Path, index: list[dict], sizes_of: dict[str, int], distances: dict[int, tuple[float, int]],
+                 config: MapWriterConfig, origin: np.ndarray, frame_id: str = "map") -> SemanticMap:
+    """Given a folder of written tiles and spilled road cells: the road blocks, point spacing (from the largest
+    tiles, read back), splat sizes (Eq. 2 from the sums) and map.yaml; the header."""
+    index.sort(key=lambda e: e["id"])
+    has_road = add_road_blocks(folder, index, config)
+    largest = sorted(sizes_of, key=lambda t: (-sizes_of[t], t))[:SPACING_TILES]   # estimate_point_spacing's
+    spacing = estimate_point_spacing(Tile(t, *read_ply(folder / "tiles" / f"{t}.ply")) for t in largest)
+    sizes = splat_sizes_from_distances({c: total / n for c, (total, n) in sorted(distances.items())})
+    header = SemanticMap({}, float(config.tile_size), config.classes, sizes, None, frame_id, spacing, origin,
+                         road_resolution=config.road_resolution if has_road else 0.0)
+    header.write_index(folder, index)
+    return header
+
+
+def move_into_place(stage: Path, out: Path) -> None:
+    """The finished folder renamed to `out`; one there is replaced only once the new one is complete."""
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        out.rename(old)
+        stage.rename(out)
+        shutil.rmtree(old)
+    else:
+        stage.rename(out)
 
 
 def spill_road_cells(spill: Path, cells: np.ndarray, block_cells: int, part: str = "") -> None:

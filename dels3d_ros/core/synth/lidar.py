@@ -94,31 +94,46 @@ def scan_round(static: Mesh, movers: list[Mover], centerline: np.ndarray, speed:
     left = np.stack([-fwd[:, 1], fwd[:, 0]], 1)
     xy = xy - offset * left
 
-    van_dirs = profile_directions(config).reshape(-1, 3)
-    van_dirs = van_dirs[~body_blocks(van_dirs, config)]                      # the body hides these for every line
+    van_dirs = van_directions(config)
     pts, labs = [], []
     for start in np.arange(0.0, arc[-1], config.chunk):
         idx = np.flatnonzero((s >= start) & (s < start + config.chunk))
         if not len(idx):
             continue
         mover_mesh = movers_mesh(movers, float(s[idx].mean() / speed))
-        # van (forward, left, up) -> map, per profile
-        dirs = (van_dirs[None, :, :1] * np.c_[fwd[idx], np.zeros(len(idx))][:, None, :]
-                + van_dirs[None, :, 1:2] * np.c_[left[idx], np.zeros(len(idx))][:, None, :]
-                + van_dirs[None, :, 2:] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
-        origins = np.repeat(np.c_[xy[idx], np.full(len(idx), config.height)], len(van_dirs), axis=0)
-        rays = np.c_[origins, dirs].astype(np.float32)
-        t_static, prim_static = _cast(static_scene, rays)
-        label = np.where(static.is_glass[np.minimum(prim_static, len(static.labels) - 1)], 0,
-                         static.labels[np.minimum(prim_static, len(static.labels) - 1)])
-        t = t_static
-        if len(mover_mesh.triangles):
-            t_mov, prim_mov = _cast(_scene(mover_mesh), rays)
-            closer = t_mov < t_static
-            t = np.where(closer, t_mov, t_static)
-            label = np.where(closer, mover_mesh.labels[np.minimum(prim_mov, len(mover_mesh.labels) - 1)], label)
-        keep = np.isfinite(t) & (t < config.max_range) & (label > 0)
-        r = t[keep] + rng.normal(0.0, config.range_noise, int(keep.sum()))
-        pts.append(origins[keep] + dirs[keep] * r[:, None])
-        labs.append(label[keep].astype(np.uint8))
+        p, lab = scan_profiles(static, static_scene, mover_mesh, xy[idx], fwd[idx], van_dirs, config, rng)
+        pts.append(p)
+        labs.append(lab)
     return np.concatenate(pts).astype(np.float32), np.concatenate(labs)
+
+
+def van_directions(config: ScannerConfig) -> np.ndarray:
+    """Both scanners' rays in van coordinates, less those the van's body hides on every profile."""
+    van_dirs = profile_directions(config).reshape(-1, 3)
+    return van_dirs[~body_blocks(van_dirs, config)]
+
+
+def scan_profiles(static: Mesh, static_scene, mover_mesh: Mesh, xy: np.ndarray, fwd: np.ndarray,
+                  van_dirs: np.ndarray, config: ScannerConfig, rng: np.random.Generator,
+                  min_range: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The hits (float64 points, labels) of one profile per van position (xy, unit forward fwd), movers frozen;
+    none nearer than min_range (a real scanner's blind zone; 0 keeps a ray that starts on a surface)."""
+    left = np.stack([-fwd[:, 1], fwd[:, 0]], 1)
+    # van (forward, left, up) -> map, per profile
+    dirs = (van_dirs[None, :, :1] * np.c_[fwd, np.zeros(len(xy))][:, None, :]
+            + van_dirs[None, :, 1:2] * np.c_[left, np.zeros(len(xy))][:, None, :]
+            + van_dirs[None, :, 2:] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
+    origins = np.repeat(np.c_[xy, np.full(len(xy), config.height)], len(van_dirs), axis=0)
+    rays = np.c_[origins, dirs].astype(np.float32)
+    t_static, prim_static = _cast(static_scene, rays)
+    label = np.where(static.is_glass[np.minimum(prim_static, len(static.labels) - 1)], 0,
+                     static.labels[np.minimum(prim_static, len(static.labels) - 1)])
+    t = t_static
+    if len(mover_mesh.triangles):
+        t_mov, prim_mov = _cast(_scene(mover_mesh), rays)
+        closer = t_mov < t_static
+        t = np.where(closer, t_mov, t_static)
+        label = np.where(closer, mover_mesh.labels[np.minimum(prim_mov, len(mover_mesh.labels) - 1)], label)
+    keep = np.isfinite(t) & (t < config.max_range) & (label > 0) & (t >= min_range)
+    r = t[keep] + rng.normal(0.0, config.range_noise, int(keep.sum()))
+    return origins[keep] + dirs[keep] * r[:, None], label[keep].astype(np.uint8)

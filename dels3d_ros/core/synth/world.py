@@ -214,6 +214,7 @@ def street_side(seg: Segment, side: int, rng: np.random.Generator) -> list[Mesh]
 
 
 SIDE_DEPTH = ROAD_HALF + 1.5 + 15.0 + 1.0      # metres from a street's centre line that its side's objects reach
+GROUND_SQUARE = 50.0                           # metres: a region's ground is drawn in squares of this grid
 
 
 def static_world(layout: TownLayout, seed: int, region: tuple[float, float, float, float] | None = None) -> Mesh:
@@ -231,9 +232,15 @@ def static_world(layout: TownLayout, seed: int, region: tuple[float, float, floa
 
     w, h = layout.extent
     m = 0.8 * min(layout.block_size) + 60.0
-    x0, y0, x1, y1 = (-m, -m, w + m, h + m) if region is None else (
-        max(-m, region[0]), max(-m, region[1]), min(w + m, region[2]), min(h + m, region[3]))
-    parts = [quad((x0, y0, -0.03), (x1 - x0, 0, 0), (0, y1 - y0, 0), ID["plants"], (0.30, 0.45, 0.20), FOLIAGE)]
+    if region is None:
+        grounds = [(-m, -m, w + m, h + m)]
+    else:   # squares of one fixed grid: a ray meets the same triangle whatever the region
+        lo = np.floor((np.maximum(region[:2], -m)) / GROUND_SQUARE).astype(int)
+        hi = np.ceil((np.minimum(region[2:], [w + m, h + m])) / GROUND_SQUARE).astype(int)
+        grounds = [(i * GROUND_SQUARE, j * GROUND_SQUARE, (i + 1) * GROUND_SQUARE, (j + 1) * GROUND_SQUARE)
+                   for i in range(lo[0], hi[0]) for j in range(lo[1], hi[1])]
+    parts = [quad((x0, y0, -0.03), (x1 - x0, 0, 0), (0, y1 - y0, 0), ID["plants"], (0.30, 0.45, 0.20), FOLIAGE)
+             for x0, y0, x1, y1 in grounds]
     for k, node in enumerate(layout.nodes()):
         rng = rng_of(0, k)
         if not reaches(node - SIDE_DEPTH, node + SIDE_DEPTH):
