@@ -139,11 +139,11 @@ def test_a_bad_tile_is_refused_and_counted_and_the_rest_served_and_an_unusable_m
     truncated = bad / doc["tiles"][1]["file"]
     truncated.write_bytes(truncated.read_bytes()[:-100])
     proc = NodeProcess("map_server", {"map_path": str(bad)})
-    assert proc.wait_for("serving"), proc.output
+    assert proc.wait_for("viewer cloud"), proc.output   # every tile read once, between answers
     out = proc.output
     assert f"{doc['tiles'][0]['file']}: field points" in out and truncated.name in out and "Traceback" not in out
     n = len(doc["tiles"])
-    assert f"in {n - 2} tiles" in out, out                # served without the two
+    assert f"from {n - 2} tiles" in out, out              # served without the two
     assert stop(proc.p) == 0, proc.output
     (bad / "map.yaml").write_text("format: dels3d-map\nversion: 7\n")
     proc = NodeProcess("map_server", {"map_path": str(bad)})

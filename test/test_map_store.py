@@ -34,10 +34,11 @@ def test_an_opened_map_answers_like_the_loaded_one_while_holding_at_most_its_cac
     lazy.tiles[sorted(whole.tiles)[-1]]                   # the most recent is held: no read
     assert lazy.tiles.reads == len(whole.tiles)
     xyz, labels, refused = viewer_cloud(lazy, 1.0, 5000)
-    want = voxel_downsample(*whole.points(), 1.0, 5000)  # tile by tile is the whole map's thinning
-    np.testing.assert_array_equal(xyz, want[0])
-    np.testing.assert_array_equal(labels, want[1])
-    assert refused == []
+    thinned = voxel_downsample(*whole.points(), 1.0)      # tile by tile is the whole map's thinning, strided
+    assert 0.8 * 5000 <= len(labels) <= 5000 and refused == []
+    assert {tuple(p) for p in xyz.tolist()} <= {tuple(p) for p in thinned[0].tolist()}
+    held = {tuple(np.floor(p[:2] / 30.0).astype(int)) for p in xyz}
+    assert len(held) == len(whole.tiles)                  # every tile has its share: the cloud covers the map
 
 
 def test_a_truncated_tile_is_refused_once_and_the_window_renders_without_it(small_map, tmp_path):

@@ -23,10 +23,23 @@ def add_parser(bsub) -> None:
     m.add_argument("--queries", type=int, default=1000, help="tile queries timed")
     m.add_argument("--radius", type=float, default=100.0, help="tile query radius, metres")
     m.add_argument("--json", action="store_true", help="print only progress to stderr and the JSON object")
+    m.add_argument("--dataset", type=Path, action="append",
+                   help="instead: map_server and the renderer on this dataset's map, fed its test drive (repeat "
+                        "for several maps in one run, the first the baseline: e.g. small, then a city)")
+    m.add_argument("--frames", type=int, default=60, help="with --dataset: frames of the drive played")
+    m.add_argument("--rate", type=float, default=5.0, help="with --dataset: frames per second")
+    m.add_argument("--bags", type=Path, default=Path("data/bags"),
+                   help="with --dataset: where each drive bag is exported once (default %(default)s)")
     m.set_defaults(func=cmd_bench_map)
 
 
 def cmd_bench_map(args: argparse.Namespace) -> int:
+    if args.dataset:
+        from .bench_serve import bench_serving
+
+        print_result({**bench_serving(args.dataset, args.frames, args.rate, args.bags), **machine_info()},
+                     args.json)
+        return 0
     from ..core.road_prior import RoadGrid
     from ..core.semantic_map import SemanticMap, differential_tiles, split_into_tiles
     from ..core.synth.simple_world import SimpleWorld

@@ -57,11 +57,11 @@ def latencies(sent: dict[int, int], received: dict[int, int]) -> dict:
 class NodeMeter:
     """CPU seconds and peak RSS of the graph's processes (by node name), sampled between steps."""
 
-    def __init__(self, pids: dict[str, int]) -> None:
+    def __init__(self, pids: dict[str, int], peaks: dict[str, float] | None = None) -> None:
         import psutil
 
         self.procs = {name: psutil.Process(pid) for name, pid in pids.items()}
-        self.peak_rss_mb = dict.fromkeys(pids, 0.0)
+        self.peak_rss_mb = {name: (peaks or {}).get(name, 0.0) for name in pids}
 
     def cpu_s(self) -> dict[str, float]:
         out = {}

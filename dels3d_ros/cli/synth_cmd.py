@@ -31,11 +31,13 @@ def add_parser(sub) -> None:
                    help="city: the Dask cluster its map's chunks run on: 'local' (--workers processes here), a "
                         "scheduler's tcp://HOST:PORT (its workers must see OUT's folder), or 'none' (this process)")
     p.add_argument("--workers", type=int, default=2, help="city, with --scheduler local: worker processes")
+    p.add_argument("--blocks", type=int, nargs=2, metavar=("NX", "NY"),
+                   help="city: blocks east and north (default 14 16: 2.1 x 2.0 km; blocks are 150 x 125 m)")
     p.set_defaults(func=cmd_synth)
 
 
 def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None, quiet: bool = False,
-                   scheduler: str = "local", workers: int = 2) -> Path:
+                   scheduler: str = "local", workers: int = 2, blocks: tuple[int, int] | None = None) -> Path:
     """The dataset folder, generated first unless a complete one is already there."""
     from ..core.synth.synthtown import PRESETS, generate
 
@@ -48,7 +50,7 @@ def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None
     shutil.rmtree(tmp, ignore_errors=True)
     t0 = time.perf_counter()
     if preset == "city":
-        return _city(seed, out, tmp, quiet, scheduler, workers, t0)
+        return _city(seed, out, tmp, quiet, scheduler, workers, blocks, t0)
     summary = generate(PRESETS[preset], seed, tmp, show_progress=not quiet)
     tmp.rename(out)
     fusion = summary["map"]["fusion"]
@@ -58,14 +60,21 @@ def ensure_dataset(preset: str = "small", seed: int = 0, out: Path | None = None
     return out
 
 
-def _city(seed: int, out: Path, tmp: Path, quiet: bool, scheduler: str, workers: int, t0: float) -> Path:
+def _city(seed: int, out: Path, tmp: Path, quiet: bool, scheduler: str, workers: int,
+          blocks: tuple[int, int] | None, t0: float) -> Path:
     from ..core.dask_run import check_scheduler, dask_map
     from ..core.synth.city import CityConfig, generate_city
+    from ..core.synth.world import TownLayout
 
     if scheduler != "none":
         check_scheduler(scheduler)
     run = (lambda fn, items: map(fn, items)) if scheduler == "none" else dask_map(scheduler, workers, "city-chunk")
-    summary = generate_city(CityConfig(), seed, tmp, run, show_progress=not quiet)
+    config = CityConfig()
+    if blocks is not None:
+        if min(blocks) < 1:
+            raise ValueError(f"--blocks {blocks[0]} {blocks[1]}: at least one block each way")
+        config = CityConfig(TownLayout(tuple(blocks), config.layout.block_size))
+    summary = generate_city(config, seed, tmp, run, show_progress=not quiet)
     tmp.rename(out)
     m = summary["map"]
     print(f"wrote {out} in {time.perf_counter() - t0:.1f} s: map {m['points']} points in {m['tiles']} tiles "
@@ -81,7 +90,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
     elif (out / "dataset.yaml").is_file():
         print(f"{out} already holds a dataset (use --force to regenerate)", file=sys.stderr)
     try:
-        ensure_dataset(args.preset, args.seed, out, args.quiet, args.scheduler, args.workers)
+        if args.blocks and args.preset != "city":
+            raise ValueError("--blocks is the city's (--preset city)")
+        ensure_dataset(args.preset, args.seed, out, args.quiet, args.scheduler, args.workers,
+                       None if args.blocks is None else tuple(args.blocks))
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -119,19 +119,46 @@ class TileWindow:
         self.renderer.release()
 
 
-def viewer_cloud(smap: SemanticMap, voxel: float, max_points: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The map thinned to one point per voxel, tile by tile (one tile read at a time), then strided down to
-    max_points; and the ids of tiles refused on the way."""
-    xyz, labels, refused = [], [], []
-    for tid in sorted(smap.tiles):
+class ViewerCloud:
+    """The map thinned to one point per voxel and strided to its share of max_points (its share of the map's
+    points), one tile read per step(), so a city's cloud is built in the memory of a tile and of max_points,
+    and a server can build it between its answers."""
+
+    def __init__(self, smap: SemanticMap, voxel: float, max_points: int) -> None:
+        self.map, self.voxel, self.max_points = smap, float(voxel), int(max_points)
+        self._ids = iter(sorted(smap.tiles))
+        self._total = max(1, smap.num_points)
+        self._xyz: list[np.ndarray] = []
+        self._labels: list[np.ndarray] = []
+        self.refused: list[str] = []
+        self.tiles_read = 0
+
+    def step(self) -> bool:
+        """Thin the next tile; True once every tile is done."""
+        tid = next(self._ids, None)
+        if tid is None:
+            return True
         try:
-            tile = smap.tiles[tid]
+            tile = self.map.tiles[tid]
         except MapFormatError:
-            refused.append(tid)
-            continue
-        x, lab = voxel_downsample(tile.xyz, tile.labels, voxel)
-        xyz.append(x)
-        labels.append(lab)
-    if not xyz:
-        return np.zeros((0, 3), np.float32), np.zeros(0, np.uint8), refused
-    return (*voxel_downsample(np.concatenate(xyz), np.concatenate(labels), 0.0, max_points), refused)
+            self.refused.append(tid)
+            return False
+        share = max(1, int(np.ceil(self.max_points * len(tile.labels) / self._total)))
+        x, lab = voxel_downsample(tile.xyz, tile.labels, self.voxel, share)
+        self._xyz.append(x)
+        self._labels.append(lab)
+        self.tiles_read += 1
+        return False
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._xyz:
+            return np.zeros((0, 3), np.float32), np.zeros(0, np.uint8)
+        return voxel_downsample(np.concatenate(self._xyz), np.concatenate(self._labels), 0.0, self.max_points)
+
+
+def viewer_cloud(smap: SemanticMap, voxel: float, max_points: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """ViewerCloud built whole: the cloud and the ids of the tiles refused on the way."""
+    builder = ViewerCloud(smap, voxel, max_points)
+    while not builder.step():
+        pass
+    return (*builder.result(), builder.refused)

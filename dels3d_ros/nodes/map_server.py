@@ -1,6 +1,6 @@
-"""map_server: opens a semantic map folder (its index; tiles read on demand into a bounded cache), latches a
-viewer cloud built tile by tile and the map info, and serves tiles, each with its road prior cells,
-differentially."""
+"""map_server: opens a semantic map folder (its index; tiles read on demand into a bounded cache), serves tiles,
+each with its road prior cells, differentially, latches the map info and, once built between answers tile by
+tile, a viewer cloud."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from dels3d_msgs.msg import MapInfo
 from dels3d_msgs.srv import GetTiles
 from sensor_msgs.msg import PointCloud2
 
-from ..core.map_store import CACHE_POINTS, drop_tile, open_map, viewer_cloud
+from ..core.map_store import CACHE_POINTS, ViewerCloud, drop_tile, open_map
 from ..core.semantic_map import MapFormatError, differential_tiles, nearest_tiles_first
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -46,27 +46,58 @@ class MapServer(ManagedNode):
         stats = self.diag.group("map")
         self.service_stats = self.diag.group("tile_service")
 
+        self._pubs = {"points": self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED),
+                      "info": self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED)}
+        self._latched = {"info": self._info_msg(0)}
+        self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
+        # The viewer cloud reads every tile once: built between answers, a tile a step, so serving starts at
+        # once whatever the map's size (a city's 2000 tiles take half a minute)
+        self._viewer = ViewerCloud(self.map, voxel, max_points)
+        self._viewer_timer = None
+        stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles),
+                            load_s=round(time.perf_counter() - t0, 3))
+        self.get_logger().info(f"serving {map_path}: {self.map.num_points} points in {len(self.map.tiles)} tiles "
+                               "(the viewer cloud follows)")
+
+    def activate(self) -> None:
+        for key, msg in self._latched.items():
+            self._pubs[key].publish(msg)
+        if self._viewer is not None and self._viewer_timer is None:
+            self._viewer_t0 = time.perf_counter()
+            self._viewer_timer = self.create_timer(0.001, self._build_viewer)
+
+    def _info_msg(self, published: int) -> MapInfo:
         hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
-        xyz, labels, refused = viewer_cloud(self.map, voxel, max_points)     # reads (and checks) every tile once
-        for tid in refused:
+        return conv.map_info_to_msg(self.map, str(self.map_path), published, hdr)
+
+    def _build_viewer(self) -> None:
+        """Timer: viewer cloud steps for about 20 ms; once done, the cloud and the map info (less any tile
+        refused on the way) latched."""
+        deadline = time.perf_counter() + 0.02
+        while time.perf_counter() < deadline:
+            if self._viewer.step():
+                break
+        else:
+            return
+        self._viewer_timer.cancel()
+        self.destroy_timer(self._viewer_timer)
+        builder, self._viewer = self._viewer, None
+        stats = self.diag.group("map")
+        for tid in builder.refused:
             stats.error(self.map.tiles.refused[tid])
             drop_tile(self.map, tid)
         if not self.map.entries:
-            raise StartupError(f"map_server: {map_path}: no tile of the map could be read")
-        self._latched = [
-            (self.create_publisher(PointCloud2, "/dels3d/map/points", LATCHED), conv.cloud_to_msg(xyz, labels, hdr)),
-            (self.create_publisher(MapInfo, "/dels3d/map/info", LATCHED),
-             conv.map_info_to_msg(self.map, str(map_path), len(labels), hdr)),
-        ]
-        self.create_service(GetTiles, "/dels3d/map/get_tiles", self.on_get_tiles)
-        stats.values.update(points=self.map.num_points, tiles=len(self.map.tiles), published_points=len(labels),
-                            tiles_refused=len(refused), load_s=round(time.perf_counter() - t0, 3))
-        self.get_logger().info(f"serving {map_path}: {self.map.num_points} points in {len(self.map.tiles)} tiles, "
-                               f"{len(labels)} on /dels3d/map/points")
-
-    def activate(self) -> None:
-        for pub, msg in self._latched:
-            pub.publish(msg)
+            self.get_logger().error(f"{self.map_path}: no tile of the map could be read")
+        xyz, labels = builder.result()
+        hdr = conv.header(self.get_clock().now().to_msg(), self.map.frame_id)
+        self._latched = {"points": conv.cloud_to_msg(xyz, labels, hdr), "info": self._info_msg(len(labels))}
+        for key, msg in self._latched.items():
+            self._pubs[key].publish(msg)
+        took = time.perf_counter() - self._viewer_t0
+        stats.values.update(tiles=len(self.map.tiles), published_points=len(labels),
+                            tiles_refused=len(builder.refused), viewer_s=round(took, 3))
+        self.get_logger().info(f"viewer cloud: {len(labels)} points on /dels3d/map/points from {builder.tiles_read} "
+                               f"tiles in {took:.1f} s")
 
     def on_get_tiles(self, request: GetTiles.Request, response: GetTiles.Response) -> GetTiles.Response:
         t0 = time.perf_counter()

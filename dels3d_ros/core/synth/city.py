@@ -212,8 +212,10 @@ def generate_city(config: CityConfig, seed: int, out: Path, run_chunks, show_pro
             write_frame(out, info.name, frame, rgb, lab)
     finally:
         renderer.release()
+    nx, ny = config.layout.blocks
     summary = {
-        "generator": {"command": f"dels3d synth --preset city --seed {seed}", "seed": seed, "preset": "city",
+        "generator": {"command": f"dels3d synth --preset city --seed {seed} --blocks {nx} {ny}", "seed": seed,
+                      "preset": "city",
                       "dels3d_version": __version__},
         "world": {"blocks": list(config.layout.blocks), "block_size_m": list(config.layout.block_size),
                   "route": "across and back", "route_length_m": round(float(np.sum(np.linalg.norm(
