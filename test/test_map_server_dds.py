@@ -139,7 +139,7 @@ def test_a_bad_tile_is_refused_and_counted_and_the_rest_served_and_an_unusable_m
     truncated = bad / doc["tiles"][1]["file"]
     truncated.write_bytes(truncated.read_bytes()[:-100])
     proc = NodeProcess("map_server", {"map_path": str(bad)})
-    assert proc.wait_for("viewer cloud"), proc.output   # every tile read once, between answers
+    assert proc.wait_for("viewer cloud:"), proc.output  # every tile read once, between answers
     out = proc.output
     assert f"{doc['tiles'][0]['file']}: field points" in out and truncated.name in out and "Traceback" not in out
     n = len(doc["tiles"])

@@ -13,7 +13,7 @@ from pathlib import Path
 from .bench_common import machine_info, progress
 
 NODES = {  # node: (parameters besides map_path, the log line that says it is up)
-    "map_server": ({}, "viewer cloud"),     # up once every tile was read for the viewer cloud
+    "map_server": ({}, "viewer cloud:"),     # up once every tile was read for the viewer cloud
     "pose_cnn": ({"iterations": 2}, "pose CNN from"),
 }
 

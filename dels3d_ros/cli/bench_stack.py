@@ -62,6 +62,9 @@ class NodeMeter:
 
         self.procs = {name: psutil.Process(pid) for name, pid in pids.items()}
         self.peak_rss_mb = {name: (peaks or {}).get(name, 0.0) for name in pids}
+        # PSS shares a page among the processes mapping it (torch's libraries in three nodes): the sum is what
+        # the graph takes from the machine, where the RSS sum counts a shared page once per process
+        self.peak_pss_mb = dict.fromkeys(pids, 0.0)
 
     def cpu_s(self) -> dict[str, float]:
         out = {}
@@ -78,10 +81,15 @@ class NodeMeter:
                 out[name] = p.memory_info().rss / 2**20
         return out
 
-    def sample_rss(self) -> dict[str, float]:
+    def sample_rss(self, pss: bool = False) -> dict[str, float]:
+        """The RSS now (peaks kept); with pss, the PSS peaks too (a slower read of every mapping)."""
         now = self.rss_mb()
         for name, mb in now.items():
             self.peak_rss_mb[name] = max(self.peak_rss_mb[name], mb)
+        if pss:
+            for name, p in self.procs.items():
+                with contextlib.suppress(Exception):
+                    self.peak_pss_mb[name] = max(self.peak_pss_mb[name], p.memory_full_info().pss / 2**20)
         return now
 
 
@@ -128,7 +136,7 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, i
                 sent[stamp] = time.perf_counter_ns()
                 player.publish(f, stamp)
                 if k % 10 == 0:
-                    meter.sample_rss()
+                    meter.sample_rss(pss=k % 30 == 0)
             time.sleep(3.0)
             cpu1 = meter.cpu_s()
             lat = {k: latencies(sent, received[k]) for k in OUTPUTS}
@@ -145,7 +153,8 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, i
                 break
             best = step
         return {"best": best, "steps": steps, "idle_cpu_pct": idle,
-                "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()}}
+                "peak_rss_mb": {n: round(v, 1) for n, v in meter.peak_rss_mb.items()},
+                "peak_pss_mb": {n: round(v, 1) for n, v in meter.peak_pss_mb.items()}}
     finally:
         player.close()
 
@@ -222,6 +231,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
            **{k: best.get(k) for k in ("latency_pose_median_ms", "latency_pose_p95_ms", "latency_seg_median_ms",
                                        "latency_seg_p95_ms")},
            "peak_rss_mb": round(sum(multi["peak_rss_mb"].values()), 1), "peak_rss_mb_per_node": multi["peak_rss_mb"],
+           "peak_pss_mb": round(sum(multi["peak_pss_mb"].values()), 1), "peak_pss_mb_per_node": multi["peak_pss_mb"],
            "cpu_ms_per_frame": best.get("cpu_ms_per_frame"), "idle_cpu_pct": multi["idle_cpu_pct"],
            "shutdown_s": round(stack.stop_s, 2), "stopped_cleanly": stack.stopped_cleanly,
            "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
