@@ -70,3 +70,29 @@ def test_bench_memory_reports_each_map_holding_nodes_resident_memory(small_map):
     assert out["map_points"] == SemanticMap.load(small_map).num_points
     for node in ("map_server", "pose_cnn"):
         assert 50 < out[node]["rss_mb"] < 4096 and out[node]["up_s"] > 0
+
+
+def test_a_map_too_large_to_hold_is_rendered_and_road_rectified_around_each_pose_as_the_whole_one(small_map):
+    from dels3d_ros.core.map_store import RoadWindow, load_map, road_prior
+    from dels3d_ros.core.render import renderer_for_map
+
+    whole, lazy = load_map(small_map), load_map(small_map, whole_points=0)
+    assert not whole.entries and lazy.entries and lazy.tiles.reads == 0
+    held, window = renderer_for_map(whole), renderer_for_map(lazy)
+    assert isinstance(window, TileWindow)
+    cam = PinholeCamera(60.0, 60.0, 32.0, 24.0, 64, 48)
+    rng = np.random.default_rng(0)
+    try:
+        for x, y, yaw in zip(rng.uniform(10, 110, 8), rng.uniform(10, 110, 8), rng.uniform(-3, 3, 8), strict=True):
+            pose = Pose.from_euler(-np.pi / 2, 0.0, -np.pi / 2 + yaw, [x, y, 1.6])
+            # the window's 150 m holds all of this 120 m map: the same label map
+            np.testing.assert_array_equal(window.render(pose, cam).labels, held.render(pose, cam).labels)
+    finally:
+        held.release()
+        window.release()
+    grid, around = road_prior(whole), road_prior(lazy)
+    assert isinstance(around, RoadWindow) and around.held == set()
+    for xy in rng.uniform(0, 120, (60, 2)):
+        t = np.array([*xy, 1.5])
+        np.testing.assert_array_equal(around.move_onto_road(t)[0], grid.move_onto_road(t)[0])
+    assert around.held == set(lazy.tiles_in_radius(xy, 150.0))

@@ -127,8 +127,8 @@ def cmd_eval_pose_files(args: argparse.Namespace) -> int:
 def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.evaluation import RenderScores
+    from ..core.map_store import load_map
     from ..core.render import map_splat_table, renderer_for_map
-    from ..core.semantic_map import SemanticMap
     from .render_cmd import parse_size
 
     try:
@@ -137,7 +137,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    smap = SemanticMap.load(ds.map_path)
+    smap = load_map(ds.map_path)
     lo, hi = args.splat_range or smap.default_splat_range
     renderer = renderer_for_map(smap)
     renderer.set_splat(map_splat_table(smap, (lo, hi)))
@@ -175,8 +175,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.evaluation import PoseMethods, RenderAccuracy, evaluate_poses
+    from ..core.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
-    from ..core.semantic_map import SemanticMap
     from ..core.weights import WeightsError
     from .render_cmd import parse_size
 
@@ -191,7 +191,7 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
         return 2
     names = ds.split(args.split)
     rounds = [ds.rounds[name] for name in names]
-    smap = SemanticMap.load(ds.map_path)
+    smap = load_map(ds.map_path)
     tuning = {"accel_sigma": args.accel_sigma, "angular_accel_sigma": args.angular_accel_sigma}
     kalman = ConstantVelocityKalman(**{k: v for k, v in tuning.items() if v is not None})
     view = CarView(car_recording(args), ds.camera)
@@ -282,7 +282,7 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.evaluation import SEG_PRIOR_POSES, SEG_WEIGHT_FILES, PoseMethods, SegEvaluation
     from ..core.inference import Segmenter
-    from ..core.semantic_map import SemanticMap
+    from ..core.map_store import load_map
     from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 
     if args.simulations < 1:
@@ -297,7 +297,7 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
     device = checked_device(args)
     if device is None:
         return 2
-    methods = PoseMethods(ds, SemanticMap.load(ds.map_path), args.weights, args.threads, device=device)
+    methods = PoseMethods(ds, load_map(ds.map_path), args.weights, args.threads, device=device)
     wanted = list(SEG_METHODS) if args.method == "all" else [args.method]
     evaluation, rows = None, []
     try:

@@ -119,10 +119,10 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
     from ..core.devices import model_device, on_device
     from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
+    from ..core.map_store import load_map, road_prior
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
     from ..core.render import renderer_for_map
-    from ..core.semantic_map import SemanticMap
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
     from .render_cmd import parse_size
@@ -138,7 +138,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    smap = SemanticMap.load(ds.map_path)
+    smap = load_map(ds.map_path)
     renderer = renderer_for_map(smap)
     stem, options = POSE_CNN_VARIANTS[args.variant]
     samples_config = PoseSampleConfig(size=size, **options)
@@ -154,7 +154,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             frames = PoseFrames.build(ds, ds.split("train"), renderer, samples_config, args.seed)
             if is_main_process():     # torchrun's others computed the same: one writer
                 frames.save(cache)
-        samples = PoseSamples(frames, renderer, ds.camera, smap.road_grid, samples_config,
+        samples = PoseSamples(frames, renderer, ds.camera, road_prior(smap), samples_config,
                               augment=PhotometricAugment())
         val_ids = np.arange(0, len(frames), 10)
         train_ids = np.setdiff1d(np.arange(len(frames)), val_ids)
@@ -253,9 +253,9 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     from ..core.devices import model_device, on_device
     from ..core.inference import PoseCorrector, RenderAndCorrect
     from ..core.losses import pose_sequence_loss
+    from ..core.map_store import load_map, road_prior
     from ..core.models.pose_gru import PoseGRU, PoseGRUConfig
     from ..core.render import renderer_for_map
-    from ..core.semantic_map import SemanticMap
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
 
@@ -289,9 +289,9 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         estimate = (lambda r, noisy: noisy)
         renderer = None
         if corrector:
-            smap = SemanticMap.load(ds.map_path)
+            smap = load_map(ds.map_path)
             renderer = renderer_for_map(smap)
-            estimate = RenderAndCorrect(ds, corrector, renderer, smap.road_grid, args.iterations)
+            estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), args.iterations)
         try:
             with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
                       disable=None if not args.quiet else True) as bar:

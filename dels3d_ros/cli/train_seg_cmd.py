@@ -65,9 +65,9 @@ def _frames(args, ds, size, out: Path):
 
     from ..core.datasets.segmentation import SegFrames
     from ..core.evaluation import PoseMethods
+    from ..core.map_store import load_map
     from ..core.noise import GpsImuNoise
     from ..core.render import renderer_for_map
-    from ..core.semantic_map import SemanticMap
     from ..core.train import is_main_process
     from .train_cmd import _file_digest
 
@@ -83,7 +83,7 @@ def _frames(args, ds, size, out: Path):
         if frames.source == source:
             return frames
         print(f"{cache}: made by {frames.source!r}: rendering again", file=sys.stderr)
-    smap = SemanticMap.load(ds.map_path) if args.prior != "none" else None
+    smap = load_map(ds.map_path) if args.prior != "none" else None
     renderer = renderer_for_map(smap) if smap else None
     camera = ds.camera.scaled(*size)
     prior_poses, sims = None, 0

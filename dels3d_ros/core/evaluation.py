@@ -207,11 +207,12 @@ class PoseMethods:
 
     def _cnn(self, method: str, iterations: int, r: RoundInfo, noisy: list[Pose]) -> list[Pose]:
         from .inference import PoseCorrector, RenderAndCorrect
+        from .map_store import road_prior
 
         key = (method, iterations, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
         if key not in self._cnn_poses:
             corrector = self._model(method, PoseCorrector)
-            grid = self.smap.road_grid if method == "cnn_w_semantic" else None
+            grid = road_prior(self.smap) if method == "cnn_w_semantic" else None
             self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations,
                                                     image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]
@@ -222,6 +223,7 @@ class PoseMethods:
         return self._model(method, PoseSmoother).smooth(np.asarray(r.stamps_ns) / 1e9, measured)
 
     def __call__(self, method: str) -> Callable[[RoundInfo, list[Pose]], list]:
+        from .map_store import road_prior
         from .road_prior import rectify_pose
 
         if method not in POSE_METHODS:
@@ -229,9 +231,10 @@ class PoseMethods:
         iterations = int(method.rsplit("_it", 1)[1]) if "_it" in method else 1
         base = method.rsplit("_it", 1)[0]
         stamps = lambda r: np.asarray(r.stamps_ns) / 1e9          # noqa: E731
+        road = road_prior(self.smap)
         return {
             "noisy": lambda r, noisy: noisy,
-            "road-prior": lambda r, noisy: [rectify_pose(p, self.smap.road_grid)[0] for p in noisy],
+            "road-prior": lambda r, noisy: [rectify_pose(p, road)[0] for p in noisy],
             "kalman": lambda r, noisy: self.kalman.filter(stamps(r), noisy),
             "posenet": lambda r, noisy: self._posenet(r),
             "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),

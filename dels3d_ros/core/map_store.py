@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .road_prior import RoadBlocks, RoadGrid
 from .semantic_map import (
     MapFormatError,
     SemanticMap,
@@ -24,11 +25,16 @@ from .semantic_map import (
     estimate_point_spacing,
     load_header,
     read_tile,
+    tile_index,
     voxel_downsample,
 )
 
 log = logging.getLogger(__name__)
 CACHE_POINTS = 4_000_000          # default cache: about 52 MB of points (13 bytes each) and their arrays
+# offline work (training, evaluation) holds a map of at most this many points whole (about 400 MB); a larger one
+# is read around each frame
+WHOLE_MAP_POINTS = 30_000_000
+TILE_RADIUS = 150.0               # metres: the tiles a window holds around its pose (the renderer node's default)
 
 
 class TileCache(Mapping[str, Tile]):
@@ -93,6 +99,47 @@ def drop_tile(smap: SemanticMap, tid: str) -> None:
     smap.entries.pop(tid, None)
 
 
+def load_map(path: Path, whole_points: int = WHOLE_MAP_POINTS) -> SemanticMap:
+    """A map for offline work: held whole (SemanticMap.load) up to whole_points points, else read on demand, which
+    renderer_for_map renders through a TileWindow and road_prior reads the road of around each pose."""
+    smap = open_map(path)
+    return SemanticMap.load(path) if smap.num_points <= whole_points else smap
+
+
+def road_prior(smap: SemanticMap) -> RoadGrid | RoadWindow | None:
+    """What rectify_pose takes for this map: the whole raster of a map held whole (or an older map's), the road of
+    the tiles around each pose of one read on demand, None without a road prior."""
+    if not smap.has_road:
+        return None
+    return smap.road_grid if smap.road_grid is not None else RoadWindow(smap)
+
+
+class RoadWindow:
+    """The road prior of an on-demand map around each pose: the road blocks of the tiles within `radius`, read as
+    the pose moves (RoadBlocks: the nearest road cell within them, exact as the whole raster's nearby)."""
+
+    def __init__(self, smap: SemanticMap, radius: float = TILE_RADIUS) -> None:
+        self.map, self.radius = smap, float(radius)
+        self.blocks = RoadBlocks(smap.road_block_cells, smap.road_resolution)
+        self.held: set[str] = set()
+
+    def move_onto_road(self, t: np.ndarray) -> tuple[np.ndarray, bool]:
+        new, drop = differential_tiles(self.map, np.asarray(t)[:2], self.radius, self.held)
+        for tid in drop:
+            self.blocks.drop(tile_index(tid))
+            self.held.discard(tid)
+        for tid in new:
+            try:
+                block = self.map.road_block(tid)
+            except MapFormatError as e:
+                log.error("road block of tile %s refused: %s", tid, e)
+                block = None
+            if block is not None:
+                self.blocks.add(tile_index(tid), block)
+            self.held.add(tid)
+        return self.blocks.move_onto_road(t)
+
+
 class TileWindow:
     """A renderer holding only the tiles of an on-demand map within `radius` m of the pose it last rendered at
     (differential loading, as the renderer node's from map_server)."""
@@ -114,6 +161,9 @@ class TileWindow:
             self.renderer.add_tile(tid, tile.xyz, tile.labels)
             self.loaded.add(tid)
         return self.renderer.render(pose, camera, **kw)
+
+    def set_splat(self, splat) -> None:
+        self.renderer.set_splat(splat)
 
     def release(self) -> None:
         self.renderer.release()

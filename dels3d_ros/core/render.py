@@ -360,8 +360,14 @@ def open_renderer(splat: np.ndarray) -> LabelRenderer | ReferenceRenderer:
         return ReferenceRenderer(splat)
 
 
-def renderer_for_map(smap: SemanticMap) -> LabelRenderer | ReferenceRenderer:
+def renderer_for_map(smap: SemanticMap):
+    """A renderer holding the whole map, or for a map read on demand (map_store.load_map's), one holding the tiles
+    around each pose it renders at (map_store.TileWindow)."""
     r = open_renderer(map_splat_table(smap))
+    if smap.entries:
+        from .map_store import TILE_RADIUS, TileWindow
+
+        return TileWindow(smap, r, TILE_RADIUS)
     for tid, tile in smap.tiles.items():
         r.add_tile(tid, tile.xyz, tile.labels)
     return r
