@@ -38,3 +38,31 @@ def test_samples_carry_fresh_noise_and_what_the_projection_loss_needs(tiny_datas
     (tmp_path / "bad.npz").write_bytes(b"not an npz")
     with pytest.raises(DatasetError, match="not a pose-frames cache"):
         PoseFrames.load(tmp_path / "bad.npz")
+
+
+def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_dataset, tmp_path):
+    from dels3d_ros.core.datasets.training import PoseBatchSource
+    from dels3d_ros.core.prefetch import Prefetched
+
+    ds = Dataset.load(tiny_dataset)
+    renderer = renderer_for_map(SemanticMap.load(ds.map_path))
+    config = PoseSampleConfig(size=(152, 128), points=64)
+    try:
+        frames = PoseFrames.build(ds, ds.split("test"), renderer, config)
+    finally:
+        renderer.release()
+    frames.save(tmp_path / "frames.npz")
+    source = PoseBatchSource(tiny_dataset, tmp_path / "frames.npz", config, tuple(range(len(frames))), 3, seed=5)
+    here = source.open()                            # this process's renderer
+    ahead = Prefetched(source, steps=7, workers=2)  # two processes, each its own EGL context
+    try:
+        for step in (2, 3, 4, 5):
+            a, b = ahead(step), here(step)
+            assert a.keys() == b.keys() and a["image"].shape == (3, 3, 128, 152)
+            for k in a:
+                assert torch.equal(a[k], b[k]), (step, k)
+        with pytest.raises(RuntimeError, match="step order"):
+            ahead(5)
+    finally:
+        ahead.close()
+        here.args[0].renderer.release()

@@ -39,6 +39,9 @@ def add_parser(sub) -> None:
     c.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     add_device_argument(c)
     c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.add_argument("--workers", type=int, default=0,
+                   help="processes rendering the training samples ahead of the training loop, each with its own "
+                        "EGL context (the same batches as without; default 0: rendered in this process)")
     c.set_defaults(func=cmd_train_pose_cnn)
 
     g = tsub.add_parser("pose-gru", help="the pose GRU over sequences of pose CNN (or GPS/IMU) poses",
@@ -111,17 +114,28 @@ def _commit() -> str:
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
+    from functools import partial
+
     import numpy as np
     import torch
     from scipy.spatial.transform import Rotation
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import PhotometricAugment, PoseFrames, PoseSampleConfig, PoseSamples
+    from ..core.datasets.training import (
+        PhotometricAugment,
+        PoseBatchSource,
+        PoseFrames,
+        PoseSampleConfig,
+        PoseSamples,
+        collate,
+        pose_batch_at,
+    )
     from ..core.devices import model_device, on_device
     from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
     from ..core.map_store import load_map, road_prior
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
+    from ..core.prefetch import Prefetched
     from ..core.render import renderer_for_map
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
@@ -140,6 +154,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     smap = load_map(ds.map_path)
     renderer = renderer_for_map(smap)
+    prefetch = None
     stem, options = POSE_CNN_VARIANTS[args.variant]
     samples_config = PoseSampleConfig(size=size, **options)
     out = args.out or Path("data/train") / stem
@@ -152,7 +167,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             print(f"rendering the loss points of {sum(len(ds.rounds[n].frames) for n in ds.split('train'))} "
                   f"train frames ...", file=sys.stderr, flush=True)
             frames = PoseFrames.build(ds, ds.split("train"), renderer, samples_config, args.seed)
-            if is_main_process():     # torchrun's others computed the same: one writer
+            if is_main_process() or args.workers:    # torchrun's others computed the same (the workers read it)
                 frames.save(cache)
         samples = PoseSamples(frames, renderer, ds.camera, road_prior(smap), samples_config,
                               augment=PhotometricAugment())
@@ -163,9 +178,12 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                                 for i in val_ids[k:k + args.batch_size]])
                        for k in range(0, len(val_ids), args.batch_size)]
 
-        def batch_at(step: int) -> dict:
-            rng = np.random.default_rng([args.seed, 0, step])
-            return collate([samples.draw(int(i), rng) for i in rng.choice(train_ids, args.batch_size)])
+        if args.workers:
+            prefetch = Prefetched(PoseBatchSource(args.dataset, cache, samples_config, tuple(train_ids.tolist()),
+                                                  args.batch_size, args.seed), config.steps, args.workers)
+            batch_at = prefetch
+        else:
+            batch_at = partial(pose_batch_at, samples, train_ids, args.batch_size, args.seed)
 
         def loss_of(model, batch, loss=pose_cnn_loss) -> torch.Tensor:
             r, t = apply_correction(batch["coarse_r"], batch["coarse_t"], model(batch["image"], batch["labels"]))
@@ -215,6 +233,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         if args.variant != "posenet":
             figures["validation_projection_loss_px"] = round(validation_projection_px(model), 4)
     finally:
+        if prefetch is not None:
+            prefetch.close()
         renderer.release()
     sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(model_config), **extra,
                "input_size": list(size), "samples": vars(samples_config),
@@ -229,12 +249,6 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, **figures}))
     return 0
-
-
-def collate(items: list[dict]):
-    import torch
-
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
 def _file_digest(path: Path) -> str:

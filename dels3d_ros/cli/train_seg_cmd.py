@@ -117,7 +117,7 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
     import torch
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import PhotometricAugment
+    from ..core.datasets.training import PhotometricAugment, collate
     from ..core.devices import model_device, on_device
     from ..core.losses import segmentation_loss
     from ..core.metrics import confusion, segmentation_scores
@@ -126,7 +126,7 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import WeightsError, init_from_narrower, save_weights
     from .render_cmd import parse_size
-    from .train_cmd import _commit, collate
+    from .train_cmd import _commit
 
     try:
         ds = Dataset.load(args.dataset)

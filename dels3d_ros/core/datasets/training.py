@@ -6,7 +6,9 @@ costs milliseconds, so no cache of noisy renders could be as good as fresh noise
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -85,7 +87,11 @@ class PoseFrames:
         return cls(np.stack(images), np.stack(poses), np.stack(points), np.stack(weights))
 
     def save(self, path: Path) -> None:
-        np.savez(path, images=self.images, poses=self.poses, points=self.points, weights=self.weights)
+        """Written beside and renamed: processes saving the same cache at once never leave half of one."""
+        path = Path(path)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.partial.npz")
+        np.savez(tmp, images=self.images, poses=self.poses, points=self.points, weights=self.weights)
+        tmp.replace(path)
 
     @classmethod
     def load(cls, path: Path) -> PoseFrames:
@@ -209,3 +215,36 @@ class PoseSequences:
             return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
         return {"meas_r": f32(meas[:, :3, :3]), "meas_t": f32(meas[:, :3, 3] - origin), "dt": f32(dt),
                 "truth_r": f32(truth[:, :3, :3]), "truth_t": f32(truth[:, :3, 3] - origin)}
+
+
+def collate(items: list[dict]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def pose_batch_at(samples: PoseSamples, train_ids: np.ndarray, batch_size: int, seed: int, step: int) -> dict:
+    """The pose CNN's training batch of a step: frames and noise drawn from the step's own generator."""
+    rng = np.random.default_rng([seed, 0, step])
+    return collate([samples.draw(int(i), rng) for i in rng.choice(train_ids, batch_size)])
+
+
+@dataclass(frozen=True)
+class PoseBatchSource:
+    """What a process needs to make the pose CNN's batches (core/prefetch.py): the dataset, the cached frames
+    and the sampling; each worker opens the map and a renderer of its own."""
+
+    dataset: Path
+    frames_cache: Path
+    config: PoseSampleConfig
+    train_ids: tuple[int, ...]
+    batch_size: int
+    seed: int
+
+    def open(self):
+        from ..map_store import load_map, road_prior
+        from ..render import renderer_for_map
+
+        ds = Dataset.load(self.dataset)
+        smap = load_map(ds.map_path)
+        samples = PoseSamples(PoseFrames.load(self.frames_cache), renderer_for_map(smap), ds.camera,
+                              road_prior(smap), self.config, augment=PhotometricAugment())
+        return partial(pose_batch_at, samples, np.array(self.train_ids), self.batch_size, self.seed)
