@@ -236,6 +236,8 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
            "shutdown_s": round(stack.stop_s, 2), "stopped_cleanly": stack.stopped_cleanly,
            "single_process_fps": (single["best"] or {"rate": 0.0})["rate"],
            "single_process_latency_pose_median_ms": (single["best"] or {}).get("latency_pose_median_ms"),
+           "single_process_peak_rss_mb": round(sum(single.get("peak_rss_mb", {}).values()), 1),
+           "single_process_peak_pss_mb": round(sum(single.get("peak_pss_mb", {}).values()), 1),
            "frames_per_step": len(frames), "steps": multi["steps"], "single_process_steps": single["steps"],
            **machine_info()}
     if not args.json:
