@@ -5,6 +5,7 @@ import cv2
 import numpy as np
 import pytest
 import rclpy
+from dels3d_msgs.msg import LabelMap
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
 from node_process import NodeProcess, PosePlayer, spin_until, spin_while_coming
@@ -44,6 +45,9 @@ class Drive(PosePlayer):
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", lambda m: self.keep(self.cnn, m), 50)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined",
                                  lambda m: self.keep(self.refined, m), 50)
+        # the renderer draws this once it has taken the refined pose in: its GNSS gate tracks from it
+        self.refined_render: dict[int, LabelMap] = {}
+        self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.keep(self.refined_render, m), 50)
         self.create_subscription(Bool, "/dels3d/render/ready", lambda m: setattr(self, "ready", m.data), LATCHED)
         self.twist_pub = self.create_publisher(TwistWithCovarianceStamped, "/vehicle/twist", 10)
         self.path: Path | None = None
@@ -254,8 +258,10 @@ def test_a_gnss_jump_is_refused_and_a_lasting_disagreement_relocalizes_the_graph
         return [(ord(s.level), s.message) for arr in node.diag for s in arr.status if s.name == "renderer: gnss_gate"]
     for k in range(len(r.frames)):
         node.frame(ds, name, k, sent[k], stamps[k], twists[k])
-        assert spin_until(ex, lambda s=stamps[k]: s in node.refined and s in node.out, 10.0), (
-            k, procs[1].output[-3000:])
+        # the next frame only once the renderer holds this one's refined pose: else, under load, its gate may
+        # find no track younger than max_track_age_s (tiny's frames are 0.7 s apart) and believe the GPS/IMU
+        assert spin_until(ex, lambda s=stamps[k]: s in node.refined and s in node.out and s in node.refined_render,
+                          10.0), (k, procs[1].output[-3000:])
         if k == jump[-1]:
             assert spin_until(ex, lambda: any(lv[0] == 1 and "refused" in lv[1] for lv in gate_levels()), 3), \
                 gate_levels()[-3:]
@@ -310,7 +316,6 @@ def _pose_mutations(pose, hdr):
 
 
 def test_thousands_of_mutated_messages_are_each_counted_and_every_valid_frame_between_them_is_processed(graph):
-    from dels3d_msgs.msg import LabelMap
     from sensor_msgs.msg import CameraInfo
 
     ds, node, ex, procs = graph
