@@ -12,7 +12,6 @@ import numpy as np
 
 from .bench_common import progress
 
-NODES = ("map_server", "renderer")
 COARSE = "/dels3d/render/coarse"
 
 

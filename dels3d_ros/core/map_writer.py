@@ -123,7 +123,7 @@ class StreamingMapWriter:
             spill_road_cells(self._stage / "road-spill", road_cells(tile.xyz, tile.labels, self.config.classes,
                                                                     self.config.road_resolution), self._block_cells)
             if cameras is not None:
-                self._add_distances(distances, tile, cameras)
+                add_distances(distances, tile, cameras, self.config.splat_samples_per_tile)
             path.unlink()
         shutil.rmtree(self._stage / "spill")
         header = write_header(self._stage, index, sizes_of, distances, self.config, self.origin, frame_id)
@@ -144,9 +144,6 @@ class StreamingMapWriter:
         xyz, labels = voxel_downsample(xyz, rec["label"], self.config.voxel)    # a voxel across chunks
         order = lod_order(xyz, seed=len(labels))
         return Tile(path.stem, np.ascontiguousarray(xyz[order]), np.ascontiguousarray(labels[order]))
-
-    def _add_distances(self, acc: dict[int, tuple[float, int]], tile: Tile, cameras: cKDTree) -> None:
-        add_distances(acc, tile, cameras, self.config.splat_samples_per_tile)
 
     def __enter__(self) -> StreamingMapWriter:
         return self

@@ -472,7 +472,7 @@ class Renderer(ManagedNode):
             try:
                 xyz, labels = conv.msg_to_cloud(tile.cloud)
                 block = None if road is None else conv.msg_to_road_block(tile, road.block_cells)
-                tile_index(tile.id)
+                tile_index(tile.id)          # a malformed id refused here, not later on the GL thread
             except ValueError as e:
                 self._post_to_gl(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
                 continue

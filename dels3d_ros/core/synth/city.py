@@ -30,7 +30,7 @@ from ..map_writer import (
 )
 from ..road_prior import road_cells
 from ..semantic_map import road_block_cells, split_into_tiles, voxel_downsample, write_tile
-from .lidar import ScannerConfig, _scene, scan_profiles, van_directions
+from .lidar import ScannerConfig, raycast_scene, scan_profiles, van_directions
 from .mesh import Mesh
 from .world import LANE_OFFSET, TownLayout, static_world
 
@@ -91,7 +91,7 @@ def survey_chunk(config: CityConfig, seed: int, chunk: tuple[int, int], stage: P
     x0, y0 = chunk[0] * size, chunk[1] * size
     region = (x0 - reach, y0 - reach, x0 + size + reach, y0 + size + reach)
     mesh = static_world(config.layout, seed, region)
-    scene = _scene(mesh)
+    scene = raycast_scene(mesh)
     van_dirs = van_directions(config.scanner)
     spacing = config.scanner.line_spacing
     pts, labs, cams, rays = [], [], [], 0

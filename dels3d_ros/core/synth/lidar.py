@@ -34,7 +34,8 @@ class ScannerConfig:
     chunk: float = 15.0            # m of drive simulated with the movers frozen at one instant
 
 
-def _scene(mesh: Mesh):
+def raycast_scene(mesh: Mesh):
+    """An Open3D raycasting scene of the mesh's triangles."""
     # imported here, not with the module: every `dels3d` command's parser imports this module (2 s)
     import open3d as o3d
 
@@ -81,7 +82,7 @@ def body_blocks(dirs: np.ndarray, config: ScannerConfig) -> np.ndarray:
 def scan_round(static: Mesh, movers: list[Mover], centerline: np.ndarray, speed: float, config: ScannerConfig,
                rng: np.random.Generator, static_scene=None) -> tuple[np.ndarray, np.ndarray]:
     """One round's scan along the closed lane centreline: (N, 3) float32 points, (N,) uint8 labels."""
-    static_scene = static_scene or _scene(static)
+    static_scene = static_scene or raycast_scene(static)
     closed = np.r_[centerline, centerline[:1]]
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))]
     # no two rounds sample the same places: their own profile phase and line in the lane
@@ -130,7 +131,7 @@ def scan_profiles(static: Mesh, static_scene, mover_mesh: Mesh, xy: np.ndarray, 
                      static.labels[np.minimum(prim_static, len(static.labels) - 1)])
     t = t_static
     if len(mover_mesh.triangles):
-        t_mov, prim_mov = _cast(_scene(mover_mesh), rays)
+        t_mov, prim_mov = _cast(raycast_scene(mover_mesh), rays)
         closer = t_mov < t_static
         t = np.where(closer, t_mov, t_static)
         label = np.where(closer, mover_mesh.labels[np.minimum(prim_mov, len(mover_mesh.labels) - 1)], label)
