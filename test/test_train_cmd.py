@@ -38,6 +38,35 @@ def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, 
         load_weights(net, tmp_path / "nope.safetensors")
 
 
+def test_the_pose_cnn_trains_on_several_towns_at_once_starting_from_given_weights(tiny_dataset, tmp_path):
+    import shutil
+
+    first = train(tiny_dataset, tmp_path / "one", 2)
+    assert first.returncode == 0, first.stderr
+    other = tmp_path / "other-town"
+    shutil.copytree(tiny_dataset, other)
+    init = tmp_path / "one" / "pose_cnn.safetensors"
+    both = dels3d("train", "pose-cnn", str(tiny_dataset), str(other), "--init", str(init), "--lr", "1e-12",
+                  "--out", str(tmp_path / "both"), "--steps", "1", "--batch-size", "2", "--size", "96x80",
+                  "--threads", "2", "--quiet")
+    assert both.returncode == 0, both.stderr
+    assert both.stderr.count("rendering the loss points") == 2          # each town's frames cached apart
+    one_side = json.loads((tmp_path / "one" / "pose_cnn.json").read_text())
+    side = json.loads((tmp_path / "both" / "pose_cnn.json").read_text())
+    frames = side["train_frames"] + side["validation_frames"]
+    assert frames == 2 * (one_side["train_frames"] + one_side["validation_frames"])
+    assert side["dataset"] == f"{tiny_dataset}, {other}" and side["init"].startswith(str(init))
+    start, after = load_file(init), load_file(tmp_path / "both" / "pose_cnn.safetensors")
+    assert torch.allclose(start["head.weight"], after["head.weight"], atol=1e-7)   # a learning rate of 1e-12
+    assert not torch.equal(start["head.weight"], torch.zeros_like(start["head.weight"]))
+    narrow = tmp_path / "narrow"
+    assert dels3d("train", "pose-gru", str(tiny_dataset), "--variant", "no-cnn", "--simulations", "1", "--length",
+                  "10", "--steps", "1", "--out", str(narrow), "--quiet").returncode == 0
+    bad = dels3d("train", "pose-cnn", str(tiny_dataset), "--init", str(narrow / "pose_gru_no_cnn.safetensors"),
+                 "--out", str(tmp_path / "bad"), "--steps", "1", "--size", "96x80", "--quiet")
+    assert bad.returncode == 2 and "--init" in bad.stderr and "does not fit PoseCNN" in bad.stderr
+
+
 def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_dataset, tmp_path):
     weights = tmp_path / "weights"
     small = ["--steps", "3", "--validate-every", "3", "--threads", "2", "--quiet"]

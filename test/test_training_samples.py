@@ -41,7 +41,7 @@ def test_samples_carry_fresh_noise_and_what_the_projection_loss_needs(tiny_datas
 
 
 def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_dataset, tmp_path):
-    from dels3d_ros.core.datasets.training import PoseBatchSource
+    from dels3d_ros.core.datasets.training import CameraJitter, PoseBatchSource
     from dels3d_ros.core.prefetch import Prefetched
 
     ds = Dataset.load(tiny_dataset)
@@ -52,7 +52,8 @@ def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_da
     finally:
         renderer.release()
     frames.save(tmp_path / "frames.npz")
-    source = PoseBatchSource(tiny_dataset, tmp_path / "frames.npz", config, tuple(range(len(frames))), 3, seed=5)
+    source = PoseBatchSource((tiny_dataset,), (tmp_path / "frames.npz",), config, tuple(range(len(frames))), 3,
+                             seed=5, jitter=CameraJitter())
     here = source.open()                            # this process's renderer
     ahead = Prefetched(source, steps=7, workers=2)  # two processes, each its own EGL context
     try:
@@ -65,4 +66,47 @@ def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_da
             ahead(5)
     finally:
         ahead.close()
-        here.args[0].renderer.release()
+        here.args[0].release()
+
+
+def test_a_jittered_camera_sees_its_image_warped_the_way_the_map_renders_it(tiny_dataset):
+    from dels3d_ros.core.datasets.training import CameraJitter
+    from dels3d_ros.core.geometry import Pose
+
+    ds = Dataset.load(tiny_dataset)
+    renderer = renderer_for_map(SemanticMap.load(ds.map_path))
+    camera = ds.camera.scaled(152, 128)
+    pose = ds.rounds["round_03"].poses[5]
+    try:
+        labels = renderer.render(pose, camera).labels
+        image = np.repeat(labels[..., None].astype(np.uint8), 3, axis=2)     # the label map as the "image"
+        jitter = CameraJitter(yaw_deg=8, pitch_deg=3, roll_deg=3, probability=1.0)
+        for seed in range(3):
+            warped, turned = jitter(image, pose, camera, np.random.default_rng(seed))
+            assert np.array_equal(turned.t, pose.t)
+            turn = turned.rotation * pose.rotation.inv()
+            assert 1.0 < np.rad2deg(turn.magnitude()) < 9.5
+            backwards = Pose.from_rotation(turn.inv() * pose.rotation, pose.t)
+            seen = renderer.render(turned, camera).labels
+            agree = (warped[..., 0] == seen).mean()
+            assert agree > 0.75                                            # borders, splats and edges aside
+            assert agree > (image[..., 0] == seen).mean() + 0.1
+            assert agree > (warped[..., 0] == renderer.render(backwards, camera).labels).mean() + 0.2
+    finally:
+        renderer.release()
+    untouched = CameraJitter(probability=0.0)(image, pose, camera, np.random.default_rng(0))
+    assert untouched[0] is image and untouched[1] is pose
+
+
+def test_turning_frames_are_drawn_at_the_share_asked_for():
+    from dels3d_ros.core.datasets.training import turn_weighted
+
+    turning = np.zeros(100, bool)
+    turning[:10] = True
+    p = turn_weighted(turning, 0.3)
+    assert p.sum() == pytest.approx(1.0) and p[turning].sum() == pytest.approx(0.3)
+    draws = np.random.default_rng(0).choice(100, 20000, p=p)
+    assert abs((draws < 10).mean() - 0.3) < 0.02
+    assert turn_weighted(np.zeros(5, bool), 0.3) is None and turn_weighted(np.ones(5, bool), 0.3) is None
+    with pytest.raises(ValueError, match="turn fraction"):
+        turn_weighted(turning, 1.0)

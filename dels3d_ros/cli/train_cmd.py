@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
                                     "at the noisy pose moved onto the road, the class-weighted projection loss, "
                                     "NAdam. Resumes from OUT/checkpoint.pt when it is there; the best weights by "
                                     "validation go to OUT/pose_cnn.safetensors with a JSON sidecar.")
-    c.add_argument("dataset", type=Path)
+    c.add_argument("dataset", type=Path, nargs="+",
+                   help="one dataset or several (many towns): their train rounds are pooled, each on its own map")
     c.add_argument("--variant", choices=sorted(POSE_CNN_VARIANTS), default="semantic",
                    help="semantic: the label map rendered at the road-rectified pose, class-weighted loss "
                         "(the paper's 'Pose CNN w semantic'); no-semantic: no road prior, every map point "
@@ -38,6 +39,15 @@ def add_parser(sub) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     add_device_argument(c)
+    c.add_argument("--init", type=Path, default=None,
+                   help="start from these weights (of the same architecture) instead of a fresh init, e.g. to "
+                        "go on training the shipped ones with new sampling; a checkpoint in OUT still wins")
+    c.add_argument("--camera-jitter", type=float, nargs=3, metavar=("YAW", "PITCH", "ROLL"), default=[8.0, 3.0, 3.0],
+                   help="turn half the samples' cameras by up to these degrees, the image warped to match, so that "
+                        "true headings leave the street axis (default %(default)s; 0 0 0: off)")
+    c.add_argument("--turn-fraction", type=float, default=0.25,
+                   help="share of samples drawn from turning frames (true yaw rate over 10 deg/s; %(default)s by "
+                        "default against their 10 %% of a drive; 0: every frame alike)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--workers", type=int, default=0,
                    help="processes rendering the training samples ahead of the training loop, each with its own "
@@ -50,7 +60,8 @@ def add_parser(sub) -> None:
                                     "cached in OUT) or by the noisy GPS/IMU alone (variant no-cnn, the paper's "
                                     "'Pose RNN w/o CNN'). Windows of --length frames; validation on simulations "
                                     "of their own. Resumes from OUT/checkpoint.pt.")
-    g.add_argument("dataset", type=Path)
+    g.add_argument("dataset", type=Path, nargs="+",
+                   help="one dataset or several (many towns): each one's train drives measured on its own map")
     g.add_argument("--variant", choices=sorted(POSE_GRU_VARIANTS), default="cnn")
     g.add_argument("--pose-cnn", type=Path, default=Path("data/train/pose_cnn/pose_cnn.safetensors"),
                    help="the pose CNN weights that measure the drives (variant cnn; default %(default)s)")
@@ -122,28 +133,37 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.datasets.training import (
+        CameraJitter,
         PhotometricAugment,
         PoseBatchSource,
-        PoseFrames,
         PoseSampleConfig,
-        PoseSamples,
+        SampleMix,
+        cache_name,
         collate,
+        open_pose_samples,
         pose_batch_at,
+        turn_weighted,
     )
     from ..core.devices import model_device, on_device
     from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
-    from ..core.map_store import load_map, road_prior
     from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
     from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
     from ..core.prefetch import Prefetched
-    from ..core.render import renderer_for_map
     from ..core.train import TrainConfig, is_main_process, train
-    from ..core.weights import save_weights
+    from ..core.weights import WeightsError, load_weights, save_weights
     from .render_cmd import parse_size
 
     try:
-        ds = Dataset.load(args.dataset)
+        for d in args.dataset:
+            Dataset.load(d)
+        if args.variant == "posenet" and len(args.dataset) > 1:
+            raise ValueError("posenet regresses the pose in one map: give it one dataset")
         size = parse_size(args.size)
+        yaw, pitch, roll = args.camera_jitter
+        jitter = CameraJitter(yaw, pitch, roll) if any(args.camera_jitter) else None
+        if min(args.camera_jitter) < 0 or not 0 <= args.turn_fraction < 1:
+            raise ValueError(f"--camera-jitter must be >= 0 and --turn-fraction in [0, 1), got "
+                             f"{args.camera_jitter} and {args.turn_fraction}")
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
                              threads=args.threads, device=args.device)
         if args.batch_size < 1:
@@ -152,42 +172,43 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    smap = load_map(ds.map_path)
-    renderer = renderer_for_map(smap)
     prefetch = None
     stem, options = POSE_CNN_VARIANTS[args.variant]
     samples_config = PoseSampleConfig(size=size, **options)
     out = args.out or Path("data/train") / stem
     out.mkdir(parents=True, exist_ok=True)
-    cache = out / f"frames_{size[0]}x{size[1]}.npz"
+    caches = [out / cache_name("frames", d, f"_{size[0]}x{size[1]}") for d in args.dataset]
+    try:        # torchrun's other processes compute the same frames; rank 0 writes them (and the workers read them)
+        opened = [open_pose_samples(d, c, samples_config, jitter, args.seed, save=is_main_process() or args.workers)
+                  for d, c in zip(args.dataset, caches, strict=True)]
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    samples = SampleMix([part for part, _ in opened])
     try:
-        if cache.is_file():
-            frames = PoseFrames.load(cache)
-        else:
-            print(f"rendering the loss points of {sum(len(ds.rounds[n].frames) for n in ds.split('train'))} "
-                  f"train frames ...", file=sys.stderr, flush=True)
-            frames = PoseFrames.build(ds, ds.split("train"), renderer, samples_config, args.seed)
-            if is_main_process() or args.workers:    # torchrun's others computed the same (the workers read it)
-                frames.save(cache)
-        samples = PoseSamples(frames, renderer, ds.camera, road_prior(smap), samples_config,
-                              augment=PhotometricAugment())
-        val_ids = np.arange(0, len(frames), 10)
-        train_ids = np.setdiff1d(np.arange(len(frames)), val_ids)
+        frames = samples.parts[0].frames
+        val_ids = np.arange(0, len(samples), 10)
+        train_ids = np.setdiff1d(np.arange(len(samples)), val_ids)
+        turning = np.concatenate([t for _, t in opened])
+        probabilities = turn_weighted(turning[train_ids], args.turn_fraction) if args.turn_fraction else None
         # fixed noise for validation, so its figure compares between checkpoints
         val_batches = [collate([samples.draw(int(i), np.random.default_rng([args.seed, 1, int(i)]), augment=False)
                                 for i in val_ids[k:k + args.batch_size]])
                        for k in range(0, len(val_ids), args.batch_size)]
 
         if args.workers:
-            prefetch = Prefetched(PoseBatchSource(args.dataset, cache, samples_config, tuple(train_ids.tolist()),
-                                                  args.batch_size, args.seed), config.steps, args.workers)
+            p = None if probabilities is None else tuple(probabilities.tolist())
+            prefetch = Prefetched(PoseBatchSource(tuple(args.dataset), tuple(caches), samples_config,
+                                                  tuple(train_ids.tolist()), args.batch_size, args.seed, p, jitter),
+                                  config.steps, args.workers)
             batch_at = prefetch
         else:
-            batch_at = partial(pose_batch_at, samples, train_ids, args.batch_size, args.seed)
+            batch_at = partial(pose_batch_at, samples, train_ids, args.batch_size, args.seed,
+                               probabilities=probabilities)
 
         def loss_of(model, batch, loss=pose_cnn_loss) -> torch.Tensor:
             r, t = apply_correction(batch["coarse_r"], batch["coarse_t"], model(batch["image"], batch["labels"]))
-            return loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"], batch["k"][0])
+            return loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"], batch["k"])
 
         def validate(model) -> float:
             return float(np.mean([loss_of(model, on_device(b, model_device(model))).item() for b in val_batches]))
@@ -226,6 +247,12 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
         torch.manual_seed(args.seed)       # the initial weights too: every process and rerun starts alike
         model = PoseCNN(model_config)
+        if args.init:
+            try:
+                load_weights(model, args.init)
+            except WeightsError as e:
+                print(f"error: --init: {e}", file=sys.stderr)
+                return 2
         result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
                              show_progress=not args.quiet)
         model.load_state_dict(best)
@@ -235,13 +262,15 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     finally:
         if prefetch is not None:
             prefetch.close()
-        renderer.release()
+        samples.release()
     sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(model_config), **extra,
                "input_size": list(size), "samples": vars(samples_config),
+               "camera_jitter_deg": args.camera_jitter, "turn_fraction": args.turn_fraction,
+               **({"init": f"{args.init} ({_file_digest(args.init)})"} if args.init else {}),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
-               "best_step": result.best_step, **figures, "history": [list(h) for h in result.history],
-               "train_frames": int(len(train_ids)),
+               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
+               "steps": result.step, "best_step": result.best_step, **figures,
+               "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     if not is_main_process():          # torchrun's other processes: rank 0 writes
         return 0
@@ -260,28 +289,26 @@ def _file_digest(path: Path) -> str:
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
-    from tqdm import tqdm
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import PoseSequences
+    from ..core.datasets.training import PoseSequences, cache_name
     from ..core.devices import model_device, on_device
-    from ..core.inference import PoseCorrector, RenderAndCorrect
+    from ..core.inference import PoseCorrector
     from ..core.losses import pose_sequence_loss
-    from ..core.map_store import load_map, road_prior
     from ..core.models.pose_gru import PoseGRU, PoseGRUConfig
-    from ..core.render import renderer_for_map
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import save_weights
 
     try:
-        ds = Dataset.load(args.dataset)
+        datasets = [Dataset.load(d) for d in args.dataset]
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
                              threads=args.threads, device=args.device)
         if args.batch_size < 1 or args.length < 2 or args.simulations < 1 or args.iterations < 1:
             raise ValueError("--batch-size, --simulations and --iterations must be >= 1 and --length >= 2")
-        rounds = [ds.rounds[n] for n in ds.split("train")]
-        if min(len(r.poses) for r in rounds) < args.length:
-            raise ValueError(f"--length {args.length} is longer than the shortest train drive")
+        for path, ds in zip(args.dataset, datasets, strict=True):
+            rounds = [ds.rounds[n] for n in ds.split("train")]
+            if not rounds or min(len(r.poses) for r in rounds) < args.length:
+                raise ValueError(f"{path}: no train drive, or --length {args.length} is longer than the shortest")
         corrector = PoseCorrector(args.pose_cnn, args.threads) if args.variant == "cnn" else None
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -292,31 +319,16 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     source = f"pose_cnn {_file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
     total = args.simulations + VALIDATION_SIMULATIONS
-    cache = out / "sequences.npz"
-    seqs = None
-    if cache.is_file():
-        seqs = PoseSequences.load(cache)
-        if seqs.source != source or len(seqs) != total * len(rounds):
-            print(f"{cache}: made by {seqs.source!r}, {len(seqs)} drives: simulating again", file=sys.stderr)
-            seqs = None
-    if seqs is None:
-        estimate = (lambda r, noisy: noisy)
-        renderer = None
-        if corrector:
-            smap = load_map(ds.map_path)
-            renderer = renderer_for_map(smap)
-            estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), args.iterations)
-        try:
-            with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
-                      disable=None if not args.quiet else True) as bar:
-                seqs = PoseSequences.simulate(rounds, estimate, total, args.seed, source, progress=bar.update)
-        finally:
-            if renderer:
-                renderer.release()
-        if is_main_process():     # torchrun's others computed the same: one writer
-            seqs.save(cache)
-    n_val = VALIDATION_SIMULATIONS * len(rounds)
-    train_ids, val_ids = np.arange(len(seqs) - n_val), np.arange(len(seqs) - n_val, len(seqs))
+    parts, val_ids = [], []
+    for path, ds in zip(args.dataset, datasets, strict=True):
+        part = _measured_drives(ds, out / cache_name("sequences", path), source, total, corrector, args)
+        start = sum(len(p) for p in parts)
+        # each town's last simulations validate
+        val_ids += range(start + len(part) - VALIDATION_SIMULATIONS * len(ds.split("train")), start + len(part))
+        parts.append(part)
+    seqs = PoseSequences.concat(parts)
+    val_ids = np.array(val_ids)
+    train_ids = np.setdiff1d(np.arange(len(seqs)), val_ids)
     lengths = np.diff(seqs.offsets)
 
     def stack(windows: list[dict]) -> dict:
@@ -347,8 +359,9 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(PoseGRUConfig()),
                "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
                "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": str(args.dataset), "seed": args.seed, "commit": _commit(), "steps": result.step,
-               "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4),
+               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
+               "steps": result.step, "best_step": result.best_step,
+               "validation_pose_loss": round(result.best_validation, 4),
                "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
                "validation_drives": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     if not is_main_process():          # torchrun's other processes: rank 0 writes
@@ -357,6 +370,41 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))
     return 0
+
+
+def _measured_drives(ds, cache: Path, source: str, total: int, corrector, args: argparse.Namespace):
+    """A dataset's train drives measured under `total` noise simulations (cached in `cache`; remade when
+    another source or count made it), by the pose CNN when `corrector`, else the noisy GPS/IMU poses as they are."""
+    from tqdm import tqdm
+
+    from ..core.datasets.training import PoseSequences
+    from ..core.inference import RenderAndCorrect
+    from ..core.map_store import load_map, road_prior
+    from ..core.render import renderer_for_map
+    from ..core.train import is_main_process
+
+    rounds = [ds.rounds[n] for n in ds.split("train")]
+    if cache.is_file():
+        seqs = PoseSequences.load(cache)
+        if seqs.source == source and len(seqs) == total * len(rounds):
+            return seqs
+        print(f"{cache}: made by {seqs.source!r}, {len(seqs)} drives: simulating again", file=sys.stderr)
+    estimate = (lambda r, noisy: noisy)
+    renderer = None
+    if corrector:
+        smap = load_map(ds.map_path)
+        renderer = renderer_for_map(smap)
+        estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), args.iterations)
+    try:
+        with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
+                  disable=None if not args.quiet else True) as bar:
+            seqs = PoseSequences.simulate(rounds, estimate, total, args.seed, source, progress=bar.update)
+    finally:
+        if renderer:
+            renderer.release()
+    if is_main_process():     # torchrun's others computed the same: one writer
+        seqs.save(cache)
+    return seqs
 
 
 def cmd_train_ship(args: argparse.Namespace) -> int:

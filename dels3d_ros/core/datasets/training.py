@@ -7,6 +7,7 @@ costs milliseconds, so no cache of noisy renders could be as good as fresh noise
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from ..camera import PinholeCamera
 from ..geometry import Pose
@@ -54,6 +56,33 @@ class PhotometricAugment:
         x = x + rng.uniform(-self.brightness, self.brightness)
         x = x + rng.standard_normal(x.shape).astype(np.float32) * rng.uniform(0, self.noise_sigma)
         return np.clip(x, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class CameraJitter:
+    """The camera turned about its own centre by a random yaw, pitch and roll, its image warped to match: a
+    pure rotation moves pixels by the homography K R K^-1, exactly, whatever the depth. Without it every true
+    heading in a drive lies along its street, and the pose CNN learns to snap the heading onto the street
+    axis the label map shows instead of reading it off the image: on turns that prior is wrong (issue 25).
+    Edge pixels the turned camera sees beyond the old image repeat the border."""
+
+    yaw_deg: float = 8.0        # about the optical y axis (down), U(-yaw, yaw)
+    pitch_deg: float = 3.0      # about x (right): other mountings, braking, hills
+    roll_deg: float = 3.0       # about z (forward)
+    probability: float = 0.5    # of a sample being turned at all (the rest keep the drive's own headings)
+
+    def __call__(self, image: np.ndarray, camera_to_map: Pose, camera: PinholeCamera,
+                 rng: np.random.Generator) -> tuple[np.ndarray, Pose]:
+        """The image (at `camera`'s size) and the pose of a camera turned at random; often the two unchanged."""
+        if rng.random() >= self.probability:
+            return image, camera_to_map
+        angles = rng.uniform(-1, 1, 3) * np.array([self.pitch_deg, self.yaw_deg, self.roll_deg])
+        turn = Rotation.from_euler("xyz", angles, degrees=True)       # new camera -> old camera
+        k = camera.matrix
+        old_from_new = k @ turn.as_matrix() @ np.linalg.inv(k)
+        warped = cv2.warpPerspective(image, old_from_new, (camera.width, camera.height),
+                                     flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        return warped, Pose.from_rotation(camera_to_map.rotation * turn, camera_to_map.t)
 
 
 @dataclass
@@ -116,8 +145,8 @@ class PoseSamples(torch.utils.data.Dataset):
 
     def __init__(self, frames: PoseFrames, renderer, camera: PinholeCamera, grid: RoadGrid | None = None,
                  config: PoseSampleConfig = PoseSampleConfig(), noise: GpsImuNoise | None = None,
-                 seed: int = 0, augment: PhotometricAugment | None = None) -> None:
-        self.frames, self.renderer, self.config, self.augment = frames, renderer, config, augment
+                 seed: int = 0, augment: PhotometricAugment | None = None, jitter: CameraJitter | None = None) -> None:
+        self.frames, self.renderer, self.config, self.augment, self.jitter = frames, renderer, config, augment, jitter
         self.camera = camera.scaled(*config.size)
         self.grid = grid if config.road_prior else None
         self.noise = noise or GpsImuNoise()
@@ -132,11 +161,12 @@ class PoseSamples(torch.utils.data.Dataset):
     def draw(self, i: int, rng: np.random.Generator, augment: bool = True) -> dict[str, torch.Tensor]:
         """Frame i with noise (and augmentation unless augment=False) from rng: a per-step generator makes a
         resumed training see the same samples."""
-        truth = Pose.from_matrix(self.frames.poses[i])
+        truth, image = Pose.from_matrix(self.frames.poses[i]), self.frames.images[i]
+        if augment and self.jitter:
+            image, truth = self.jitter(image, truth, self.camera, rng)
         coarse, _ = rectify_pose(self.noise.perturb(truth, rng), self.grid)
         labels = self.renderer.render(coarse, self.camera, lod_pixels=self.config.lod_pixels).labels
         origin = coarse.t
-        image = self.frames.images[i]
         image = self.augment(image, rng) if augment and self.augment else image.astype(np.float32) / 255.0
         weights = self.frames.weights[i] if self.config.class_weights else self.frames.weights[i] > 0
 
@@ -183,6 +213,16 @@ class PoseSequences:
     def __len__(self) -> int:
         return len(self.offsets) - 1
 
+    @classmethod
+    def concat(cls, parts: list[PoseSequences]) -> PoseSequences:
+        """Several sets of drives as one (several towns'): sequence k of the k-th part follows those before."""
+        offsets = [np.asarray(parts[0].offsets)]
+        for p in parts[1:]:
+            offsets.append(np.asarray(p.offsets[1:]) + offsets[-1][-1])
+        return cls(np.concatenate([p.measured for p in parts]), np.concatenate([p.truth for p in parts]),
+                   np.concatenate([p.stamps for p in parts]), np.concatenate(offsets),
+                   "; ".join(dict.fromkeys(p.source for p in parts)))
+
     def save(self, path: Path) -> None:
         np.savez(path, measured=self.measured, truth=self.truth, stamps=self.stamps, offsets=self.offsets,
                  source=np.array(self.source))
@@ -221,30 +261,98 @@ def collate(items: list[dict]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-def pose_batch_at(samples: PoseSamples, train_ids: np.ndarray, batch_size: int, seed: int, step: int) -> dict:
-    """The pose CNN's training batch of a step: frames and noise drawn from the step's own generator."""
+def turn_weighted(turning: np.ndarray, turn_fraction: float) -> np.ndarray | None:
+    """Probabilities that draw turning frames (a boolean per frame) turn_fraction of the time, the rest evenly;
+    None (evenly) when there are no turning or no straight frames."""
+    n_turn = int(turning.sum())
+    if not 0 <= turn_fraction < 1:
+        raise ValueError(f"the turn fraction must be in [0, 1), got {turn_fraction}")
+    if n_turn in (0, len(turning)):
+        return None
+    return np.where(turning, turn_fraction / n_turn, (1 - turn_fraction) / (len(turning) - n_turn))
+
+
+def pose_batch_at(samples: PoseSamples | SampleMix, train_ids: np.ndarray, batch_size: int, seed: int, step: int,
+                  probabilities: np.ndarray | None = None) -> dict:
+    """The pose CNN's training batch of a step: frames (with `probabilities`, else evenly) and noise drawn from
+    the step's own generator."""
     rng = np.random.default_rng([seed, 0, step])
-    return collate([samples.draw(int(i), rng) for i in rng.choice(train_ids, batch_size)])
+    return collate([samples.draw(int(i), rng) for i in rng.choice(train_ids, batch_size, p=probabilities)])
+
+
+class SampleMix:
+    """Several datasets' samples as one (training on many towns): frame i of the mix is frame i - offsets[k] of
+    the k-th part, the k-th dataset's."""
+
+    def __init__(self, parts: list[PoseSamples]) -> None:
+        self.parts = parts
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def draw(self, i: int, rng: np.random.Generator, augment: bool = True) -> dict[str, torch.Tensor]:
+        k = int(np.searchsorted(self.offsets, i, side="right")) - 1
+        return self.parts[k].draw(i - int(self.offsets[k]), rng, augment)
+
+    def release(self) -> None:
+        for part in self.parts:
+            part.renderer.release()
+
+
+def cache_name(kind: str, dataset: Path, detail: str = "") -> str:
+    """The file a dataset's cached training inputs of a kind go to: the dataset folder's name and a digest of its
+    whole path (two towns' caches never meet), then `detail`."""
+    import hashlib
+
+    path = Path(dataset).resolve()
+    return f"{kind}_{path.name}_{hashlib.sha256(str(path).encode()).hexdigest()[:8]}{detail}.npz"
+
+
+def open_pose_samples(dataset: Path, cache: Path, config: PoseSampleConfig, jitter: CameraJitter | None = None,
+                      seed: int = 0, save: bool = True) -> tuple[PoseSamples, np.ndarray]:
+    """A dataset's training samples from its train rounds (the frames cache read, or built and, when `save`,
+    saved), on a map and renderer of their own; and which of its frames are on a turn."""
+    from ..map_store import load_map, road_prior
+    from ..metrics import TURNING_DEG_S, yaw_rates_deg_s
+    from ..render import renderer_for_map
+
+    ds = Dataset.load(dataset)
+    rounds = ds.split("train")
+    if not rounds:
+        raise DatasetError(f"{dataset}: no train rounds to train on")
+    smap = load_map(ds.map_path)
+    renderer = renderer_for_map(smap)
+    if Path(cache).is_file():
+        frames = PoseFrames.load(cache)
+    else:
+        print(f"{dataset}: rendering the loss points of {sum(len(ds.rounds[n].frames) for n in rounds)} train "
+              f"frames ...", file=sys.stderr, flush=True)
+        frames = PoseFrames.build(ds, rounds, renderer, config, seed)
+        if save:
+            frames.save(cache)
+    turning = np.concatenate([yaw_rates_deg_s(ds.rounds[n].stamps_ns, ds.rounds[n].poses) for n in rounds])
+    samples = PoseSamples(frames, renderer, ds.camera, road_prior(smap), config, augment=PhotometricAugment(),
+                          jitter=jitter)
+    return samples, turning > TURNING_DEG_S
 
 
 @dataclass(frozen=True)
 class PoseBatchSource:
-    """What a process needs to make the pose CNN's batches (core/prefetch.py): the dataset, the cached frames
-    and the sampling; each worker opens the map and a renderer of its own."""
+    """What a process needs to make the pose CNN's batches (core/prefetch.py): the datasets, their cached frames
+    and the sampling; each worker opens the maps and renderers of its own."""
 
-    dataset: Path
-    frames_cache: Path
+    datasets: tuple[Path, ...]
+    frames_caches: tuple[Path, ...]
     config: PoseSampleConfig
     train_ids: tuple[int, ...]
     batch_size: int
     seed: int
+    probabilities: tuple[float, ...] | None = None
+    jitter: CameraJitter | None = None
 
     def open(self):
-        from ..map_store import load_map, road_prior
-        from ..render import renderer_for_map
-
-        ds = Dataset.load(self.dataset)
-        smap = load_map(ds.map_path)
-        samples = PoseSamples(PoseFrames.load(self.frames_cache), renderer_for_map(smap), ds.camera,
-                              road_prior(smap), self.config, augment=PhotometricAugment())
-        return partial(pose_batch_at, samples, np.array(self.train_ids), self.batch_size, self.seed)
+        mix = SampleMix([open_pose_samples(d, c, self.config, self.jitter, save=False)[0]
+                         for d, c in zip(self.datasets, self.frames_caches, strict=True)])
+        p = None if self.probabilities is None else np.array(self.probabilities)
+        return partial(pose_batch_at, mix, np.array(self.train_ids), self.batch_size, self.seed, probabilities=p)
