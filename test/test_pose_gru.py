@@ -119,3 +119,34 @@ def test_nees_is_three_for_errors_drawn_from_the_covariance():
     got = nees(ests, [cov] * len(ests), truths)
     assert got["nees_translation"] == pytest.approx(3.0, rel=0.08)
     assert got["nees_rotation"] == pytest.approx(3.0, rel=0.08)
+
+
+def test_with_odometry_an_untrained_gru_dead_reckons_and_streaming_a_buffer_equals_the_whole_sequence(tmp_path):
+    from dels3d_ros.core.odometry import Odometry, body_twist
+
+    stamps, truth, measured = drive(rng=np.random.default_rng(3), sigma=0.5)
+    config = PoseGRUConfig(odometry=True)
+    torch.manual_seed(0)
+    net = PoseGRU(config)
+    save_weights(tmp_path / "zero.safetensors", net.state_dict(), {"config": vars(config)})
+    buffer = Odometry()
+    for k in range(1, len(truth)):      # noise-free twists, sampled at each frame, as a car's odometer would
+        buffer.add(stamps[k], *body_twist(truth[k - 1], truth[k], stamps[k] - stamps[k - 1]))
+    motions = [None] + [buffer.motion(a, b) for a, b in zip(stamps[:-1], stamps[1:], strict=True)]
+    zero = PoseSmoother(tmp_path / "zero.safetensors")
+    assert zero.uses_odometry
+    out = zero.smooth(stamps, measured, motions)
+    # zero head: the first measurement, then the odometry's motions from it (the measurements' noise gone)
+    start = measured[0] @ truth[0].inverse()
+    assert max(np.linalg.norm(p.t - (start @ t).t) for (p, _), t in zip(out, truth, strict=True)) < 1e-3
+    without = zero.smooth(stamps, measured)                              # no odometry: the measurements
+    assert max(np.linalg.norm(p.t - m.t) for (p, _), m in zip(without, measured, strict=True)) < 1e-4
+    with torch.no_grad():
+        net.head.weight.normal_(0, 0.3)
+    save_weights(tmp_path / "gru.safetensors", net.state_dict(), {"config": vars(config)})
+    smoother = PoseSmoother(tmp_path / "gru.safetensors", policy=StreamPolicy(max_jump_m=1e6))
+    whole = smoother.smooth(stamps, measured, motions)
+    streamed = [smoother.update(s, m, buffer) for s, m in zip(stamps, measured, strict=True)]
+    for (a, cov_a), (b, cov_b, _) in zip(whole, streamed, strict=True):
+        assert np.linalg.norm(a.t - b.t) < 1e-4 and abs(np.dot(a.q, b.q)) > 1 - 1e-9
+        assert np.allclose(cov_a, cov_b, rtol=1e-4)

@@ -110,3 +110,26 @@ def test_turning_frames_are_drawn_at_the_share_asked_for():
     assert turn_weighted(np.zeros(5, bool), 0.3) is None and turn_weighted(np.ones(5, bool), 0.3) is None
     with pytest.raises(ValueError, match="turn fraction"):
         turn_weighted(turning, 1.0)
+
+
+def test_gru_windows_carry_the_odometry_composed_over_the_frames_they_skip():
+    from types import SimpleNamespace
+
+    from dels3d_ros.core.datasets.training import PoseSequences
+    from dels3d_ros.core.geometry import Pose
+    from dels3d_ros.core.odometry import OdometryNoise
+
+    poses = [Pose.from_euler(-np.pi / 2, 0.0, 0.05 * k, [3.0 * k, 0.2 * k * k, 1.5]) for k in range(12)]
+    drive = SimpleNamespace(poses=poses, stamps_ns=[k * 100_000_000 for k in range(12)])
+    exact = OdometryNoise(0.0, 0.0, 0.0, 0.0)
+    seqs = PoseSequences.simulate([drive], lambda r, noisy: noisy, 2, seed=0, source="test", odometry_noise=exact)
+    w = seqs.window(1, start=2, length=4, stride=3)             # frames 2, 5, 8, 11 of the second simulation
+    odo = w["odometry"].numpy()
+    assert odo[0, 6] == 0 and np.all(odo[1:, 6] == 1)           # nothing before the window's first row
+    for row, frame in enumerate((5, 8, 11), start=1):
+        moved = poses[frame - 3].inverse() @ poses[frame]
+        assert np.allclose(odo[row, :3], moved.t, atol=1e-4)
+        assert np.allclose(odo[row, 3:6], moved.rotation.as_rotvec(), atol=1e-5)
+    noisy = PoseSequences.simulate([drive], lambda r, noisy: noisy, 2, seed=0, source="test")
+    assert np.array_equal(noisy.measured, seqs.measured)        # the GPS/IMU draws do not depend on the odometry's
+    assert not np.allclose(noisy.odometry, seqs.odometry)

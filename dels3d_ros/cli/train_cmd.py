@@ -43,8 +43,10 @@ def add_parser(sub) -> None:
                    help="start from these weights (of the same architecture) instead of a fresh init, e.g. to "
                         "go on training the shipped ones with new sampling; a checkpoint in OUT still wins")
     c.add_argument("--camera-jitter", type=float, nargs=3, metavar=("YAW", "PITCH", "ROLL"), default=[8.0, 3.0, 3.0],
-                   help="turn half the samples' cameras by up to these degrees, the image warped to match, so that "
-                        "true headings leave the street axis (default %(default)s; 0 0 0: off)")
+                   help="turn samples' cameras by up to these degrees, the image warped to match, so that true "
+                        "headings leave the street axis (default %(default)s; 0 0 0: off)")
+    c.add_argument("--camera-jitter-share", type=float, default=0.5,
+                   help="share of the samples whose camera is turned (default %(default)s)")
     c.add_argument("--turn-fraction", type=float, default=0.25,
                    help="share of samples drawn from turning frames (true yaw rate over 10 deg/s; %(default)s by "
                         "default against their 10 %% of a drive; 0: every frame alike)")
@@ -67,6 +69,10 @@ def add_parser(sub) -> None:
                    help="the pose CNN weights that measure the drives (variant cnn; default %(default)s)")
     g.add_argument("--iterations", type=int, default=2,
                    help="pose CNN passes that measure the drives, as the pose_cnn node runs it (default %(default)s)")
+    g.add_argument("--odometry", action="store_true",
+                   help="also take the motion the car's odometry (wheel speed, gyro; /vehicle/twist) measured since "
+                        "the previous frame, simulated around the truth; a quarter of the training windows go "
+                        "without it, so the GRU also runs where a car has none")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
     g.add_argument("--steps", type=int, default=1500)
@@ -114,6 +120,7 @@ PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_cnn", "segnet", "segnet_
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
+ODOMETRY_FREE_SHARE = 0.25   # of the pose GRU's training windows, with --odometry
 
 
 def _commit() -> str:
@@ -160,10 +167,10 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             raise ValueError("posenet regresses the pose in one map: give it one dataset")
         size = parse_size(args.size)
         yaw, pitch, roll = args.camera_jitter
-        jitter = CameraJitter(yaw, pitch, roll) if any(args.camera_jitter) else None
-        if min(args.camera_jitter) < 0 or not 0 <= args.turn_fraction < 1:
-            raise ValueError(f"--camera-jitter must be >= 0 and --turn-fraction in [0, 1), got "
-                             f"{args.camera_jitter} and {args.turn_fraction}")
+        jitter = CameraJitter(yaw, pitch, roll, args.camera_jitter_share) if any(args.camera_jitter) else None
+        if min(args.camera_jitter) < 0 or not 0 <= args.turn_fraction < 1 or not 0 <= args.camera_jitter_share <= 1:
+            raise ValueError(f"--camera-jitter must be >= 0, --camera-jitter-share in [0, 1] and --turn-fraction in "
+                             f"[0, 1), got {args.camera_jitter}, {args.camera_jitter_share} and {args.turn_fraction}")
         config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
                              threads=args.threads, device=args.device)
         if args.batch_size < 1:
@@ -265,7 +272,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         samples.release()
     sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(model_config), **extra,
                "input_size": list(size), "samples": vars(samples_config),
-               "camera_jitter_deg": args.camera_jitter, "turn_fraction": args.turn_fraction,
+               "camera_jitter_deg": args.camera_jitter, "camera_jitter_share": args.camera_jitter_share,
+               "turn_fraction": args.turn_fraction,
                **({"init": f"{args.init} ({_file_digest(args.init)})"} if args.init else {}),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
@@ -341,22 +349,25 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         ids = rng.choice(train_ids, args.batch_size)
         stride = int(rng.integers(1, MAX_STRIDE + 1))
         length = min(args.length, int(lengths[ids].min() - 1) // stride + 1)
-        return stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - (length - 1) * stride)), length, stride)
-                      for k in ids])
+        batch = stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - (length - 1) * stride)), length, stride)
+                       for k in ids])
+        batch["odometry"][rng.random(len(ids)) < ODOMETRY_FREE_SHARE, :, 6] = 0.0
+        return batch
 
     val_batch = stack([seqs.window(int(k), 0, int(lengths[val_ids].min())) for k in val_ids])
 
     def losses(model, batch):
-        r, t, log_var, _ = model(batch["meas_r"], batch["meas_t"], batch["dt"])
+        r, t, log_var, _ = model(batch["meas_r"], batch["meas_t"], batch["dt"], odometry=batch["odometry"])
         return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"],
                                   metres_per_radian=args.rotation_weight)
 
     torch.manual_seed(args.seed)           # the initial weights too: every process and rerun starts alike
-    model = PoseGRU(PoseGRUConfig())
+    model_config = PoseGRUConfig(odometry=args.odometry)
+    model = PoseGRU(model_config)
     result, best = train(model, batch_at, lambda m, b: losses(m, b)[0],
                          lambda m: losses(m, on_device(val_batch, model_device(m)))[1].item(),
                          config, out / "checkpoint.pt", show_progress=not args.quiet)
-    sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(PoseGRUConfig()),
+    sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(model_config),
                "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),

@@ -10,6 +10,7 @@ leaves empty counts as wrong.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -217,10 +218,21 @@ class PoseMethods:
                                                     image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]
 
-    def _gru(self, method: str, r: RoundInfo, measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+    def _gru(self, method: str, r: RoundInfo, noisy: list[Pose], measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        from .datasets.training import odometry_motions
         from .inference import PoseSmoother
+        from .odometry import OdometryNoise
 
-        return self._model(method, PoseSmoother).smooth(np.asarray(r.stamps_ns) / 1e9, measured)
+        smoother = self._model(method, PoseSmoother)
+        stamps = np.asarray(r.stamps_ns) / 1e9
+        odometry = None
+        if smoother.uses_odometry:
+            # the car's odometry drawn around the truth, its generator seeded by this drive's GPS/IMU draw: each
+            # simulation has its own, a rerun the same, and the GPS/IMU draws stay those of the other rows
+            seed = int.from_bytes(hashlib.sha256(noisy[0].t.tobytes() + noisy[-1].q.tobytes()).digest()[:8])
+            odometry = [Pose.from_matrix(m) for m in odometry_motions(r.poses, stamps, OdometryNoise(),
+                                                                       np.random.default_rng(seed))]
+        return smoother.smooth(stamps, measured, odometry)
 
     def __call__(self, method: str) -> Callable[[RoundInfo, list[Pose]], list]:
         from .map_store import road_prior
@@ -240,9 +252,10 @@ class PoseMethods:
             "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),
             "cnn_w_semantic": lambda r, noisy: self._with_covariance(r, self._cnn("cnn_w_semantic", iterations, r,
                                                                                    noisy), iterations),
-            "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy),
+            "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy, noisy),
             "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
-            "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, self._cnn("cnn_w_semantic", iterations, r, noisy)),
+            "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, noisy,
+                                                  self._cnn("cnn_w_semantic", iterations, r, noisy)),
         }[base]
 
     @staticmethod

@@ -19,6 +19,7 @@ from .models.pose_cnn import PoseCNN, PoseCNNConfig
 from .models.pose_gru import GRUState, PoseGRU, PoseGRUConfig
 from .models.rigid import IDENTITY_QUATERNION
 from .models.segnet import SegCNN, SegCNNConfig
+from .odometry import Odometry
 from .weights import WeightsError, load_weights
 
 
@@ -119,8 +120,11 @@ def covariance_in_map(pose: Pose, log_var: np.ndarray) -> np.ndarray:
 
 
 class PoseSmoother:
-    """The pose GRU from a weights file, streaming: update(stamp, measurement) -> (pose, 6 x 6 covariance,
-    whether the state was reset first). Positions are kept relative to the stream's first pose (float32)."""
+    """The pose GRU from a weights file, streaming: update(stamp, measurement, odometry) -> (pose, 6 x 6
+    covariance, whether the state was reset first). Positions are kept relative to the stream's first pose
+    (float32). odometry: the car's recent odometry (core/odometry.Odometry), read from the previous measurement's
+    stamp to this one's; None, or samples that do not cover that interval: none (a GRU without the input
+    ignores it: `uses_odometry`)."""
 
     def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy(),
                  device: str = "cpu") -> None:
@@ -159,29 +163,45 @@ class PoseSmoother:
         return (not 0 < dt <= self.policy.max_gap_s
                 or np.linalg.norm(measurement.t - self.last_pose.t) > self.policy.max_jump_m)
 
-    def update(self, stamp_s: float, measurement: Pose) -> tuple[Pose, np.ndarray, bool]:
+    @property
+    def uses_odometry(self) -> bool:
+        return self.model.config.odometry
+
+    def _odometry(self, motions: Sequence[Pose | None]) -> torch.Tensor:
+        rows = [np.zeros(7) if m is None else np.concatenate([m.t, m.rotation.as_rotvec(), [1.0]]) for m in motions]
+        return torch.tensor(np.stack(rows)[None], dtype=torch.float32, device=self.device)
+
+    def update(self, stamp_s: float, measurement: Pose,
+               odometry: Odometry | None = None) -> tuple[Pose, np.ndarray, bool]:
         reset = self.needs_reset(stamp_s, measurement)
         if reset:
             self.reset()
         if self.state is None:
             self.origin = measurement.t.copy()
+        motion = None
+        if self.uses_odometry and odometry is not None and self.state is not None:
+            motion = odometry.motion(self.last_stamp, stamp_s)
         dt = 0.0 if self.last_stamp is None else stamp_s - self.last_stamp
         r, t = self._tensors([measurement])
         with torch.inference_mode():
             er, et, lv, self.state = self.model(r, t, torch.tensor([[dt]], dtype=torch.float32, device=self.device),
-                                                self.state)
+                                                self.state, self._odometry([motion]))
         pose, cov = self._poses(er, et, lv)[0]
         self.last_stamp, self.last_pose = stamp_s, pose
         return pose, cov, reset
 
-    def smooth(self, stamps_s: Sequence[float], measurements: Sequence[Pose]) -> list[tuple[Pose, np.ndarray]]:
-        """A whole sequence at once (no resets inside; the evaluation's path): equal to streaming it."""
+    def smooth(self, stamps_s: Sequence[float], measurements: Sequence[Pose],
+               odometry: Sequence[Pose | None] | None = None) -> list[tuple[Pose, np.ndarray]]:
+        """A whole sequence at once (no resets inside; the evaluation's path): equal to streaming it. odometry:
+        each frame's motion from the one before (the first's is not used), or None."""
         self.reset()
         self.origin = measurements[0].t.copy()
         dt = np.diff(np.asarray(stamps_s, dtype=np.float64), prepend=stamps_s[0])
         r, t = self._tensors(measurements)
+        motions = [None] + list(odometry[1:]) if odometry is not None else [None] * len(measurements)
         with torch.inference_mode():
-            er, et, lv, _ = self.model(r, t, torch.tensor(dt[None], dtype=torch.float32, device=self.device))
+            er, et, lv, _ = self.model(r, t, torch.tensor(dt[None], dtype=torch.float32, device=self.device),
+                                       odometry=self._odometry(motions))
         out = self._poses(er, et, lv)
         self.reset()
         return out

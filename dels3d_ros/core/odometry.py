@@ -107,3 +107,7 @@ class Odometry:
             if end >= t1:
                 break
         return pose, distance
+
+    def motion(self, t0: float, t1: float) -> Pose | None:
+        """The motion from t0 to t1 in the frame at t0 (what the pose GRU takes); None where samples do not cover it."""
+        return self.integrate(Pose.identity(), t0, t1)[0] if t0 < t1 and self.covers(t0, t1) else None

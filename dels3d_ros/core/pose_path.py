@@ -50,7 +50,7 @@ class GraphPosePath:
         coarse = rectify_pose(coarse, self.grid)[0]
         cnn = self.corrector.refine(image, self._render(coarse), coarse, self._render, self.iterations)
         cnn_cov, _ = self.cnn_covariance.update(stamp_s, cnn)
-        smoothed_pose, smoothed_cov, _ = self.smoother.update(stamp_s, cnn)
+        smoothed_pose, smoothed_cov, _ = self.smoother.update(stamp_s, cnn, self.tracker.odometry)
         age = self.source.gnss_age(stamp_s) if self.source.in_outage(stamp_s) else None
         pose, cov = self.tracker.step(stamp_s, (smoothed_pose, smoothed_cov), (cnn, cnn_cov), age)
         self.source.on_refined(stamp_s, pose)

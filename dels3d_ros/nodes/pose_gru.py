@@ -127,7 +127,7 @@ class PoseGRUNode(ManagedNode):
             return
         stamp_s = stamp_ns(msg.header.stamp) * 1e-9
         self.last_stamp = msg.header.stamp
-        refined, cov, reset = self.smoother.update(stamp_s, pose)
+        refined, cov, reset = self.smoother.update(stamp_s, pose, self.tracker.odometry)
         in_outage = self.gnss.in_outage(stamp_s)
         refined, cov = self.tracker.step(stamp_s, (refined, cov), (pose, measured_cov),
                                          self.gnss.gnss_age(stamp_s) if in_outage else None)

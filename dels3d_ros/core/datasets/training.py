@@ -21,6 +21,7 @@ from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..losses import loss_points
 from ..noise import GpsImuNoise
+from ..odometry import OdometryNoise, dead_reckon
 from ..road_prior import RoadGrid, rectify_pose
 from .format import Dataset, DatasetError
 
@@ -184,31 +185,38 @@ class PoseSamples(torch.utils.data.Dataset):
 class PoseSequences:
     """Measured poses along whole drives with their truth, for the pose GRU: measured and truth (M, 4, 4),
     stamps (M,) seconds, sequence k being rows offsets[k]:offsets[k + 1]; `source` says what measured them
-    (a stale cache is rebuilt)."""
+    (a stale cache is rebuilt). odometry (M, 4, 4): the motion the (simulated) wheel speed and gyro measured
+    from the frame before, in its camera frame (identity on a drive's first frame)."""
 
     measured: np.ndarray
     truth: np.ndarray
     stamps: np.ndarray
     offsets: np.ndarray
     source: str
+    odometry: np.ndarray
 
     @classmethod
     def simulate(cls, rounds, estimate, simulations: int, seed: int, source: str,
-                 noise: GpsImuNoise | None = None, progress=None) -> PoseSequences:
-        """Per simulation k (seeded [seed, k]) and round: fresh GPS/IMU noise, then estimate(round, noisy poses)."""
-        noise = noise or GpsImuNoise()
-        measured, truth, stamps, offsets = [], [], [], [0]
+                 noise: GpsImuNoise | None = None, progress=None,
+                 odometry_noise: OdometryNoise | None = None) -> PoseSequences:
+        """Per simulation k (seeded [seed, k]) and round: fresh GPS/IMU noise, then estimate(round, noisy poses);
+        the odometry drawn around the truth (seeded [seed, k, 1]: the GPS/IMU draws stay those without it)."""
+        noise, odometry_noise = noise or GpsImuNoise(), odometry_noise or OdometryNoise()
+        measured, truth, stamps, offsets, odometry = [], [], [], [0], []
         for k in range(simulations):
-            rng = np.random.default_rng([seed, k])
+            rng, odometry_rng = np.random.default_rng([seed, k]), np.random.default_rng([seed, k, 1])
             for r in rounds:
                 poses = estimate(r, [noise.perturb(p, rng) for p in r.poses])
                 measured += [p.as_matrix() for p in poses]
                 truth += [p.as_matrix() for p in r.poses]
-                stamps += list(np.asarray(r.stamps_ns, dtype=np.float64) / 1e9)
+                seconds = np.asarray(r.stamps_ns, dtype=np.float64) / 1e9
+                stamps += list(seconds)
+                odometry += odometry_motions(r.poses, seconds, odometry_noise, odometry_rng)
                 offsets.append(len(measured))
                 if progress:
                     progress(1)
-        return cls(np.stack(measured), np.stack(truth), np.asarray(stamps), np.asarray(offsets), source)
+        return cls(np.stack(measured), np.stack(truth), np.asarray(stamps), np.asarray(offsets), source,
+                   np.stack(odometry))
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
@@ -219,42 +227,62 @@ class PoseSequences:
         offsets = [np.asarray(parts[0].offsets)]
         for p in parts[1:]:
             offsets.append(np.asarray(p.offsets[1:]) + offsets[-1][-1])
-        return cls(np.concatenate([p.measured for p in parts]), np.concatenate([p.truth for p in parts]),
-                   np.concatenate([p.stamps for p in parts]), np.concatenate(offsets),
-                   "; ".join(dict.fromkeys(p.source for p in parts)))
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("measured", "truth", "stamps")),
+                   np.concatenate(offsets), "; ".join(dict.fromkeys(p.source for p in parts)),
+                   np.concatenate([p.odometry for p in parts]))
 
     def save(self, path: Path) -> None:
         np.savez(path, measured=self.measured, truth=self.truth, stamps=self.stamps, offsets=self.offsets,
-                 source=np.array(self.source))
+                 source=np.array(self.source), odometry=self.odometry)
 
     @classmethod
     def load(cls, path: Path) -> PoseSequences:
         """Validated: the arrays' shapes must agree; never unpickled."""
         try:
             with np.load(path, allow_pickle=False) as z:
-                seqs = cls(z["measured"], z["truth"], z["stamps"], z["offsets"], str(z["source"]))
+                seqs = cls(z["measured"], z["truth"], z["stamps"], z["offsets"], str(z["source"]), z["odometry"])
         except (OSError, KeyError, ValueError) as e:
             raise DatasetError(f"{path}: not a pose-sequences cache: {e}") from None
         m = len(seqs.measured)
         if not (seqs.measured.shape == (m, 4, 4) and seqs.truth.shape == (m, 4, 4) and seqs.stamps.shape == (m,)
+                and seqs.odometry.shape == (m, 4, 4)
                 and seqs.offsets[0] == 0 and seqs.offsets[-1] == m and np.all(np.diff(seqs.offsets) > 0)):
             raise DatasetError(f"{path}: array shapes disagree: measured {seqs.measured.shape}, truth "
-                               f"{seqs.truth.shape}, stamps {seqs.stamps.shape}, offsets {seqs.offsets.shape}")
+                               f"{seqs.truth.shape}, stamps {seqs.stamps.shape}, odometry {seqs.odometry.shape}, "
+                               f"offsets {seqs.offsets.shape}")
         return seqs
 
     def window(self, k: int, start: int, length: int, stride: int = 1) -> dict[str, torch.Tensor]:
         """length rows of sequence k from start, every stride-th (a faster vehicle or a lower frame rate), as
-        the pose GRU's tensors, positions relative to the first measurement (float32 keeps millimetres)."""
+        the pose GRU's tensors, positions relative to the first measurement (float32 keeps millimetres); the
+        odometry from row to row composed over the frames skipped (none before the first row)."""
         first = self.offsets[k] + start
         rows = slice(first, first + (length - 1) * stride + 1, stride)
         meas, truth = self.measured[rows], self.truth[rows]
         origin = meas[0, :3, 3]
         dt = np.diff(self.stamps[rows], prepend=self.stamps[rows][0])
+        motion = np.repeat(np.eye(4)[None], length, axis=0)
+        ends = np.arange(first, first + (length - 1) * stride + 1, stride)
+        for back in range(stride - 1, -1, -1):       # u = u_{i-s+1} ... u_i, oldest first
+            motion[1:] = motion[1:] @ self.odometry[ends[1:] - back]
+        odometry = np.concatenate([motion[:, :3, 3], Rotation.from_matrix(motion[:, :3, :3]).as_rotvec(),
+                                   (np.arange(length) > 0)[:, None]], axis=1)
 
         def f32(a) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
         return {"meas_r": f32(meas[:, :3, :3]), "meas_t": f32(meas[:, :3, 3] - origin), "dt": f32(dt),
-                "truth_r": f32(truth[:, :3, :3]), "truth_t": f32(truth[:, :3, 3] - origin)}
+                "truth_r": f32(truth[:, :3, :3]), "truth_t": f32(truth[:, :3, 3] - origin),
+                "odometry": f32(odometry)}
+
+
+def odometry_motions(poses: list[Pose], stamps_s: np.ndarray, noise: OdometryNoise,
+                     rng: np.random.Generator) -> list[np.ndarray]:
+    """4 x 4 motions from each frame's predecessor, dead-reckoned from one drive's noisy odometry (the first:
+    identity)."""
+    twists = noise.draw(poses, stamps_s, rng)
+    dts = np.diff(stamps_s, prepend=stamps_s[0])
+    return [np.eye(4)] + [dead_reckon(Pose.identity(), v, w, dt).as_matrix()
+                          for (v, w), dt in zip(twists[1:], dts[1:], strict=True)]
 
 
 def collate(items: list[dict]) -> dict[str, torch.Tensor]:
