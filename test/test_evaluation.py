@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -39,3 +41,25 @@ def test_label_maps_rendered_at_the_truth_beat_those_at_noisy_poses(tiny_dataset
     assert exact["median_translation_m"] == 0.0 and exact["render_pixel_accuracy"] == pytest.approx(at_truth)
     assert at_truth > 0.6 and at_truth > noisy["render_pixel_accuracy"] + 0.2
     assert 2.0 < noisy["median_translation_m"] < 6.0 and noisy["render_pixel_accuracy_sd"] >= 0
+
+
+def test_eval_heading_tells_a_cnn_that_takes_heading_errors_back_from_one_that_does_not(tiny_dataset, tmp_path):
+    from cli_in_process import dels3d
+
+    from dels3d_ros.core.models.pose_cnn import PoseCNN
+    from dels3d_ros.core.weights import save_weights
+
+    def run(*extra):
+        res = dels3d("eval", "heading", "--dataset", str(tiny_dataset), "--threads", "1", "--json", *extra)
+        assert res.returncode == 0, res.stderr
+        return json.loads(res.stdout.strip().splitlines()[-1])
+
+    shipped = run()
+    assert shipped["turning"]["frames"] + shipped["straight"]["frames"] == 31
+    assert shipped["straight"]["offset_left_median"] < 0.3                # it sees a heading error on straight road
+    save_weights(tmp_path / "zero.safetensors", PoseCNN().state_dict(), {})   # zero head: returns the coarse pose
+    blind = run("--weights", str(tmp_path / "zero.safetensors"))
+    assert blind["straight"]["offset_left_median"] == pytest.approx(1.0, abs=1e-3)
+    assert blind["turning"]["error_from_truth_median_deg"] == pytest.approx(0.0, abs=1e-3)
+    bad = dels3d("eval", "heading", "--dataset", str(tiny_dataset), "--offset-deg", "0")
+    assert bad.returncode == 2 and "--offset-deg" in bad.stderr

@@ -99,9 +99,10 @@ def add_parser(sub) -> None:
     pf.add_argument("--json", action="store_true")
     pf.set_defaults(func=cmd_eval_pose_files)
 
-    from . import eval_outage, eval_restarts
+    from . import eval_heading, eval_outage, eval_restarts
     eval_outage.add_parser(esub)
     eval_restarts.add_parser(esub)
+    eval_heading.add_parser(esub)
 
 
 def cmd_eval_pose_files(args: argparse.Namespace) -> int:

@@ -42,14 +42,15 @@ def add_parser(sub) -> None:
     c.add_argument("--init", type=Path, default=None,
                    help="start from these weights (of the same architecture) instead of a fresh init, e.g. to "
                         "go on training the shipped ones with new sampling; a checkpoint in OUT still wins")
-    c.add_argument("--camera-jitter", type=float, nargs=3, metavar=("YAW", "PITCH", "ROLL"), default=[8.0, 3.0, 3.0],
+    c.add_argument("--camera-jitter", type=float, nargs=3, metavar=("YAW", "PITCH", "ROLL"), default=[0.0, 0.0, 0.0],
                    help="turn samples' cameras by up to these degrees, the image warped to match, so that true "
-                        "headings leave the street axis (default %(default)s; 0 0 0: off)")
+                        "headings leave the street axis (e.g. 8 3 3; default off: the shipped CNN was trained "
+                        "without, and with it the straight frames lost more than the turns gained, README)")
     c.add_argument("--camera-jitter-share", type=float, default=0.5,
                    help="share of the samples whose camera is turned (default %(default)s)")
-    c.add_argument("--turn-fraction", type=float, default=0.25,
-                   help="share of samples drawn from turning frames (true yaw rate over 10 deg/s; %(default)s by "
-                        "default against their 10 %% of a drive; 0: every frame alike)")
+    c.add_argument("--turn-fraction", type=float, default=0.0,
+                   help="share of samples drawn from turning frames (true yaw rate over 10 deg/s, about 10 %% of a "
+                        "drive), e.g. 0.25 (default 0: every frame alike)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--workers", type=int, default=0,
                    help="processes rendering the training samples ahead of the training loop, each with its own "
