@@ -104,12 +104,16 @@ demo: setup
 # The shipped weights, from scratch on SynthTown small (the README says how long each step takes here).
 TRAIN_DATA := data/synthtown-small
 DELS3D := $(VENV)/bin/dels3d
-ALL_MODELS := pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
+ALL_MODELS := pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_odometry pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
   segnet_pose_rnn lraspp
 train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
-	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn --out data/train/pose_gru_no_odometry
+	cd data/train/pose_gru_no_odometry && mv pose_gru.safetensors pose_gru_no_odometry.safetensors && \
+	  mv pose_gru.json pose_gru_no_odometry.json
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn --odometry --steps 2000 \
+	  --without-odometry pose_gru_no_odometry.safetensors
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500

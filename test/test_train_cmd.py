@@ -78,13 +78,14 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
         weights.mkdir(exist_ok=True)
         for ext in (".safetensors", ".json"):
             (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
-    for variant, stem in (("cnn", "pose_gru"), ("no-cnn", "pose_gru_no_cnn")):
+    for variant, stem, extra in (("cnn", "pose_gru", ["--odometry"]), ("no-cnn", "pose_gru_no_cnn", [])):
         res = dels3d("train", "pose-gru", str(tiny_dataset), "--variant", variant, "--pose-cnn",
                   str(weights / "pose_cnn.safetensors"), "--out", str(tmp_path / stem), "--simulations", "1",
-                  "--length", "10", "--batch-size", "2", *small)
+                  "--length", "10", "--batch-size", "2", *extra, *small)
         assert res.returncode == 0, res.stderr
         side = json.loads((tmp_path / stem / f"{stem}.json").read_text())
         assert side["variant"] == variant and side["train_drives"] == 3 and side["validation_drives"] == 6
+        assert side["config"]["odometry"] == bool(extra)
         for ext in (".safetensors", ".json"):
             (weights / (stem + ext)).write_bytes((tmp_path / stem / (stem + ext)).read_bytes())
     res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "all", "--weights", str(weights),

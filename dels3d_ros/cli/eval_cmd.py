@@ -61,6 +61,8 @@ def add_parser(sub) -> None:
     po.add_argument("--no-render", action="store_true", help="skip the render pixel-accuracy column")
     po.add_argument("--simulations", type=int, default=10)
     po.add_argument("--seed", type=int, default=0, help="simulation k uses seed + k")
+    po.add_argument("--no-odometry", action="store_true",
+                    help="give a pose GRU that takes the car's odometry none (as on a car without /vehicle/twist)")
     po.add_argument("--json", action="store_true")
     add_car_arguments(po)
     po.set_defaults(func=cmd_eval_pose)
@@ -200,7 +202,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     if device is None:
         return 2
     methods = PoseMethods(ds, smap, args.weights, args.threads, kalman,
-                          image_view=None if view.identity else view.image, device=device)
+                          image_view=None if view.identity else view.image, device=device,
+                          odometry=not args.no_odometry)
     wanted = list(POSE_METHODS) if args.method == "all" else [args.method]
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
     rows = []
@@ -228,6 +231,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
               "frames": sum(len(r.poses) for r in rounds), "simulations": args.simulations, "seed": args.seed}
     if not view.identity:          # base_link's errors, from the car's GPS/IMU clock, lens and JPEG
         common["car"] = view.car.name
+    if args.no_odometry:
+        common["odometry"] = False
     if render is not None:
         common["render"] = {"size": list(size), "every": args.render_every,
                             "denominator": "ground-truth pixels of static classes a map can hold (sky left out); "

@@ -74,6 +74,9 @@ def add_parser(sub) -> None:
                    help="also take the motion the car's odometry (wheel speed, gyro; /vehicle/twist) measured since "
                         "the previous frame, simulated around the truth; a quarter of the training windows go "
                         "without it, so the GRU also runs where a car has none")
+    g.add_argument("--without-odometry", metavar="FILE", default=None,
+                   help="with --odometry: a GRU weights file (trained without it) that will lie beside these "
+                        "weights and answer on frames without odometry; recorded in the sidecar")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
     g.add_argument("--steps", type=int, default=1500)
@@ -112,16 +115,17 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "posenet": ("posenet", {})}
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
-SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_cnn",
+SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn",
                   "segnet", "segnet_gt", "segnet_pose_cnn", "segnet_pose_rnn", "lraspp")
 # the package carries what the nodes run and the small baselines (the segment CNNs are 0.4 MB each); the
 # 6-7 MB baselines (the two pose CNN variants, LR-ASPP) stay in data/weights
-PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
-                   "segnet_pose_rnn")
+PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt",
+                   "segnet_pose_cnn", "segnet_pose_rnn")
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
 ODOMETRY_FREE_SHARE = 0.25   # of the pose GRU's training windows, with --odometry
+BAD_START_SHARE = 0.25       # with --odometry, windows whose first measurement is GPS/IMU-grade (_bad_starts)
 
 
 def _commit() -> str:
@@ -352,7 +356,9 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
         length = min(args.length, int(lengths[ids].min() - 1) // stride + 1)
         batch = stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - (length - 1) * stride)), length, stride)
                        for k in ids])
-        batch["odometry"][rng.random(len(ids)) < ODOMETRY_FREE_SHARE, :, 6] = 0.0
+        if args.odometry:
+            batch["odometry"][rng.random(len(ids)) < ODOMETRY_FREE_SHARE, :, 6] = 0.0
+            _bad_starts(batch, rng.random(len(ids)) < BAD_START_SHARE, rng)
         return batch
 
     val_batch = stack([seqs.window(int(k), 0, int(lengths[val_ids].min())) for k in val_ids])
@@ -369,6 +375,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
                          lambda m: losses(m, on_device(val_batch, model_device(m)))[1].item(),
                          config, out / "checkpoint.pt", show_progress=not args.quiet)
     sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(model_config),
+               **({"without_odometry": args.without_odometry} if args.odometry and args.without_odometry else {}),
                "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
                "command": " ".join(["dels3d", *sys.argv[1:]]),
                "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
@@ -382,6 +389,25 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))
     return 0
+
+
+def _bad_starts(batch: dict, which, rng) -> None:
+    """The first measurement of the windows `which` replaced by a GPS/IMU-grade one (the truth with the paper's
+    noise): a drive may start on a frame the pose CNN gets wrong, and the odometry would carry that start on
+    unless the GRU has learnt to let the measurements after it pull it back."""
+    import numpy as np
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from ..core.geometry import Pose
+    from ..core.noise import GpsImuNoise
+
+    for i in np.flatnonzero(which):
+        truth = Pose.from_rotation(Rotation.from_matrix(batch["truth_r"][i, 0].double().numpy()),
+                                   batch["truth_t"][i, 0].double().numpy())
+        bad = GpsImuNoise().perturb(truth, rng)
+        batch["meas_r"][i, 0] = torch.from_numpy(bad.rotation.as_matrix())
+        batch["meas_t"][i, 0] = torch.from_numpy(bad.t)
 
 
 def _measured_drives(ds, cache: Path, source: str, total: int, corrector, args: argparse.Namespace):

@@ -167,10 +167,12 @@ class PoseMethods:
     shared by the rows built on them (cnn_kf, cnn_rnn)."""
 
     def __init__(self, dataset, smap, weights_dir, threads: int = 0, kalman=None, cnn_kalman=None,
-                 image_view: Callable[[np.ndarray], np.ndarray] | None = None, device: str = "cpu") -> None:
+                 image_view: Callable[[np.ndarray], np.ndarray] | None = None, device: str = "cpu",
+                 odometry: bool = True) -> None:
         from .models.kalman import ConstantVelocityKalman
 
         self.dataset, self.smap, self.weights_dir, self.threads = dataset, smap, weights_dir, threads
+        self.odometry = odometry            # False: a GRU that takes odometry gets none (a car without it)
         self.device = device
         self.image_view = image_view        # an image as the nodes see it (a car's lens, JPEG; None: as stored)
         self.kalman = kalman or ConstantVelocityKalman()
@@ -226,7 +228,7 @@ class PoseMethods:
         smoother = self._model(method, PoseSmoother)
         stamps = np.asarray(r.stamps_ns) / 1e9
         odometry = None
-        if smoother.uses_odometry:
+        if smoother.uses_odometry and self.odometry:
             # the car's odometry drawn around the truth, its generator seeded by this drive's GPS/IMU draw: each
             # simulation has its own, a rerun the same, and the GPS/IMU draws stay those of the other rows
             seed = int.from_bytes(hashlib.sha256(noisy[0].t.tobytes() + noisy[-1].q.tobytes()).digest()[:8])

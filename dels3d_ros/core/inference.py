@@ -124,7 +124,9 @@ class PoseSmoother:
     covariance, whether the state was reset first). Positions are kept relative to the stream's first pose
     (float32). odometry: the car's recent odometry (core/odometry.Odometry), read from the previous measurement's
     stamp to this one's; None, or samples that do not cover that interval: none (a GRU without the input
-    ignores it: `uses_odometry`)."""
+    ignores it: `uses_odometry`). A GRU that takes odometry may name, in its sidecar's `without_odometry`, a
+    GRU file beside it trained without: that one runs alongside and its pose is the answer on frames that have
+    no odometry (a car without /vehicle/twist gets what a GRU made for it gives)."""
 
     def __init__(self, path: Path, threads: int = 0, policy: StreamPolicy = StreamPolicy(),
                  device: str = "cpu") -> None:
@@ -132,6 +134,13 @@ class PoseSmoother:
         self.model, self.sidecar = load_model(path, PoseGRUConfig, PoseGRU, self.device)
         self.policy = policy
         set_threads(threads)
+        self.without_odometry = None
+        if self.uses_odometry and self.sidecar.get("without_odometry"):
+            self.without_odometry = PoseSmoother(Path(path).parent / self.sidecar["without_odometry"], threads,
+                                                 policy, device)
+            if self.without_odometry.uses_odometry:
+                raise WeightsError(f"{path}: its GRU without odometry, {self.sidecar['without_odometry']}, "
+                                   "takes odometry")
         self.reset()
 
     def reset(self) -> None:
@@ -139,6 +148,8 @@ class PoseSmoother:
         self.origin = np.zeros(3)
         self.last_stamp = None
         self.last_pose: Pose | None = None
+        if self.without_odometry is not None:
+            self.without_odometry.reset()
 
     def _tensors(self, poses: Sequence[Pose]) -> tuple[torch.Tensor, torch.Tensor]:
         r = torch.tensor(np.stack([p.rotation.as_matrix() for p in poses]), dtype=torch.float32)[None]
@@ -188,6 +199,10 @@ class PoseSmoother:
                                                 self.state, self._odometry([motion]))
         pose, cov = self._poses(er, et, lv)[0]
         self.last_stamp, self.last_pose = stamp_s, pose
+        if self.without_odometry is not None:
+            plain, plain_cov, _ = self.without_odometry.update(stamp_s, measurement)
+            if motion is None:
+                return plain, plain_cov, reset
         return pose, cov, reset
 
     def smooth(self, stamps_s: Sequence[float], measurements: Sequence[Pose],
@@ -204,6 +219,9 @@ class PoseSmoother:
                                        odometry=self._odometry(motions))
         out = self._poses(er, et, lv)
         self.reset()
+        if self.without_odometry is not None:
+            plain = self.without_odometry.smooth(stamps_s, measurements)
+            out = [b if m is None else a for a, b, m in zip(out, plain, motions, strict=True)]
         return out
 
 
