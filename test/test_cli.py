@@ -55,17 +55,22 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
 # (road prior, two CNN passes, GRU): `dels3d eval pose --dataset <tiny> --method cnn_rnn_it2 --no-render
 # --simulations 2 --json`. A commit that moves these (the pose path, the renderer, the weights, the data) must
 # re-measure the README's figures that come from the pose chain, and update this pin with them.
-PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_deg": 2.4189,
-                              "nees_translation": 10.3108, "nees_rotation": 24.3265}
+PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 0.8236, "median_rotation_deg": 1.3637,
+                              "nees_translation": 8.0001, "nees_rotation": 9.0957}
+# the GRU given no odometry: its fallback, the GRU shipped before (pose_gru_no_odometry), whose figures these were
+PINNED_WITHOUT_ODOMETRY_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_deg": 2.4189,
+                                   "nees_translation": 10.3108, "nees_rotation": 24.3265}
 
 
-def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset):
+@pytest.mark.parametrize("extra, pinned", [([], PINNED_CNN_RNN_IT2_ON_TINY),
+                                           (["--no-odometry"], PINNED_WITHOUT_ODOMETRY_ON_TINY)])
+def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset, extra, pinned):
     res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--no-render",
-                 "--simulations", "2", "--threads", "1", "--json")
+                 "--simulations", "2", "--threads", "1", "--json", *extra)
     assert res.returncode == 0, res.stderr
     row = json.loads(res.stdout.strip().splitlines()[-1])
-    got = {key: row[key] for key in PINNED_CNN_RNN_IT2_ON_TINY}
-    assert got == pytest.approx(PINNED_CNN_RNN_IT2_ON_TINY, rel=0.01), "the shipped chain's figures moved: re-measure"
+    got = {key: row[key] for key in pinned}
+    assert got == pytest.approx(pinned, rel=0.01), "the shipped chain's figures moved: re-measure"
 
 
 def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and_says_how(tiny_dataset, tmp_path):
