@@ -10,7 +10,7 @@ from dels3d_ros.core.losses import pose_sequence_loss  # noqa: E402
 from dels3d_ros.core.metrics import nees  # noqa: E402
 from dels3d_ros.core.models.pose_gru import PoseGRU, PoseGRUConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import so3_exp, so3_log  # noqa: E402
-from dels3d_ros.core.weights import save_weights  # noqa: E402
+from dels3d_ros.core.weights import WeightsError, save_weights  # noqa: E402
 
 
 def drive(n=60, rng=None, speed=10.0, dt=0.1, sigma=0.0):
@@ -150,3 +150,32 @@ def test_with_odometry_an_untrained_gru_dead_reckons_and_streaming_a_buffer_equa
     for (a, cov_a), (b, cov_b, _) in zip(whole, streamed, strict=True):
         assert np.linalg.norm(a.t - b.t) < 1e-4 and abs(np.dot(a.q, b.q)) > 1 - 1e-9
         assert np.allclose(cov_a, cov_b, rtol=1e-4)
+
+
+def test_frames_without_odometry_get_the_pose_of_the_gru_made_without_it(tmp_path):
+    from dels3d_ros.core.odometry import Odometry, body_twist
+
+    stamps, truth, measured = drive(n=30, rng=np.random.default_rng(4), sigma=0.5)
+    torch.manual_seed(0)
+    plain = PoseGRU()
+    with torch.no_grad():
+        plain.head.weight.normal_(0, 0.3)
+    save_weights(tmp_path / "plain.safetensors", plain.state_dict(), {"config": vars(PoseGRUConfig())})
+    config = PoseGRUConfig(odometry=True)
+    save_weights(tmp_path / "odo.safetensors", PoseGRU(config).state_dict(),
+                 {"config": vars(config), "without_odometry": "plain.safetensors"})
+    policy = StreamPolicy(max_jump_m=1e6)
+    smoother, alone = PoseSmoother(tmp_path / "odo.safetensors", policy=policy), \
+        PoseSmoother(tmp_path / "plain.safetensors", policy=policy)
+    expected = alone.smooth(stamps, measured)
+    for (a, _), (b, _) in zip(smoother.smooth(stamps, measured), expected, strict=True):   # no odometry at all
+        assert np.allclose(a.t, b.t) and np.allclose(a.q, b.q)
+    buffer = Odometry()
+    for k in range(1, 15):              # odometry for the first half of the drive only
+        buffer.add(stamps[k], *body_twist(truth[k - 1], truth[k], stamps[k] - stamps[k - 1]))
+    streamed = [smoother.update(s, m, buffer)[0] for s, m in zip(stamps, measured, strict=True)]
+    plain_moved = [np.linalg.norm(p.t - e.t) for p, (e, _) in zip(streamed, expected, strict=True)]
+    assert max(plain_moved[1:15]) > 0.05 and max(plain_moved[15:]) < 1e-5
+    (tmp_path / "odo.json").write_text('{"config": {"odometry": true}, "without_odometry": "odo.safetensors"}')
+    with pytest.raises(WeightsError, match="takes odometry"):
+        PoseSmoother(tmp_path / "odo.safetensors")

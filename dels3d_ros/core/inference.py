@@ -136,11 +136,10 @@ class PoseSmoother:
         set_threads(threads)
         self.without_odometry = None
         if self.uses_odometry and self.sidecar.get("without_odometry"):
-            self.without_odometry = PoseSmoother(Path(path).parent / self.sidecar["without_odometry"], threads,
-                                                 policy, device)
-            if self.without_odometry.uses_odometry:
-                raise WeightsError(f"{path}: its GRU without odometry, {self.sidecar['without_odometry']}, "
-                                   "takes odometry")
+            plain = Path(path).parent / self.sidecar["without_odometry"]
+            if _sidecar(plain).get("config", {}).get("odometry"):
+                raise WeightsError(f"{path}: its GRU without odometry, {plain.name}, takes odometry")
+            self.without_odometry = PoseSmoother(plain, threads, policy, device)
         self.reset()
 
     def reset(self) -> None:
