@@ -167,3 +167,29 @@ def test_two_torchrun_processes_on_gloo_train_the_weights_one_process_does_with_
     for k in a:        # float16 on disk; the gradients summed in another order
         assert torch.allclose(a[k].float(), b[k].float(), atol=2e-3), (k, (a[k].float() - b[k].float()).abs().max())
     assert json.loads((tmp_path / "two" / "pose_gru_no_cnn.json").read_text())["steps"] == 4
+
+
+def test_calibrating_the_gru_on_a_town_makes_its_nees_there_three_without_moving_a_pose(tiny_dataset, tmp_path):
+    import shutil
+
+    from dels3d_ros.core.weights import SHIPPED_WEIGHTS
+
+    weights = tmp_path / "weights"
+    shutil.copytree(SHIPPED_WEIGHTS, weights)
+    ev = ["eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--weights", str(weights),
+          "--no-render", "--simulations", "1", "--threads", "1", "--json"]
+    before = json.loads(dels3d(*ev).stdout.strip().splitlines()[-1])
+    cal = dels3d("train", "calibrate", str(tiny_dataset), "--weights", str(weights), "--simulations", "1",
+                 "--threads", "1")
+    assert cal.returncode == 0, cal.stderr
+    scale = json.loads((weights / "pose_gru.json").read_text())["variance_scale"]
+    assert scale["rotation"] == pytest.approx(before["nees_rotation"] / 3, rel=1e-3)
+    after = json.loads(dels3d(*ev).stdout.strip().splitlines()[-1])
+    assert after["nees_translation"] == pytest.approx(3.0, rel=2e-3)
+    assert after["nees_rotation"] == pytest.approx(3.0, rel=2e-3)
+    assert after["median_translation_m"] == before["median_translation_m"]
+    side = json.loads((weights / "pose_gru.json").read_text())
+    side["variance_scale"] = {"rotation": -1}
+    (weights / "pose_gru.json").write_text(json.dumps(side))
+    bad = dels3d(*ev)
+    assert bad.returncode != 0 and "variance_scale" in bad.stderr

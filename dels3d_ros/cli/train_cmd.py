@@ -96,6 +96,20 @@ def add_parser(sub) -> None:
 
     add_segmentation_parsers(tsub)
 
+    cal = tsub.add_parser("calibrate", help="scale the pose GRU's variances to what towns it never saw say",
+                          description="Run the chain (two pose CNN passes, then the GRU, as the nodes do) on the test "
+                                      "rounds of towns held out from training, under the paper's noise, and scale "
+                                      "the GRU's predicted variances (translation and rotation apart) so that their "
+                                      "NEES there is 3: the CNN is biased in a town it never saw and its covariance "
+                                      "cannot know it. Writes variance_scale, with how it was measured, into the "
+                                      "GRU's sidecar (WEIGHTS/pose_gru.json); the poses do not change.")
+    cal.add_argument("dataset", type=Path, nargs="+", help="towns neither network trained on")
+    cal.add_argument("--weights", type=Path, required=True, help="folder holding pose_cnn and pose_gru")
+    cal.add_argument("--simulations", type=int, default=10)
+    cal.add_argument("--seed", type=int, default=0)
+    cal.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    cal.set_defaults(func=cmd_train_calibrate)
+
     sh = tsub.add_parser("ship", help="copy trained weights into the package, float16, with their sidecars",
                          description="Copy each model's best weights from FROM/<model>/<model>.safetensors into TO "
                                      "(the folder the nodes and `dels3d eval` load by default), stored as float16 "
@@ -443,6 +457,53 @@ def _measured_drives(ds, cache: Path, source: str, total: int, corrector, args: 
     if is_main_process():     # torchrun's others computed the same: one writer
         seqs.save(cache)
     return seqs
+
+
+def cmd_train_calibrate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..core.datasets.format import Dataset, DatasetError
+    from ..core.evaluation import PoseMethods, evaluate_poses
+    from ..core.map_store import load_map
+    from ..core.weights import WeightsError
+
+    side_path = args.weights / "pose_gru.json"
+    try:
+        side = json.loads(side_path.read_text())
+        datasets = [Dataset.load(d) for d in args.dataset]
+        if args.simulations < 1:
+            raise ValueError(f"--simulations must be >= 1, got {args.simulations}")
+    except (OSError, json.JSONDecodeError, DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    nees_t, nees_r = [], []
+    try:
+        for path, ds in zip(args.dataset, datasets, strict=True):
+            methods = PoseMethods(ds, load_map(ds.map_path), args.weights, args.threads)
+            try:
+                row = evaluate_poses([ds.rounds[n] for n in ds.split("test")], methods("cnn_rnn_it2"),
+                                     args.simulations, args.seed)
+            finally:
+                methods.release()
+            nees_t.append(row["nees_translation"])
+            nees_r.append(row["nees_rotation"])
+            print(f"{path}: NEES {row['nees_translation']:.2f} / {row['nees_rotation']:.2f} with the variances as they "
+                  "are", file=sys.stderr)
+    except WeightsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    old = side.get("variance_scale", {})
+    scale = {"translation": round(float(old.get("translation", 1.0)) * float(np.mean(nees_t)) / 3, 4),
+             "rotation": round(float(old.get("rotation", 1.0)) * float(np.mean(nees_r)) / 3, 4),
+             "calibrated_on": [str(d) for d in args.dataset], "nees_before": [round(float(np.mean(nees_t)), 3),
+                                                                               round(float(np.mean(nees_r)), 3)],
+             "command": " ".join(["dels3d", *sys.argv[1:]]), "commit": _commit()}
+    side["variance_scale"] = scale
+    tmp = side_path.with_suffix(".json.partial")
+    tmp.write_text(json.dumps(side, indent=2))
+    tmp.replace(side_path)
+    print(json.dumps({"calibrate": str(side_path), **scale}))
+    return 0
 
 
 def cmd_train_ship(args: argparse.Namespace) -> int:

@@ -134,6 +134,12 @@ class PoseSmoother:
         self.model, self.sidecar = load_model(path, PoseGRUConfig, PoseGRU, self.device)
         self.policy = policy
         set_threads(threads)
+        # what towns held out from training said of the variances (`dels3d train calibrate`): x scale per block
+        scale = self.sidecar.get("variance_scale", {})
+        factors = [scale.get("translation", 1.0), scale.get("rotation", 1.0)]
+        if not all(isinstance(f, (int, float)) and 0 < f < 1e6 for f in factors):
+            raise WeightsError(f"{path}: sidecar variance_scale must hold positive numbers, got {scale}")
+        self.log_variance_scale = np.log(np.repeat(np.asarray(factors, np.float64), 3))
         self.without_odometry = None
         if self.uses_odometry and self.sidecar.get("without_odometry"):
             plain = Path(path).parent / self.sidecar["without_odometry"]
@@ -163,7 +169,7 @@ class PoseSmoother:
             m[:3, :3] = _orthonormal(rk)
             m[:3, 3] = tk + self.origin
             pose = Pose.from_matrix(m)
-            out.append((pose, covariance_in_map(pose, vk)))
+            out.append((pose, covariance_in_map(pose, vk + self.log_variance_scale)))
         return out
 
     def needs_reset(self, stamp_s: float, measurement: Pose) -> bool:
@@ -188,8 +194,8 @@ class PoseSmoother:
             self.reset()
         if self.state is None:
             self.origin = measurement.t.copy()
-        motion = None
-        if self.uses_odometry and odometry is not None and self.state is not None:
+        motion, first = None, self.state is None
+        if self.uses_odometry and odometry is not None and not first:
             motion = odometry.motion(self.last_stamp, stamp_s)
         dt = 0.0 if self.last_stamp is None else stamp_s - self.last_stamp
         r, t = self._tensors([measurement])
@@ -200,7 +206,7 @@ class PoseSmoother:
         self.last_stamp, self.last_pose = stamp_s, pose
         if self.without_odometry is not None:
             plain, plain_cov, _ = self.without_odometry.update(stamp_s, measurement)
-            if motion is None:
+            if motion is None and not first:      # a stream's first frame has no motion to miss
                 return plain, plain_cov, reset
         return pose, cov, reset
 
@@ -220,7 +226,7 @@ class PoseSmoother:
         self.reset()
         if self.without_odometry is not None:
             plain = self.without_odometry.smooth(stamps_s, measurements)
-            out = [b if m is None else a for a, b, m in zip(out, plain, motions, strict=True)]
+            out = out[:1] + [b if m is None else a for a, b, m in zip(out[1:], plain[1:], motions[1:], strict=True)]
         return out
 
 
