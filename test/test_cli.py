@@ -56,7 +56,7 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
 # --simulations 2 --json`. A commit that moves these (the pose path, the renderer, the weights, the data) must
 # re-measure the README's figures that come from the pose chain, and update this pin with them.
 PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 0.8236, "median_rotation_deg": 1.3637,
-                              "nees_translation": 7.876, "nees_rotation": 8.8089}
+                              "nees_translation": 4.039, "nees_rotation": 1.8531}
 # the GRU given no odometry: its fallback, the GRU shipped before (pose_gru_no_odometry), whose figures these were
 PINNED_WITHOUT_ODOMETRY_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_deg": 2.4189,
                                    "nees_translation": 10.3108, "nees_rotation": 24.3265}
