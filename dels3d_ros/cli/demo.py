@@ -24,7 +24,8 @@ IMAGE_NODES = ("pose_cnn", "segmenter")
 # who in the graph reads each topic the demo plays (the node table in the README): the replay waits for them all
 DRIVE_READERS = {"/camera/image_raw": IMAGE_NODES, "/camera/image_raw/compressed": IMAGE_NODES,
                  "/camera/camera_info": ("renderer",), "/gnss_imu/pose": ("renderer", "pose_gru", "recorder"),
-                 "/ground_truth/pose": ("recorder",), "/tf_static": ("renderer", "pose_gru")}
+                 "/ground_truth/pose": ("recorder",), "/tf_static": ("renderer", "pose_gru"),
+                 "/vehicle/twist": ("renderer", "pose_gru")}      # the car's odometry: the GRU takes it
 
 
 def add_parser(sub) -> None:
