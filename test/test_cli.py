@@ -57,9 +57,10 @@ def test_eval_pose_reports_the_noisy_pose_row_reproducibly_per_seed(tiny_dataset
 # re-measure the README's figures that come from the pose chain, and update this pin with them.
 PINNED_CNN_RNN_IT2_ON_TINY = {"median_translation_m": 0.8236, "median_rotation_deg": 1.3637,
                               "nees_translation": 4.039, "nees_rotation": 1.8531}
-# the GRU given no odometry: its fallback, the GRU shipped before (pose_gru_no_odometry), whose figures these were
+# the GRU given no odometry: on every frame but a drive's first, its fallback, the GRU shipped before
+# (pose_gru_no_odometry), which gave the same medians and NEES 10.3108 / 24.3265 alone
 PINNED_WITHOUT_ODOMETRY_ON_TINY = {"median_translation_m": 1.1507, "median_rotation_deg": 2.4189,
-                                   "nees_translation": 10.3108, "nees_rotation": 24.3265}
+                                   "nees_translation": 10.094, "nees_rotation": 22.9524}
 
 
 @pytest.mark.parametrize("extra, pinned", [([], PINNED_CNN_RNN_IT2_ON_TINY),
