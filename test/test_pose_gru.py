@@ -168,9 +168,7 @@ def test_frames_without_odometry_get_the_pose_of_the_gru_made_without_it(tmp_pat
     smoother, alone = PoseSmoother(tmp_path / "odo.safetensors", policy=policy), \
         PoseSmoother(tmp_path / "plain.safetensors", policy=policy)
     expected = alone.smooth(stamps, measured)
-    got = smoother.smooth(stamps, measured)              # no odometry at all: the plain GRU's but the first frame
-    assert np.allclose(got[0][0].t, measured[0].t)      # (no motion to miss there: the odometry GRU's own)
-    for (a, _), (b, _) in zip(got[1:], expected[1:], strict=True):
+    for (a, _), (b, _) in zip(smoother.smooth(stamps, measured), expected, strict=True):   # no odometry at all
         assert np.allclose(a.t, b.t) and np.allclose(a.q, b.q)
     buffer = Odometry()
     for k in range(1, 15):              # odometry for the first half of the drive only

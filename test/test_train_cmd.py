@@ -113,7 +113,7 @@ def test_segment_models_train_fine_tune_from_the_image_only_one_and_eval_seg_pri
 
     weights = tmp_path / "weights"
     weights.mkdir()
-    for stem in ("pose_cnn", "pose_gru"):                          # the localization the pose-rnn prior comes from
+    for stem in ("pose_cnn", "pose_gru", "pose_gru_no_odometry"):  # the localization the pose-rnn prior comes from
         for ext in (".safetensors", ".json"):
             (weights / (stem + ext)).write_bytes((SHIPPED_WEIGHTS / (stem + ext)).read_bytes())
     small = ["--steps", "2", "--validate-every", "2", "--batch-size", "2", "--size", "96x80", "--crop", "48x40",
@@ -182,11 +182,13 @@ def test_calibrating_the_gru_on_a_town_makes_its_nees_there_three_without_moving
     cal = dels3d("train", "calibrate", str(tiny_dataset), "--weights", str(weights), "--simulations", "1",
                  "--threads", "1")
     assert cal.returncode == 0, cal.stderr
+    old = json.loads((SHIPPED_WEIGHTS / "pose_gru.json").read_text()).get("variance_scale", {}).get("rotation", 1)
     scale = json.loads((weights / "pose_gru.json").read_text())["variance_scale"]
-    assert scale["rotation"] == pytest.approx(before["nees_rotation"] / 3, rel=1e-3)
+    assert scale["rotation"] == pytest.approx(old * before["nees_rotation"] / 3, rel=1e-3)
     after = json.loads(dels3d(*ev).stdout.strip().splitlines()[-1])
-    assert after["nees_translation"] == pytest.approx(3.0, rel=2e-3)
-    assert after["nees_rotation"] == pytest.approx(3.0, rel=2e-3)
+    # about 3: each drive's first frame is the GRU without odometry's (its variances are not scaled)
+    for key in ("nees_translation", "nees_rotation"):
+        assert 2.4 < after[key] < 3.6 and abs(after[key] - 3) < abs(before[key] - 3), (before[key], after[key])
     assert after["median_translation_m"] == before["median_translation_m"]
     side = json.loads((weights / "pose_gru.json").read_text())
     side["variance_scale"] = {"rotation": -1}

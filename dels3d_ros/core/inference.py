@@ -149,12 +149,16 @@ class PoseSmoother:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the past (both GRUs)."""
+        self._forget()
+        if self.without_odometry is not None:
+            self.without_odometry.reset()
+
+    def _forget(self) -> None:
         self.state: GRUState | None = None
         self.origin = np.zeros(3)
         self.last_stamp = None
         self.last_pose: Pose | None = None
-        if self.without_odometry is not None:
-            self.without_odometry.reset()
 
     def _tensors(self, poses: Sequence[Pose]) -> tuple[torch.Tensor, torch.Tensor]:
         r = torch.tensor(np.stack([p.rotation.as_matrix() for p in poses]), dtype=torch.float32)[None]
@@ -191,11 +195,11 @@ class PoseSmoother:
                odometry: Odometry | None = None) -> tuple[Pose, np.ndarray, bool]:
         reset = self.needs_reset(stamp_s, measurement)
         if reset:
-            self.reset()
+            self._forget()          # the GRU without odometry decides for itself: its poses are its own
         if self.state is None:
             self.origin = measurement.t.copy()
-        motion, first = None, self.state is None
-        if self.uses_odometry and odometry is not None and not first:
+        motion = None
+        if self.uses_odometry and odometry is not None and self.state is not None:
             motion = odometry.motion(self.last_stamp, stamp_s)
         dt = 0.0 if self.last_stamp is None else stamp_s - self.last_stamp
         r, t = self._tensors([measurement])
@@ -205,9 +209,9 @@ class PoseSmoother:
         pose, cov = self._poses(er, et, lv)[0]
         self.last_stamp, self.last_pose = stamp_s, pose
         if self.without_odometry is not None:
-            plain, plain_cov, _ = self.without_odometry.update(stamp_s, measurement)
-            if motion is None and not first:      # a stream's first frame has no motion to miss
-                return plain, plain_cov, reset
+            plain, plain_cov, plain_reset = self.without_odometry.update(stamp_s, measurement)
+            if motion is None:
+                return plain, plain_cov, plain_reset
         return pose, cov, reset
 
     def smooth(self, stamps_s: Sequence[float], measurements: Sequence[Pose],
@@ -226,7 +230,7 @@ class PoseSmoother:
         self.reset()
         if self.without_odometry is not None:
             plain = self.without_odometry.smooth(stamps_s, measurements)
-            out = out[:1] + [b if m is None else a for a, b, m in zip(out[1:], plain[1:], motions[1:], strict=True)]
+            out = [b if m is None else a for a, b, m in zip(out, plain, motions, strict=True)]
         return out
 
 
