@@ -221,9 +221,8 @@ class PoseMethods:
         return self._cnn_poses[key]
 
     def _gru(self, method: str, r: RoundInfo, noisy: list[Pose], measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
-        from .datasets.training import odometry_motions
         from .inference import PoseSmoother
-        from .odometry import OdometryNoise
+        from .odometry import OdometryNoise, odometry_motions
 
         smoother = self._model(method, PoseSmoother)
         stamps = np.asarray(r.stamps_ns) / 1e9

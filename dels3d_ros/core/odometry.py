@@ -65,6 +65,16 @@ class OdometryNoise:
         return np.diag([scale ** 2 + (self.speed_sigma_m_per_s * dt) ** 2] * 3 + [rate ** 2 * dt] * 3)
 
 
+def odometry_motions(poses: list[Pose], stamps_s: np.ndarray, noise: OdometryNoise,
+                     rng: np.random.Generator) -> list[np.ndarray]:
+    """4 x 4 motions from each frame's predecessor, dead-reckoned from one drive's noisy odometry (the first:
+    identity)."""
+    twists = noise.draw(poses, stamps_s, rng)
+    dts = np.diff(stamps_s, prepend=stamps_s[0])
+    return [np.eye(4)] + [dead_reckon(Pose.identity(), v, w, dt).as_matrix()
+                          for (v, w), dt in zip(twists[1:], dts[1:], strict=True)]
+
+
 class Odometry:
     """Recent twist samples by stamp; each one holds over the interval that ends at its stamp (since the
     sample before it), as an odometer's averaged output does."""

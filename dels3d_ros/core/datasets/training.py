@@ -21,7 +21,7 @@ from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..losses import loss_points
 from ..noise import GpsImuNoise
-from ..odometry import OdometryNoise, dead_reckon
+from ..odometry import OdometryNoise, odometry_motions
 from ..road_prior import RoadGrid, rectify_pose
 from .format import Dataset, DatasetError
 
@@ -273,16 +273,6 @@ class PoseSequences:
         return {"meas_r": f32(meas[:, :3, :3]), "meas_t": f32(meas[:, :3, 3] - origin), "dt": f32(dt),
                 "truth_r": f32(truth[:, :3, :3]), "truth_t": f32(truth[:, :3, 3] - origin),
                 "odometry": f32(odometry)}
-
-
-def odometry_motions(poses: list[Pose], stamps_s: np.ndarray, noise: OdometryNoise,
-                     rng: np.random.Generator) -> list[np.ndarray]:
-    """4 x 4 motions from each frame's predecessor, dead-reckoned from one drive's noisy odometry (the first:
-    identity)."""
-    twists = noise.draw(poses, stamps_s, rng)
-    dts = np.diff(stamps_s, prepend=stamps_s[0])
-    return [np.eye(4)] + [dead_reckon(Pose.identity(), v, w, dt).as_matrix()
-                          for (v, w), dt in zip(twists[1:], dts[1:], strict=True)]
 
 
 def collate(items: list[dict]) -> dict[str, torch.Tensor]:
