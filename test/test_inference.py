@@ -6,6 +6,7 @@ torch = pytest.importorskip("torch")
 from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.inference import PoseCorrector, covariance_in_map  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
+from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN, CorrelationPoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
 from dels3d_ros.core.weights import WeightsError, compact_state, load_weights, save_weights  # noqa: E402
 
@@ -48,10 +49,31 @@ def test_weights_that_do_not_fit_name_the_tensors_and_a_missing_file_says_how_to
         PoseCorrector(tmp_path / "cnn.safetensors")                        # the sidecar has no config: defaults
     with pytest.raises(WeightsError, match="make train"):
         PoseCorrector(tmp_path / "absent.safetensors")
+    (tmp_path / "cnn.json").write_text('{"architecture": "transformer"}')
+    with pytest.raises(WeightsError, match="unknown pose CNN architecture 'transformer'"):
+        PoseCorrector(tmp_path / "cnn.safetensors")
     (tmp_path / "bad.json").write_text("{")
     (tmp_path / "bad.safetensors").write_bytes(b"x")
     with pytest.raises(WeightsError, match="not JSON"):
         PoseCorrector(tmp_path / "bad.safetensors")
+
+
+def test_a_sidecar_naming_the_correlation_architecture_builds_that_network(tmp_path):
+    config = CorrelationPoseCNNConfig(encoder_channels=(4, 8, 8), decoder_channels=8, head_channels=(8, 8),
+                                      fc_channels=(16,))
+    torch.manual_seed(0)
+    net = CorrelationPoseCNN(config)
+    with torch.no_grad():
+        net.head.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0]))
+    save_weights(tmp_path / "cnn.safetensors", net.state_dict(),
+                 {"architecture": "correlation", "config": vars(config), "input_size": [96, 80]})
+    corrector = PoseCorrector(tmp_path / "cnn.safetensors", threads=1)
+    assert isinstance(corrector.model, CorrelationPoseCNN)
+    rng = np.random.default_rng(0)
+    coarse = Pose.from_euler(0.0, 0.0, 0.0, [10.0, 0.0, 0.0])
+    moved = corrector.correct([rng.integers(0, 255, (80, 96, 3), dtype=np.uint8)],
+                              [rng.integers(0, 30, (80, 96), dtype=np.uint8)], [coarse])[0]
+    assert np.allclose(moved.t, [10.3, 0.0, 0.0], atol=1e-4)
 
 
 def test_covariances_turn_with_the_pose_into_the_map_axes():

@@ -8,6 +8,7 @@ from dels3d_ros.core.datasets.format import Dataset  # noqa: E402
 from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.losses import loss_points, projection_loss  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
+from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN, CorrelationPoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
 from dels3d_ros.core.render import renderer_for_map  # noqa: E402
 from dels3d_ros.core.semantic_map import SemanticMap  # noqa: E402
@@ -25,7 +26,14 @@ def test_the_default_network_reads_like_the_paper_and_starts_at_the_coarse_pose(
         PoseCNNConfig.from_dict({"stage_channels": [16, 16], "dropout": 0.5})
 
 
-def test_the_network_overfits_one_tiny_batch_through_the_projection_loss(tiny_dataset):
+# each architecture at a quarter of its widths, so that 120 steps take seconds on 2 cores
+NARROW = {"regression": lambda: PoseCNN(PoseCNNConfig(stage_channels=(8, 8, 16, 32, 64), fc_channels=(128, 32))),
+          "correlation": lambda: CorrelationPoseCNN(CorrelationPoseCNNConfig(
+              encoder_channels=(8, 8, 16), decoder_channels=16, head_channels=(32, 64), fc_channels=(128, 32)))}
+
+
+@pytest.mark.parametrize("architecture", sorted(NARROW))
+def test_the_network_overfits_one_tiny_batch_through_the_projection_loss(tiny_dataset, architecture):
     torch.manual_seed(0)
     ds = Dataset.load(tiny_dataset)
     renderer = renderer_for_map(SemanticMap.load(ds.map_path))
@@ -58,8 +66,7 @@ def test_the_network_overfits_one_tiny_batch_through_the_projection_loss(tiny_da
                 torch.tensor(np.stack([p.t for p in poses]), dtype=torch.float32))
 
     (r_c, t_c), (r_g, t_g) = rt(coarse), rt(truth)
-    # the architecture at a quarter of the widths, so that 120 steps take seconds on 2 cores
-    net = PoseCNN(PoseCNNConfig(stage_channels=(8, 8, 16, 32, 64), fc_channels=(128, 32)))
+    net = NARROW[architecture]()
     steps = 120
     opt = torch.optim.NAdam(net.parameters(), lr=2e-3)
     decay = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1 - s / steps)

@@ -13,9 +13,9 @@ from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.weights import WeightsError, load_weights  # noqa: E402
 
 
-def train(dataset, out, steps):
+def train(dataset, out, steps, *options):
     return dels3d("train", "pose-cnn", str(dataset), "--out", str(out), "--steps", str(steps), "--batch-size", "2",
-                  "--size", "96x80", "--validate-every", "2", "--threads", "2", "--quiet")
+                  "--size", "96x80", "--validate-every", "2", "--threads", "2", "--quiet", *options)
 
 
 def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, tmp_path):
@@ -36,6 +36,19 @@ def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, 
         load_weights(PoseCNN(PoseCNNConfig(fc_channels=(512, 128))), out / "pose_cnn.safetensors")
     with pytest.raises(WeightsError, match="make train"):
         load_weights(net, tmp_path / "nope.safetensors")
+
+
+def test_the_correlation_pose_cnn_trains_into_weights_the_corrector_builds_it_from(tiny_dataset, tmp_path):
+    from dels3d_ros.core.inference import PoseCorrector
+    from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN
+
+    res = train(tiny_dataset, tmp_path / "corr", 2, "--architecture", "correlation")
+    assert res.returncode == 0, res.stderr
+    side = json.loads((tmp_path / "corr" / "pose_cnn.json").read_text())
+    assert side["architecture"] == "correlation" and side["config"]["coarse_radius"] == 4
+    assert isinstance(PoseCorrector(tmp_path / "corr" / "pose_cnn.safetensors").model, CorrelationPoseCNN)
+    bad = train(tiny_dataset, tmp_path / "bad", 1, "--architecture", "correlation", "--variant", "posenet")
+    assert bad.returncode == 2 and "--architecture regression" in bad.stderr
 
 
 def test_the_pose_cnn_trains_on_several_towns_at_once_starting_from_given_weights(tiny_dataset, tmp_path):

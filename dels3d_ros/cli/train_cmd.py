@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..core.models import POSE_CNN_ARCHITECTURES
 from .options import add_device_argument
 
 
@@ -28,6 +29,10 @@ def add_parser(sub) -> None:
                         "(the paper's 'Pose CNN w semantic'); no-semantic: no road prior, every map point "
                         "weighs 1; posenet: the absolute pose from the image alone, same backbone, PoseNet's "
                         "loss (default %(default)s)")
+    c.add_argument("--architecture", choices=POSE_CNN_ARCHITECTURES, default="regression",
+                   help="regression: the paper's stages of filter pairs, pooled, regressed; correlation: image and "
+                        "label features compared through cost volumes at 1/8 and 1/4, as CMRNet (default "
+                        "%(default)s)")
     c.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
     c.add_argument("--steps", type=int, default=5000)
     c.add_argument("--batch-size", type=int, default=8)
@@ -172,7 +177,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     )
     from ..core.devices import model_device, on_device
     from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
-    from ..core.models.pose_cnn import PoseCNN, PoseCNNConfig
+    from ..core.models import pose_cnn_architecture
+    from ..core.models.pose_cnn import PoseCNNConfig
     from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
     from ..core.prefetch import Prefetched
     from ..core.train import TrainConfig, is_main_process, train
@@ -184,6 +190,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             Dataset.load(d)
         if args.variant == "posenet" and len(args.dataset) > 1:
             raise ValueError("posenet regresses the pose in one map: give it one dataset")
+        if args.variant == "posenet" and args.architecture != "regression":
+            raise ValueError("posenet has no label map to correlate with: --architecture regression")
         size = parse_size(args.size)
         yaw, pitch, roll = args.camera_jitter
         jitter = CameraJitter(yaw, pitch, roll, args.camera_jitter_share) if any(args.camera_jitter) else None
@@ -243,7 +251,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
             with torch.no_grad():
                 return float(np.mean([loss_of(model.eval(), b, projection_loss).item() for b in val_batches]))
 
-        model_config = PoseCNNConfig(with_labels=args.variant != "posenet")
+        config_cls, model_cls = pose_cnn_architecture(args.architecture)
+        model_config = PoseCNNConfig(with_labels=False) if args.variant == "posenet" else config_cls()
         extra = {}
         if args.variant == "posenet":
             # PoseNet regresses the pose in the map: positions relative to the train drives' centre
@@ -272,7 +281,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                                           batch["q"], batch["t"])
 
         torch.manual_seed(args.seed)       # the initial weights too: every process and rerun starts alike
-        model = PoseCNN(model_config)
+        model = model_cls(model_config)
         if args.init:
             try:
                 load_weights(model, args.init)
@@ -289,7 +298,8 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
         if prefetch is not None:
             prefetch.close()
         samples.release()
-    sidecar = {"model": "pose_cnn", "variant": args.variant, "config": vars(model_config), **extra,
+    sidecar = {"model": "pose_cnn", "variant": args.variant, "architecture": args.architecture,
+               "config": vars(model_config), **extra,
                "input_size": list(size), "samples": vars(samples_config),
                "camera_jitter_deg": args.camera_jitter, "camera_jitter_share": args.camera_jitter_share,
                "turn_fraction": args.turn_fraction,

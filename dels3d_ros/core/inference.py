@@ -14,6 +14,7 @@ import torch
 
 from .devices import inference_precision, resolve_device
 from .geometry import Pose
+from .models import pose_cnn_architecture
 from .models.lraspp import LRASPP, LRASPPConfig
 from .models.pose_cnn import PoseCNN, PoseCNNConfig
 from .models.pose_gru import GRUState, PoseGRU, PoseGRUConfig
@@ -68,7 +69,11 @@ class PoseCorrector:
 
     def __init__(self, path: Path, threads: int = 0, device: str = "cpu") -> None:
         self.device = resolve_device(device)
-        self.model, self.sidecar = load_model(path, PoseCNNConfig, PoseCNN, self.device)
+        try:
+            architecture = pose_cnn_architecture(_sidecar(path).get("architecture", "regression"))
+        except ValueError as e:
+            raise WeightsError(f"{path}: sidecar: {e}") from None
+        self.model, self.sidecar = load_model(path, *architecture, self.device)
         self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))       # width, height
         set_threads(threads)
 

@@ -15,3 +15,9 @@ class FilterPair(nn.Sequential):
                          nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
                          nn.Conv2d(c_out, c_out, (1, k), stride=(1, stride), padding=(0, k // 2), bias=False),
                          nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
+
+
+def conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    """3 x 3 convolution, batch norm, ReLU (folded into one convolution for inference)."""
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+                         nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))

@@ -18,7 +18,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from . import config_from_dict
-from .layers import FilterPair
+from .layers import FilterPair, conv_bn_relu
 
 
 @dataclass(frozen=True)
@@ -36,11 +36,6 @@ class SegCNNConfig:
     def from_dict(cls, doc: dict) -> SegCNNConfig:
         """Strict: an unknown key is an error naming it."""
         return config_from_dict(cls, doc, "segment CNN")
-
-
-def _stem(c_out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(3, c_out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c_out),
-                         nn.ReLU(inplace=True))
 
 
 def class_fractions(labels: torch.Tensor, num_classes: int, size: tuple[int, int]) -> torch.Tensor:
@@ -77,7 +72,7 @@ class SegCNN(nn.Module):
         self.config = config
         n, p = config.num_classes, config.prior_channels if config.with_prior else 0
         # sub-network 1: encoder-decoder
-        self.stem = _stem(config.stem_channels)
+        self.stem = conv_bn_relu(3, config.stem_channels, stride=2)
         self.prior = Pointwise(n, p, bias=False) if p else None       # one-hot -> 32 channels
         widths, c_in = [config.stem_channels + p], config.stem_channels + p
         self.encoder = nn.ModuleList()
