@@ -104,7 +104,7 @@ demo: setup
 # The shipped weights, from scratch on SynthTown small (the README says how long each step takes here).
 TRAIN_DATA := data/synthtown-small
 DELS3D := $(VENV)/bin/dels3d
-ALL_MODELS := pose_cnn pose_cnn_no_semantic posenet pose_gru pose_gru_no_odometry pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
+ALL_MODELS := pose_cnn pose_cnn_correlation pose_cnn_no_semantic posenet pose_gru pose_gru_no_odometry pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
   segnet_pose_rnn lraspp
 train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
@@ -117,6 +117,7 @@ train: setup
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500
+	$(DELS3D) train pose-cnn $(TRAIN_DATA) --architecture correlation --steps 10000 --validate-every 1000
 	$(DELS3D) train ship
 	$(DELS3D) train segnet $(TRAIN_DATA) --prior none --steps 3000
 	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-rnn --steps 1500
@@ -125,6 +126,10 @@ train: setup
 	$(DELS3D) train lraspp $(TRAIN_DATA) --steps 4500
 	$(DELS3D) train ship
 	$(DELS3D) train ship --models $(ALL_MODELS) --to data/weights
+# the GRU's variances, calibrated on a town neither network trained on; both copies carry the factors
+	$(DELS3D) synth --preset small --seed 3 --out data/synthtown-small-seed3
+	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights data/weights --simulations 10
+	cp data/weights/pose_gru.json dels3d_ros/weights/pose_gru.json
 
 lint: setup
 	$(VENV)/bin/ruff check .

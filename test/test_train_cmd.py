@@ -44,9 +44,9 @@ def test_the_correlation_pose_cnn_trains_into_weights_the_corrector_builds_it_fr
 
     res = train(tiny_dataset, tmp_path / "corr", 2, "--architecture", "correlation")
     assert res.returncode == 0, res.stderr
-    side = json.loads((tmp_path / "corr" / "pose_cnn.json").read_text())
+    side = json.loads((tmp_path / "corr" / "pose_cnn_correlation.json").read_text())
     assert side["architecture"] == "correlation" and side["config"]["coarse_radius"] == 4
-    assert isinstance(PoseCorrector(tmp_path / "corr" / "pose_cnn.safetensors").model, CorrelationPoseCNN)
+    assert isinstance(PoseCorrector(tmp_path / "corr" / "pose_cnn_correlation.safetensors").model, CorrelationPoseCNN)
     bad = train(tiny_dataset, tmp_path / "bad", 1, "--architecture", "correlation", "--variant", "posenet")
     assert bad.returncode == 2 and "--architecture regression" in bad.stderr
 
@@ -84,9 +84,12 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
     weights = tmp_path / "weights"
     small = ["--steps", "3", "--validate-every", "3", "--threads", "2", "--quiet"]
     cnn = ["--batch-size", "2", "--size", "96x80"]
-    for variant, stem in (("semantic", "pose_cnn"), ("no-semantic", "pose_cnn_no_semantic"), ("posenet", "posenet")):
-        res = dels3d("train", "pose-cnn", str(tiny_dataset), "--variant", variant, "--out", str(tmp_path / stem),
-                  *cnn, *small)
+    for variant, stem, architecture in (("semantic", "pose_cnn", "regression"),
+                                        ("semantic", "pose_cnn_correlation", "correlation"),
+                                        ("no-semantic", "pose_cnn_no_semantic", "regression"),
+                                        ("posenet", "posenet", "regression")):
+        res = dels3d("train", "pose-cnn", str(tiny_dataset), "--variant", variant, "--architecture", architecture,
+                     "--out", str(tmp_path / stem), *cnn, *small)
         assert res.returncode == 0, res.stderr
         weights.mkdir(exist_ok=True)
         for ext in (".safetensors", ".json"):
@@ -109,8 +112,8 @@ def test_every_localization_model_trains_and_eval_pose_all_prints_table_1(tiny_d
     rows = {r["method"]: r for r in table["rows"]}
     assert table["eval"] == "pose" and list(rows)[:3] == ["noisy", "road-prior", "kalman"]
     assert set(rows) == {"noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "cnn_w_semantic",
-                         "cnn_w_semantic_it2", "cnn_w_semantic_it3", "rnn_wo_cnn", "cnn_kf", "cnn_rnn",
-                         "cnn_rnn_it2", "cnn_rnn_it3"}
+                         "cnn_w_semantic_it2", "cnn_w_semantic_it3", "cnn_correlation", "cnn_correlation_it2",
+                         "rnn_wo_cnn", "cnn_kf", "cnn_rnn", "cnn_rnn_it2", "cnn_rnn_it3"}
     for row in rows.values():
         assert {"median_translation_m", "median_rotation_deg", "median_translation_m_sd",
                 "render_pixel_accuracy"} <= set(row)

@@ -134,10 +134,11 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "posenet": ("posenet", {})}
 
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
-SHIPPED_MODELS = ("pose_cnn", "pose_cnn_no_semantic", "posenet", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn",
-                  "segnet", "segnet_gt", "segnet_pose_cnn", "segnet_pose_rnn", "lraspp")
+SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "posenet", "pose_gru",
+                  "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
+                  "segnet_pose_rnn", "lraspp")
 # the package carries what the nodes run and the small baselines (the segment CNNs are 0.4 MB each); the
-# 6-7 MB baselines (the two pose CNN variants, LR-ASPP) stay in data/weights
+# 5-7 MB baselines (the other pose CNNs, LR-ASPP) stay in data/weights
 PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt",
                    "segnet_pose_cnn", "segnet_pose_rnn")
 MAX_SHIPPED_BYTES = 10 * 2**20
@@ -208,6 +209,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     prefetch = None
     stem, options = POSE_CNN_VARIANTS[args.variant]
+    stem += "_correlation" if args.architecture == "correlation" else ""
     samples_config = PoseSampleConfig(size=size, **options)
     out = args.out or Path("data/train") / stem
     out.mkdir(parents=True, exist_ok=True)

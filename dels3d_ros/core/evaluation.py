@@ -154,9 +154,10 @@ def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, l
 
 # Table 1's rows in the paper's order, with ours around them; `_itN`: the pose CNN iterated N times.
 POSE_METHODS = ("noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "cnn_w_semantic",
-                "cnn_w_semantic_it2", "cnn_w_semantic_it3", "rnn_wo_cnn", "cnn_kf", "cnn_rnn", "cnn_rnn_it2",
-                "cnn_rnn_it3")
+                "cnn_w_semantic_it2", "cnn_w_semantic_it3", "cnn_correlation", "cnn_correlation_it2", "rnn_wo_cnn",
+                "cnn_kf", "cnn_rnn", "cnn_rnn_it2", "cnn_rnn_it3")
 WEIGHT_FILES = {"cnn_w_semantic": "pose_cnn.safetensors", "cnn_wo_semantic": "pose_cnn_no_semantic.safetensors",
+                "cnn_correlation": "pose_cnn_correlation.safetensors",
                 "posenet": "posenet.safetensors", "cnn_rnn": "pose_gru.safetensors",
                 "rnn_wo_cnn": "pose_gru_no_cnn.safetensors"}
 
@@ -215,7 +216,7 @@ class PoseMethods:
         key = (method, iterations, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
         if key not in self._cnn_poses:
             corrector = self._model(method, PoseCorrector)
-            grid = road_prior(self.smap) if method == "cnn_w_semantic" else None
+            grid = road_prior(self.smap) if method in ("cnn_w_semantic", "cnn_correlation") else None
             self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations,
                                                     image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]
@@ -245,14 +246,17 @@ class PoseMethods:
         base = method.rsplit("_it", 1)[0]
         stamps = lambda r: np.asarray(r.stamps_ns) / 1e9          # noqa: E731
         road = road_prior(self.smap)
+
+        def cnn_alone(r: RoundInfo, noisy: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+            return self._with_covariance(r, self._cnn(base, iterations, r, noisy), iterations)
         return {
             "noisy": lambda r, noisy: noisy,
             "road-prior": lambda r, noisy: [rectify_pose(p, road)[0] for p in noisy],
             "kalman": lambda r, noisy: self.kalman.filter(stamps(r), noisy),
             "posenet": lambda r, noisy: self._posenet(r),
             "cnn_wo_semantic": lambda r, noisy: self._cnn("cnn_wo_semantic", 1, r, noisy),
-            "cnn_w_semantic": lambda r, noisy: self._with_covariance(r, self._cnn("cnn_w_semantic", iterations, r,
-                                                                                   noisy), iterations),
+            "cnn_w_semantic": cnn_alone,
+            "cnn_correlation": cnn_alone,
             "rnn_wo_cnn": lambda r, noisy: self._gru("rnn_wo_cnn", r, noisy, noisy),
             "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
             "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, noisy,
