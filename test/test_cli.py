@@ -85,10 +85,10 @@ def test_eval_outage_offline_keeps_a_pose_below_the_noise_through_the_outage_and
     assert fused["frames_with_pose_during"] == fused["frames_during"] > 5
     assert fused["median_translation_m_during"] < fused["noisy_median_translation_m"]
     assert fused["odometry"] and fused["offline"] and not alone["odometry"]
-    # the refined pose the outage starts from comes from the GRU with odometry now, and dead reckoning from it
-    # holds tiny's 8 s better than the tracker's fusion with the map (0.67 against 0.97 m; before, the start was
-    # 11 deg off and the fusion won): the tracker should let that GRU answer in an outage (issue 25's note)
-    assert fused["median_translation_m_during"] < 2 * fused["dead_reckoning_median_translation_m_during"]
+    # the GRU with odometry answers through the outage and beats dead reckoning from the pose it started from
+    # (0.39 against 0.67 m; the dead-reckoning filter it replaces held 0.97 m here), its covariance honest
+    assert fused["median_translation_m_during"] < fused["dead_reckoning_median_translation_m_during"]
+    assert 1.0 < fused["nees_translation_during"] < 6.0 and 1.0 < fused["nees_rotation_during"] < 6.0
     assert alone["median_translation_m_during"] != fused["median_translation_m_during"]
 
 

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from dels3d_ros.core.geometry import Pose, rotation_error
 from dels3d_ros.core.odometry import Odometry, OdometryNoise, body_twist, dead_reckon
-from dels3d_ros.core.outage import CoarsePoseSource, DeadReckoningFilter, OutageTracker
+from dels3d_ros.core.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutageTracker
 
 
 def arc(n: int = 20, dt: float = 0.2) -> tuple[list[float], list[Pose]]:
@@ -88,6 +88,21 @@ def test_the_tracker_publishes_the_gru_until_an_outage_then_the_filter_then_the_
     assert tracker.filter.active and np.linalg.norm(pose.t - poses[6].t) < 0.5
     pose, c = tracker.step(stamps[14], (poses[14], cov), (poses[14], cov), 3.0)   # no odometry there
     assert not tracker.filter.active and pose is poses[14] and np.allclose(c, cov)   # drift 0: unchanged
+
+
+def test_a_gru_that_takes_odometry_answers_through_an_outage_and_its_covariance_grows_only_without_odometry():
+    stamps, poses = arc()
+    tracker = OutageTracker(OutageDrift(0.5, 0.01), gru_takes_odometry=True)
+    cov = np.eye(6) * 0.01
+    for k, tw in enumerate(OdometryNoise(0, 0, 0, 0).draw(poses, stamps, np.random.default_rng(0))):
+        if k < 12:
+            tracker.odometry.add(stamps[k], *tw)
+    tracker.step(stamps[5], (poses[5], cov), (poses[5], cov), None)
+    wrong = (Pose.from_rotation(poses[6].rotation, poses[6].t + [0.5, 0, 0]), cov)
+    pose, c = tracker.step(stamps[6], wrong, wrong, 1.0)              # outage with odometry: the GRU's as it is
+    assert pose is wrong[0] and np.allclose(c, cov) and tracker.with_odometry and not tracker.filter.active
+    pose, c = tracker.step(stamps[14], (poses[14], cov), (poses[14], cov), 3.0)   # no odometry there: the drift
+    assert pose is poses[14] and not tracker.with_odometry and np.isclose(c[0, 0], 0.01 + (0.5 * 3.0) ** 2)
 
 
 def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():

@@ -189,7 +189,7 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     renderer = renderer_for_map(smap)
     path = GraphPosePath(corrector, smoother, renderer, ds.camera.scaled(*corrector.input_size), smap.road_grid,
                          int(cnn.get("iterations", 1)), OutagePolicy(float(gru["gnss_timeout_s"])),
-                         outage_tracker(gru))
+                         outage_tracker(gru, smoother.uses_odometry))
     r = ds.rounds[round_name]
     images = dict(zip(r.stamps_ns, r.frames, strict=True))
     refined = {}

@@ -154,25 +154,33 @@ class DeadReckoningFilter:
 
 @dataclass
 class OutageTracker:
-    """What pose_gru publishes for each pose CNN pose: the GRU's while GPS/IMU comes; in an outage, the dead-
-    reckoning filter started from the last pose published, when odometry covers the step, else the GRU's with
-    the outage drift. The CNN's covariance is multiplied by cnn_inflation first: in tracking its errors follow
-    the scene and the prediction, not independent from frame to frame as the filter assumes."""
+    """What pose_gru publishes for each pose CNN pose: the GRU's while GPS/IMU comes; in an outage, when odometry
+    covers the step, the GRU's still if it fuses the odometry itself (`gru_takes_odometry`), else the dead-
+    reckoning filter started from the last pose published; without odometry, the GRU's with the outage drift.
+    The filter gets the CNN's covariance multiplied by cnn_inflation: in tracking its errors follow the scene
+    and the prediction, not independent from frame to frame as the filter assumes."""
 
     drift: OutageDrift = field(default_factory=OutageDrift)
     filter: DeadReckoningFilter = field(default_factory=DeadReckoningFilter)
     odometry: Odometry = field(default_factory=Odometry)
     cnn_inflation: float = 4.0
+    # the GRU with odometry, measured (`dels3d eval outage --offline`, 4 towns): better in translation than
+    # this filter everywhere, and its NEES in [1.5, 6] where the filter's rotation was 15 (issue 25)
+    gru_takes_odometry: bool = False
     last: tuple[float, Pose, np.ndarray] | None = None
     refused: int = 0                # CNN poses the filter's gate refused
+    with_odometry: bool = False     # whether the last step tracked with odometry
 
     def step(self, stamp_s: float, smoothed: tuple[Pose, np.ndarray], measured: tuple[Pose, np.ndarray | None],
              gnss_age_s: float | None) -> tuple[Pose, np.ndarray]:
         """The pose and covariance to publish; gnss_age_s None while GPS/IMU is not stale; a measured pose
         without a covariance (unknown) is not fused: the step is dead reckoning alone."""
-        if gnss_age_s is None or self.last is None or not self.odometry.covers(self.last[0], stamp_s):
+        self.with_odometry = (gnss_age_s is not None and self.last is not None
+                              and self.odometry.covers(self.last[0], stamp_s))
+        if not self.with_odometry or self.gru_takes_odometry:
             self.filter.stop()
-            out = smoothed if gnss_age_s is None else (smoothed[0], self.drift.inflate(smoothed[1], gnss_age_s))
+            out = smoothed if gnss_age_s is None or self.with_odometry else (
+                smoothed[0], self.drift.inflate(smoothed[1], gnss_age_s))
         else:
             if not self.filter.active:
                 self.filter.start(*self.last)

@@ -48,8 +48,9 @@ PARAMS = (
     Param("odometry_speed_error", 0.01, "wheel-speed scale error (fraction) the dead reckoning assumes", (0.0, 1.0)),
     Param("odometry_gyro_error_deg_per_s", 0.05, "gyro bias (deg/s per axis) the dead reckoning assumes",
           (0.0, 100.0)),
-    Param("outage_cnn_inflation", 4.0, "in an outage with odometry, the pose CNN's covariance is multiplied by "
-          "this before it is fused with the dead reckoning (its errors are correlated while tracking)", (1.0, 1e6)),
+    Param("outage_cnn_inflation", 4.0, "in an outage with odometry and a GRU without it, the pose CNN's covariance "
+          "is multiplied by this before it is fused with the dead reckoning (its errors are correlated while "
+          "tracking)", (1.0, 1e6)),
     Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
           "0: not published", (0, 100000)),
 )
@@ -60,12 +61,14 @@ def with_defaults(p: dict) -> dict:
     return {**{q.name: q.default for q in PARAMS}, **p}
 
 
-def outage_tracker(p: dict) -> OutageTracker:
-    """The outage tracker these (complete) parameters describe: the node's and `dels3d eval outage --offline`'s."""
+def outage_tracker(p: dict, gru_takes_odometry: bool) -> OutageTracker:
+    """The outage tracker these (complete) parameters describe for a GRU that does or does not take odometry: the
+    node's and `dels3d eval outage --offline`'s."""
     noise = OdometryNoise(speed_scale_sigma=float(p["odometry_speed_error"]),
                           gyro_bias_sigma_deg_per_s=float(p["odometry_gyro_error_deg_per_s"]))
     return OutageTracker(OutageDrift(float(p["outage_drift_m_per_s"]), np.radians(float(p["outage_drift_deg_per_s"]))),
-                         DeadReckoningFilter(noise), cnn_inflation=float(p["outage_cnn_inflation"]))
+                         DeadReckoningFilter(noise), cnn_inflation=float(p["outage_cnn_inflation"]),
+                         gru_takes_odometry=gru_takes_odometry)
 
 
 class PoseGRUNode(ManagedNode):
@@ -92,7 +95,7 @@ class PoseGRUNode(ManagedNode):
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
-        self.tracker = outage_tracker(p)
+        self.tracker = outage_tracker(p, self.smoother.uses_odometry)
         self.odometry_input = OdometryInput(p, self.mount)
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
@@ -133,7 +136,7 @@ class PoseGRUNode(ManagedNode):
                                          self.gnss.gnss_age(stamp_s) if in_outage else None)
         if in_outage:
             self.stats.count("outage_poses")
-            self.stats.values.update(tracking="odometry + map" if self.tracker.filter.active else "map only",
+            self.stats.values.update(tracking="odometry + map" if self.tracker.with_odometry else "map only",
                                      cnn_poses_refused=self.tracker.refused)
         if reset:
             self.stats.count("resets")
