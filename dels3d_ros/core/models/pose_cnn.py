@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from . import config_from_dict
-from .layers import FilterPair
+from .layers import FilterPair, filter_pairs, regression_head
 
 
 @dataclass(frozen=True)
@@ -43,20 +43,8 @@ class PoseCNN(nn.Module):
         c, k = config.stage_channels, config.stage_kernels
         self.image_stem = FilterPair(3, c[0], k[0])
         self.label_stem = FilterPair(config.num_classes, c[0], k[0]) if config.with_labels else None
-        stages, c_in = [], (2 if config.with_labels else 1) * c[0]
-        for c_out, kk in zip(c[1:], k[1:], strict=True):
-            stages.append(FilterPair(c_in, c_out, kk))
-            c_in = c_out
-        self.stages = nn.Sequential(*stages)
-        self.pool = nn.AdaptiveAvgPool2d(config.pooled_size)
-        fc, n_in = [], c_in * config.pooled_size[0] * config.pooled_size[1]
-        for n_out in config.fc_channels:
-            fc += [nn.Linear(n_in, n_out), nn.ReLU(inplace=True)]
-            n_in = n_out
-        self.fc = nn.Sequential(*fc)
-        self.head = nn.Linear(n_in, 7)
-        nn.init.zeros_(self.head.weight)
-        nn.init.zeros_(self.head.bias)
+        self.stages = filter_pairs((2 if config.with_labels else 1) * c[0], c[1:], k[1:])
+        self.pool, self.fc, self.head = regression_head(c[-1], config.pooled_size, config.fc_channels)
 
     def forward(self, image: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:
         x = self.image_stem(image)

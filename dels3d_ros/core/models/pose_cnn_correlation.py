@@ -17,7 +17,9 @@ from torch.nn import functional as F
 
 from . import config_from_dict
 from .correlation import cost_volume, warp
-from .layers import FilterPair, conv_bn_relu
+from .layers import conv_bn_relu, filter_pairs, regression_head
+
+ENCODER_KERNELS = (7, 5, 3)
 
 
 @dataclass(frozen=True)
@@ -37,15 +39,7 @@ class CorrelationPoseCNNConfig:
         return config_from_dict(cls, doc, "correlation pose CNN")
 
 
-def _encoder(c_in: int, channels: tuple[int, int, int]) -> nn.ModuleList:
-    kernels, stages = (7, 5, 3), []
-    for c_out, k in zip(channels, kernels, strict=True):
-        stages.append(FilterPair(c_in, c_out, k))
-        c_in = c_out
-    return nn.ModuleList(stages)
-
-
-def _pyramid(encoder: nn.ModuleList, x: torch.Tensor) -> list[torch.Tensor]:
+def _pyramid(encoder: nn.Sequential, x: torch.Tensor) -> list[torch.Tensor]:
     levels = []
     for stage in encoder:
         x = stage(x)
@@ -61,27 +55,17 @@ class CorrelationPoseCNN(nn.Module):
         super().__init__()
         self.config = config
         e, d = config.encoder_channels, config.decoder_channels
-        self.image_encoder = _encoder(3, e)
-        self.label_encoder = _encoder(config.num_classes, e)
+        self.image_encoder = filter_pairs(3, e, ENCODER_KERNELS)
+        self.label_encoder = filter_pairs(config.num_classes, e, ENCODER_KERNELS)
         coarse_k, fine_k = (2 * config.coarse_radius + 1) ** 2, (2 * config.fine_radius + 1) ** 2
         self.coarse_decoder = nn.Sequential(conv_bn_relu(coarse_k + e[2], 96), conv_bn_relu(96, d))
         self.coarse_flow = nn.Conv2d(d, 2, 3, padding=1)
         self.fine_decoder = nn.Sequential(conv_bn_relu(fine_k + e[1] + 2, d), conv_bn_relu(d, d, stride=2))
-        head, c_in = [], 2 * d
-        for c_out in config.head_channels:
-            head.append(FilterPair(c_in, c_out, 3))
-            c_in = c_out
-        self.head_stages = nn.Sequential(*head)
-        self.pool = nn.AdaptiveAvgPool2d(config.pooled_size)
-        fc, n_in = [], c_in * config.pooled_size[0] * config.pooled_size[1]
-        for n_out in config.fc_channels:
-            fc += [nn.Linear(n_in, n_out), nn.ReLU(inplace=True)]
-            n_in = n_out
-        self.fc = nn.Sequential(*fc)
-        self.head = nn.Linear(n_in, 7)
-        for layer in (self.coarse_flow, self.head):
-            nn.init.zeros_(layer.weight)
-            nn.init.zeros_(layer.bias)
+        self.head_stages = filter_pairs(2 * d, config.head_channels, (3,) * len(config.head_channels))
+        self.pool, self.fc, self.head = regression_head(config.head_channels[-1], config.pooled_size,
+                                                        config.fc_channels)
+        nn.init.zeros_(self.coarse_flow.weight)
+        nn.init.zeros_(self.coarse_flow.bias)
 
     def forward(self, image: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         onehot = F.one_hot(labels.long().clamp(0, self.config.num_classes - 1),
