@@ -216,7 +216,7 @@ class PoseMethods:
         key = (method, iterations, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
         if key not in self._cnn_poses:
             corrector = self._model(method, PoseCorrector)
-            grid = road_prior(self.smap) if method in ("cnn_w_semantic", "cnn_correlation") else None
+            grid = None if method == "cnn_wo_semantic" else road_prior(self.smap)
             self._cnn_poses[key] = RenderAndCorrect(self.dataset, corrector, self.renderer, grid, iterations,
                                                     image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]

@@ -23,8 +23,7 @@ def pose_cnn_architecture(name: str) -> tuple[type, type]:
     from .pose_cnn import PoseCNN, PoseCNNConfig
     from .pose_cnn_correlation import CorrelationPoseCNN, CorrelationPoseCNNConfig
 
-    known = dict(zip(POSE_CNN_ARCHITECTURES, [(PoseCNNConfig, PoseCNN),
-                                              (CorrelationPoseCNNConfig, CorrelationPoseCNN)], strict=True))
+    known = {"regression": (PoseCNNConfig, PoseCNN), "correlation": (CorrelationPoseCNNConfig, CorrelationPoseCNN)}
     if name not in known:
         raise ValueError(f"unknown pose CNN architecture {name!r} (known: {', '.join(POSE_CNN_ARCHITECTURES)})")
     return known[name]

@@ -23,7 +23,6 @@ def conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
                          nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
 
 
-
 def filter_pairs(c_in: int, channels: tuple[int, ...], kernels: tuple[int, ...]) -> nn.Sequential:
     """Stages of FilterPair, each halving the resolution."""
     stages = []

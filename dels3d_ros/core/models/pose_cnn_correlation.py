@@ -48,8 +48,8 @@ def _pyramid(encoder: nn.Sequential, x: torch.Tensor) -> list[torch.Tensor]:
 
 
 class CorrelationPoseCNN(nn.Module):
-    """RGB (B, 3, H, W) in [0, 1] + label ids (B, H, W) -> (B, 7) correction of the coarse pose, H and W
-    multiples of 8. The flow head and the last layer start at zero: an untrained net returns the coarse pose."""
+    """RGB (B, 3, H, W) in [0, 1] + label ids (B, H, W) -> (B, 7) correction of the coarse pose, any H and W.
+    The flow head and the last layer start at zero: an untrained net returns the coarse pose."""
 
     def __init__(self, config: CorrelationPoseCNNConfig = CorrelationPoseCNNConfig()) -> None:
         super().__init__()
