@@ -177,7 +177,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import PoseMethods, RenderAccuracy, evaluate_poses
+    from ..core.evaluation import ALIGN_RESULTS_OF, PoseMethods, RenderAccuracy, alignment_summary, evaluate_poses
     from ..core.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
     from ..core.weights import WeightsError
@@ -220,6 +220,8 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
             row = {"method": method, **{k: round(v, 4) for k, v in summary.items()}}
+            if method in ALIGN_RESULTS_OF:
+                row["alignment"] = alignment_summary(methods.alignments.get(ALIGN_RESULTS_OF[method], []))
             rows.append(row)
             if not args.json:
                 print(_pose_row_line(row), flush=True)
@@ -258,6 +260,9 @@ def _pose_row_line(row: dict) -> str:
                  f"{row['render_pixel_accuracy_sd']:.1%}")
     if "nees_translation" in row:
         line += f"; NEES translation {row['nees_translation']:.2f}, rotation {row['nees_rotation']:.2f}"
+    if row.get("alignment"):
+        a = row["alignment"]
+        line += f"; aligned {a['converged']:.1%} of frames, {a['ms_median']:.0f} ms a frame ({a['modes']})"
     if "turning_median_rotation_deg" in row:
         line += (f"; on turns (true yaw rate over 10 deg/s, {row['turning_frames']} frames) rotation median "
                  f"{row['turning_median_rotation_deg']:.3f}, p95 {row['turning_p95_rotation_deg']:.3f} deg")

@@ -46,6 +46,7 @@ class AlignmentConfig:
     truncation_px: float = 6.0       # distance transforms truncated here (pixels of each level): no pull beyond
     huber_px: float = 1.5
     lm_lambda: float = 1e-2          # pixloc's classic optimizer: lambda 1e-2, x10 / /10
+    lm_tries: int = 4                # raises of lambda in one iteration before the pose counts as a minimum
     stop_m: float = 0.005            # a step smaller than this and stop_deg ends a solve
     stop_deg: float = 0.05
     min_points: int = 60             # fewer boundary points than this: not aligned
@@ -77,46 +78,67 @@ class AlignmentResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+_PAD = 2     # pixels of truncation around each field: a sample's 4 x 4 neighbourhood never leaves it
+# the 4 x 4 neighbourhood (rows v0-1..v0+2, columns u0-1..u0+2) of a sample, as offsets in a padded row of width w
+_NEIGHBOURS = np.arange(-1, 3)
+
+
+def _bilerp(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of (N, 2, 2) corner values at fractions a (along u) and b (along v)."""
+    return (1 - b) * ((1 - a) * c[:, 0, 0] + a * c[:, 0, 1]) + b * ((1 - a) * c[:, 1, 0] + a * c[:, 1, 1])
+
+
 @dataclass
 class BoundaryField:
-    """Per-class truncated distance transforms of a segmentation's class boundaries at one image size, with
-    their gradients; dt[k] belongs to class ids[k]."""
+    """Per-class truncated distance transforms of a segmentation's class boundaries at one image size;
+    dt[k] (padded by _PAD) belongs to class ids[k]."""
 
     camera: PinholeCamera
     ids: np.ndarray                  # (C,) class ids with a boundary
-    values: np.ndarray               # (C, H, W, 3) float32: distance (pixels, truncated), d/du, d/dv
-    lut: np.ndarray = field(default_factory=lambda: np.full(256, -1, np.int64))
-    truncation: float = 6.0
+    dt: np.ndarray                   # (C, H + 2 _PAD, W + 2 _PAD) float32 pixels, truncated
+    lut: np.ndarray                  # (256,) class id -> k, -1 for none
+    truncation: float
 
     @classmethod
     def from_labels(cls, labels: np.ndarray, camera: PinholeCamera, classes: np.ndarray,
                     truncation: float) -> BoundaryField:
-        """labels at the camera's size; boundaries of `classes` only."""
+        """labels at the camera's size; boundaries of `classes` only. Each transform is computed over its
+        boundary's bounding box grown by the truncation (poles and signs are small)."""
         edges = class_boundaries(labels)
-        ids = [c for c in classes.tolist() if (edges & (labels == c)).any()]
+        ids = np.intersect1d(np.unique(labels[edges]), classes)
         h, w = labels.shape
-        dt = np.full((len(ids), h, w), truncation, np.float32)
-        for k, c in enumerate(ids):
-            d = cv2.distanceTransform(np.where(edges & (labels == c), 0, 255).astype(np.uint8), cv2.DIST_L2,
+        dt = np.full((len(ids), h + 2 * _PAD, w + 2 * _PAD), truncation, np.float32)
+        grow = int(np.ceil(truncation)) + 1
+        for k, c in enumerate(ids.tolist()):
+            mask = edges & (labels == c)
+            rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+            y0, y1 = max(rows[0] - grow, 0), min(rows[-1] + grow + 1, h)
+            x0, x1 = max(cols[0] - grow, 0), min(cols[-1] + grow + 1, w)
+            d = cv2.distanceTransform(np.where(mask[y0:y1, x0:x1], 0, 255).astype(np.uint8), cv2.DIST_L2,
                                       cv2.DIST_MASK_PRECISE)
-            dt[k] = np.minimum(d, truncation)
-        values = np.stack([dt, np.gradient(dt, axis=2), np.gradient(dt, axis=1)], axis=-1)
+            dt[k, y0 + _PAD:y1 + _PAD, x0 + _PAD:x1 + _PAD] = np.minimum(d, truncation)
         lut = np.full(256, -1, np.int64)
-        lut[np.asarray(ids, np.int64)] = np.arange(len(ids))
-        return cls(camera, np.asarray(ids, np.int64), values.astype(np.float32), lut, truncation)
+        lut[ids] = np.arange(len(ids))
+        return cls(camera, ids.astype(np.int64), dt, lut, truncation)
 
-    def sample(self, uv: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bilinear distance (N,) and gradient (N, 2) of field k[i] at pixel uv[i] (inside the image)."""
-        h, w = self.values.shape[1:3]
-        u = np.clip(uv[:, 0], 0, w - 1.001)
-        v = np.clip(uv[:, 1], 0, h - 1.001)
+    def sample(self, uv: np.ndarray, k: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Bilinear distance (N,) and gradient (N, 2: d/du, d/dv, central differences interpolated the same
+        way; None without `gradient`) of field k[i] at pixel uv[i] (inside the image)."""
+        hp, wp = self.dt.shape[1:]
+        u = np.clip(uv[:, 0], 0, wp - 2 * _PAD - 1.001) + _PAD
+        v = np.clip(uv[:, 1], 0, hp - 2 * _PAD - 1.001) + _PAD
         u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-        a, b = (u - u0)[:, None], (v - v0)[:, None]
-        flat = (k * h + v0) * w + u0
-        both = self.values.reshape(-1, 3)
-        out = ((1 - b) * ((1 - a) * both[flat] + a * both[flat + 1])
-               + b * ((1 - a) * both[flat + w] + a * both[flat + w + 1]))
-        return out[:, 0], out[:, 1:]
+        a, b = u - u0, v - v0
+        base = (k * hp + v0) * wp + u0
+        if not gradient:
+            corners = self.dt.reshape(-1)[base[:, None] + np.array([0, 1, wp, wp + 1])].reshape(-1, 2, 2)
+            return _bilerp(corners, a, b), None
+        offsets = (_NEIGHBOURS[:, None] * wp + _NEIGHBOURS[None, :]).ravel()
+        patch = self.dt.reshape(-1)[base[:, None] + offsets].reshape(-1, 4, 4)
+        d = _bilerp(patch[:, 1:3, 1:3], a, b)
+        gu = _bilerp((patch[:, 1:3, 2:4] - patch[:, 1:3, 0:2]) / 2, a, b)
+        gv = _bilerp((patch[:, 2:4, 1:3] - patch[:, 0:2, 1:3]) / 2, a, b)
+        return d, np.stack([gu, gv], 1)
 
 
 def class_boundaries(labels: np.ndarray) -> np.ndarray:
@@ -220,11 +242,13 @@ class ChamferProblem:
         v = cam.fy * p[:, 1] / z + cam.cy + self.offset[1]
         inside = (p[:, 2] > 0.3) & (u >= 0) & (u <= cam.width - 1) & (v >= 0) & (v <= cam.height - 1) & (self.k >= 0)
         r = np.full(len(p), bf.truncation)
+        if not jacobian:
+            if inside.any():
+                r[inside] = bf.sample(np.stack([u[inside], v[inside]], 1), self.k[inside], gradient=False)[0]
+            return r, None
         g = np.zeros((len(p), 2))
         if inside.any():
             r[inside], g[inside] = bf.sample(np.stack([u[inside], v[inside]], 1), self.k[inside])
-        if not jacobian:
-            return r, None
         # d(u, v)/dp (pinhole), then dp/dxi = [-I, [p]x] for m o Exp(xi)
         gu, gv = g[:, 0] * cam.fx / z, g[:, 1] * cam.fy / z
         dp = np.stack([gu, gv, -(gu * p[:, 0] + gv * p[:, 1]) / z], 1)        # d r / d p
@@ -262,17 +286,17 @@ def levenberg_marquardt(problem: ChamferProblem, m: np.ndarray, m0: np.ndarray, 
         d = deviation(m0, m)
         h = (j * w[:, None]).T @ j / inflation + prior_info
         b = (j * (w * r)[:, None]).sum(0) / inflation + prior_info @ d
-        for _ in range(6):
+        converged = True                   # unless a step lowers the cost and is not yet negligible
+        for _ in range(cfg.lm_tries):
             step = -np.linalg.solve(h + lam * np.diag(np.diag(h)), b)
+            if np.linalg.norm(step[:3]) < cfg.stop_m and np.linalg.norm(step[3:]) < np.deg2rad(cfg.stop_deg):
+                break                      # the step the stopping test allows: at a minimum
             candidate = retract(m, step)
             c = total(candidate)
             if c < cost:
-                m, cost, lam = candidate, c, max(lam / 10, 1e-6)
+                m, cost, lam, converged = candidate, c, max(lam / 10, 1e-6), False
                 break
             lam *= 10
-        else:
-            converged = True               # no step lowers the cost: a minimum
-        converged |= bool(np.linalg.norm(step[:3]) < cfg.stop_m and np.linalg.norm(step[3:]) < np.deg2rad(cfg.stop_deg))
     r, j = problem.residuals(m)
     inl = r < trunc
     w = _huber_weight(r, huber) * inl
@@ -395,6 +419,13 @@ class Aligner:
         cov_cam = np.linalg.inv(res.hessian / (max(res.sigma2, 1e-6) * cfg.residual_inflation) + prior_info)
         res.covariance = covariance_to_map(res.pose, 0.5 * (cov_cam + cov_cam.T))
         return res
+
+
+def nearest_downsample_offset(full_width: int, width: int) -> float:
+    """How far down-right (pixels at `width`) labels downsampled from full_width with OpenCV's INTER_NEAREST sit:
+    it takes each block's top-left pixel, not its centre. A segmenter trained on such labels learned the shift
+    (datasets/segmentation.py makes its training labels that way), so the alignment samples its labels there."""
+    return 0.5 - 0.5 * width / full_width if width < full_width else 0.0
 
 
 class _Clock:

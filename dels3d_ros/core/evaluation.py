@@ -155,11 +155,37 @@ def evaluate_poses(rounds: Sequence[RoundInfo], estimate: Callable[[RoundInfo, l
 # Table 1's rows in the paper's order, with ours around them; `_itN`: the pose CNN iterated N times.
 POSE_METHODS = ("noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "cnn_w_semantic",
                 "cnn_w_semantic_it2", "cnn_w_semantic_it3", "cnn_correlation", "cnn_correlation_it2", "rnn_wo_cnn",
-                "cnn_kf", "cnn_rnn", "cnn_rnn_it2", "cnn_rnn_it3")
+                "cnn_kf", "cnn_rnn", "cnn_rnn_it2", "cnn_rnn_it3", "align", "cnn_align", "cnn_align_track",
+                "cnn_align_rnn")
+def alignment_summary(results: Sequence[tuple]) -> dict:
+    """What the alignment did over (AlignmentResult, mode) pairs: converged share, modes, refusals by reason,
+    renders and milliseconds a frame (median) and its parts."""
+    if not results:
+        return {}
+    modes = [m for _, m in results]
+    reasons: dict[str, int] = {}
+    for res, _ in results:
+        if not res.converged:
+            why = res.reason.split(" ")[0] if res.reason[0].isalpha() else res.reason
+            reasons[why] = reasons.get(why, 0) + 1
+    parts = sorted({k for res, _ in results for k in res.timings_ms})
+    return {"frames": len(results), "converged": round(float(np.mean([r.converged for r, _ in results])), 4),
+            "modes": {m: round(modes.count(m) / len(modes), 4) for m in sorted(set(modes))},
+            "refused": reasons, "renders_median": float(np.median([r.renders for r, _ in results])),
+            "ms_median": round(float(np.median([sum(r.timings_ms.values()) for r, _ in results])), 2),
+            "ms_parts_median": {k: round(float(np.median([r.timings_ms.get(k, 0.0) for r, _ in results])), 2)
+                                for k in parts}}
+
+
+# the alignment's rows (core/alignment.py): from the GPS/IMU pose, from the CNN's (2 passes) frame by frame, the
+# node's tracker over the drive, and the GRU over the tracker's poses; each segments the images itself
+ALIGN_CNN_PASSES = 2
+ALIGN_RESULTS_OF = {"align": "align", "cnn_align": "cnn_align", "cnn_align_track": "cnn_align_track",
+                    "cnn_align_rnn": "cnn_align_track"}
 WEIGHT_FILES = {"cnn_w_semantic": "pose_cnn.safetensors", "cnn_wo_semantic": "pose_cnn_no_semantic.safetensors",
                 "cnn_correlation": "pose_cnn_correlation.safetensors",
                 "posenet": "posenet.safetensors", "cnn_rnn": "pose_gru.safetensors",
-                "rnn_wo_cnn": "pose_gru_no_cnn.safetensors"}
+                "rnn_wo_cnn": "pose_gru_no_cnn.safetensors", "segnet": "segnet.safetensors"}
 
 
 class PoseMethods:
@@ -182,6 +208,9 @@ class PoseMethods:
         self._renderer = None
         self._models: dict[str, object] = {}
         self._cnn_poses: dict[tuple, list[Pose]] = {}
+        self._segmentations: dict[str, list[np.ndarray]] = {}
+        self._aligned: dict[tuple, list] = {}
+        self.alignments: dict[str, list] = {}     # per alignment row: (AlignmentResult, mode) of every frame run
 
     def weights(self, method: str):
         from pathlib import Path
@@ -193,7 +222,9 @@ class PoseMethods:
     def weight_files(self, method: str) -> list:
         """The weights files a method needs (none for the unlearned ones)."""
         base = method.rsplit("_it", 1)[0]
-        needs = {"cnn_kf": ["cnn_w_semantic"], "cnn_rnn": ["cnn_w_semantic", "cnn_rnn"]}.get(base, [base])
+        needs = {"cnn_kf": ["cnn_w_semantic"], "cnn_rnn": ["cnn_w_semantic", "cnn_rnn"], "align": ["segnet"],
+                 "cnn_align": ["cnn_w_semantic", "segnet"], "cnn_align_track": ["cnn_w_semantic", "segnet"],
+                 "cnn_align_rnn": ["cnn_w_semantic", "segnet", "cnn_rnn"]}.get(base, [base])
         return [self.weights(m) for m in needs if m in WEIGHT_FILES]
 
     def _model(self, method: str, make):
@@ -261,7 +292,57 @@ class PoseMethods:
             "cnn_kf": lambda r, noisy: self.cnn_kalman.filter(stamps(r), self._cnn("cnn_w_semantic", 1, r, noisy)),
             "cnn_rnn": lambda r, noisy: self._gru("cnn_rnn", r, noisy,
                                                   self._cnn("cnn_w_semantic", iterations, r, noisy)),
+            "align": lambda r, noisy: self._align("align", r, noisy),
+            "cnn_align": lambda r, noisy: self._align("cnn_align", r, noisy),
+            "cnn_align_track": lambda r, noisy: self._align("cnn_align_track", r, noisy),
+            "cnn_align_rnn": lambda r, noisy: self._gru("cnn_rnn", r, noisy, [
+                p for p, _ in self._align("cnn_align_track", r, noisy)]),
         }[base]
+
+    def segmentation(self, r: RoundInfo) -> list[np.ndarray]:
+        """The segment CNN without a prior (Table 2's segcnn_wo_pose) on each image of the round, once: what the
+        alignment registers."""
+        from .inference import Segmenter
+
+        if r.name not in self._segmentations:
+            model = self._model("segnet", Segmenter)
+            self._segmentations[r.name] = [model.segment([self.image(r.name, f)])[0] for f in r.frames]
+        return self._segmentations[r.name]
+
+    def aligner_render(self, pose: Pose, camera, lod_pixels: float) -> tuple[np.ndarray, np.ndarray]:
+        out = self.renderer.render(pose, camera, with_depth=True, lod_pixels=lod_pixels)
+        return out.labels, out.depth
+
+    def _align(self, method: str, r: RoundInfo, noisy: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        """The alignment's (pose, covariance) per frame; its results (AlignmentResult, mode) kept in `alignments`."""
+        from .align_track import AlignmentTrack, configs_for
+        from .alignment import Aligner
+        from .inference import Segmenter
+        from .map_store import road_prior
+        from .road_prior import rectify_pose
+
+        key = (method, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
+        if key in self._aligned:
+            return self._aligned[key]
+        labels = self.segmentation(r)
+        camera = self.dataset.camera
+        track_config, search_config = configs_for(self._model("segnet", Segmenter).input_size, camera)
+        if method == "align":
+            road = road_prior(self.smap)
+            starts = [(rectify_pose(p, road)[0], GpsImuNoise().covariance()) for p in noisy]
+        else:
+            starts = self._with_covariance(r, self._cnn("cnn_w_semantic", ALIGN_CNN_PASSES, r, noisy), ALIGN_CNN_PASSES)
+        if method == "cnn_align_track":
+            track = AlignmentTrack(self.aligner_render, camera, track_config, search_config)
+            stamps = np.asarray(r.stamps_ns) / 1e9
+            results = [(o.result, o.mode) for o in (track.update(t, lb, p, c)
+                                                    for t, lb, (p, c) in zip(stamps, labels, starts, strict=True))]
+        else:
+            aligner = Aligner(self.aligner_render, camera, search_config)
+            results = [(aligner.align(lb, p, c), "search") for lb, (p, c) in zip(labels, starts, strict=True)]
+        self.alignments.setdefault(method, []).extend(results)
+        self._aligned[key] = [(res.pose, res.covariance) for res, _ in results]
+        return self._aligned[key]
 
     @staticmethod
     def _with_covariance(r: RoundInfo, poses: list[Pose], passes: int) -> list[tuple[Pose, np.ndarray]]:
