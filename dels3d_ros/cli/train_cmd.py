@@ -66,7 +66,10 @@ def add_parser(sub) -> None:
                         description="Train the pose GRU on whole train drives measured under fresh GPS/IMU noise: "
                                     "by the trained pose CNN (variant cnn; its poses are simulated once and "
                                     "cached in OUT) or by the noisy GPS/IMU alone (variant no-cnn, the paper's "
-                                    "'Pose RNN w/o CNN'). Windows of --length frames; validation on simulations "
+                                    "'Pose RNN w/o CNN') or by the alignment's tracker started from the pose CNN "
+                                    "(variant align: the poses the pose_cnn node publishes with alignment on; the "
+                                    "segment CNN segnet.safetensors beside --pose-cnn segments the images). "
+                                    "Windows of --length frames; validation on simulations "
                                     "of their own. Resumes from OUT/checkpoint.pt.")
     g.add_argument("dataset", type=Path, nargs="+",
                    help="one dataset or several (many towns): each one's train drives measured on its own map")
@@ -83,6 +86,9 @@ def add_parser(sub) -> None:
                    help="with --odometry: a GRU weights file (trained without it) that will lie beside these "
                         "weights and answer on frames without odometry; recorded in the sidecar")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
+    g.add_argument("--sequence-cache", type=Path, default=None,
+                   help="folder the measured drives are cached in (default OUT): GRUs trained on the same drives, "
+                        "with and without odometry, can share one")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
     g.add_argument("--steps", type=int, default=1500)
     g.add_argument("--batch-size", type=int, default=16)
@@ -133,7 +139,7 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False}),
                      "posenet": ("posenet", {})}
 
-POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn"}
+POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "posenet", "pose_gru",
                   "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
                   "segnet_pose_rnn", "lraspp")
@@ -348,7 +354,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
             rounds = [ds.rounds[n] for n in ds.split("train")]
             if not rounds or min(len(r.poses) for r in rounds) < args.length:
                 raise ValueError(f"{path}: no train drive, or --length {args.length} is longer than the shortest")
-        corrector = PoseCorrector(args.pose_cnn, args.threads) if args.variant == "cnn" else None
+        corrector = PoseCorrector(args.pose_cnn, args.threads) if args.variant in ("cnn", "align") else None
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -356,11 +362,21 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     stem = POSE_GRU_VARIANTS[args.variant]
     out = args.out or Path("data/train") / stem
     out.mkdir(parents=True, exist_ok=True)
+    if args.sequence_cache:
+        args.sequence_cache.mkdir(parents=True, exist_ok=True)
     source = f"pose_cnn {_file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
+    if args.variant == "align":
+        segnet = args.pose_cnn.parent / "segnet.safetensors"
+        if not segnet.is_file():
+            print(f"error: variant align segments with {segnet} (beside --pose-cnn), which is not there",
+                  file=sys.stderr)
+            return 2
+        source = f"alignment track from pose_cnn {_file_digest(args.pose_cnn)} x2, segnet {_file_digest(segnet)}"
     total = args.simulations + VALIDATION_SIMULATIONS
     parts, val_ids = [], []
     for path, ds in zip(args.dataset, datasets, strict=True):
-        part = _measured_drives(ds, out / cache_name("sequences", path), source, total, corrector, args)
+        part = _measured_drives(ds, (args.sequence_cache or out) / cache_name("sequences", path), source, total,
+                                corrector, args)
         start = sum(len(p) for p in parts)
         # each town's last simulations validate
         val_ids += range(start + len(part) - VALIDATION_SIMULATIONS * len(ds.split("train")), start + len(part))
@@ -455,7 +471,13 @@ def _measured_drives(ds, cache: Path, source: str, total: int, corrector, args: 
         print(f"{cache}: made by {seqs.source!r}, {len(seqs)} drives: simulating again", file=sys.stderr)
     estimate = (lambda r, noisy: noisy)
     renderer = None
-    if corrector:
+    if args.variant == "align":
+        from ..core.evaluation import PoseMethods
+
+        methods = PoseMethods(ds, load_map(ds.map_path), args.pose_cnn.parent, args.threads)
+        renderer = methods            # released below, as a renderer
+        estimate = (lambda r, noisy: [p for p, _ in methods("cnn_align_track")(r, noisy)])
+    elif corrector:
         smap = load_map(ds.map_path)
         renderer = renderer_for_map(smap)
         estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), args.iterations)

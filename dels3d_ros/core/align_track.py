@@ -13,13 +13,11 @@ from .alignment import (
     AlignmentConfig,
     AlignmentResult,
     RenderFn,
-    covariance_to_camera,
     covariance_to_map,
-    deviation,
     nearest_downsample_offset,
 )
 from .camera import PinholeCamera
-from .geometry import Pose
+from .geometry import Pose, rotation_error
 
 # The tracker's solve: one render at half the segmenter's size, then one at its size, no search (DESIGN 6b:
 # from starts 0.3 m off, these two renders reach 0.13 m / 0.3 deg; the search is for (re)initialisation).
@@ -28,10 +26,12 @@ SEARCH_CONFIG = AlignmentConfig(search_m=6.0)
 
 
 def configs_for(size: tuple[int, int], camera: PinholeCamera, track: AlignmentConfig = TRACK_CONFIG,
-                search: AlignmentConfig = SEARCH_CONFIG) -> tuple[AlignmentConfig, AlignmentConfig]:
+                search: AlignmentConfig = SEARCH_CONFIG,
+                label_offset_px: float | None = None) -> tuple[AlignmentConfig, AlignmentConfig]:
     """The tracker's and the search's configurations for a segmenter's labels at size (width, height) of the
-    camera: the finest level at its size, each coarser one half the one after, and its labels' offset."""
-    offset = nearest_downsample_offset(camera.width, size[0])
+    camera: the finest level at its size, each coarser one half the one after, and its labels' offset (default:
+    a segmenter trained on labels downsampled from the camera's size with INTER_NEAREST, as ours are)."""
+    offset = nearest_downsample_offset(camera.width, size[0]) if label_offset_px is None else label_offset_px
 
     def fit(c: AlignmentConfig) -> AlignmentConfig:
         n = len(c.levels)
@@ -47,7 +47,8 @@ class TrackPolicy:
     max_gap_s: float = 1.0            # a longer gap between frames ends the track
     motion_sigma_m: float = 0.3       # the prediction's prior sigma (per axis) over one frame
     motion_sigma_deg: float = 0.5
-    agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's pose
+    turn_share: float = 0.5           # without odometry: the rotation sigma grows by this share of the last turn
+    agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's position
 
 
 @dataclass
@@ -60,51 +61,65 @@ class AlignmentTrack:
     """update(stamp, segmentation, CNN pose, CNN covariance, motion) -> the pose to publish, per frame."""
 
     def __init__(self, render: RenderFn, camera: PinholeCamera, track: AlignmentConfig = TRACK_CONFIG,
-                 search: AlignmentConfig = SEARCH_CONFIG, policy: TrackPolicy = TrackPolicy()) -> None:
-        self.tracker, self.searcher = Aligner(render, camera, track), Aligner(render, camera, search)
+                 search: AlignmentConfig = SEARCH_CONFIG, policy: TrackPolicy = TrackPolicy(),
+                 splat: np.ndarray | None = None) -> None:
+        """splat: the renderer's world splat sizes (Aligner)."""
+        self.tracker = Aligner(render, camera, track, splat=splat)
+        self.searcher = Aligner(render, camera, search, splat=splat)
         self.policy = policy
         self.reset()
 
     def reset(self) -> None:
         self.history: list[tuple[float, Pose]] = []     # the last two aligned poses
+        self.carried: Pose | None = None                # the last aligned pose carried by odometry to the last frame
+        self.misses = 0                                 # frames since the last aligned one
 
-    def predict(self, stamp_s: float, motion: Pose | None) -> Pose | None:
-        """The last aligned pose carried to stamp_s: by motion (the camera's since the last frame) if given,
-        else at the velocity of the last two; None without a recent track."""
+    def predict(self, stamp_s: float, motion: Pose | None) -> tuple[Pose, float] | None:
+        """The last aligned pose carried to stamp_s: by odometry (motion: the camera's since the last frame) if
+        every frame since had it, else at the velocity of the last two aligned poses; and the rotation (deg) that
+        prediction turned through (0 with odometry). None without an aligned pose within max_gap_s."""
         if not self.history or not 0 < stamp_s - self.history[-1][0] <= self.policy.max_gap_s:
             return None
-        t1, p1 = self.history[-1]
-        if motion is not None:
-            return p1 @ motion
+        if motion is not None and self.carried is not None:
+            return self.carried @ motion, 0.0
         if len(self.history) < 2:
             return None
-        t0, p0 = self.history[-2]
-        return p0.interpolate(p1, (stamp_s - t0) / max(t1 - t0, 1e-6))
+        (t0, p0), (t1, p1) = self.history
+        predicted = p0.interpolate(p1, (stamp_s - t0) / max(t1 - t0, 1e-6))
+        return predicted, float(np.rad2deg(rotation_error(predicted, p1)))
 
     def update(self, stamp_s: float, labels: np.ndarray, cnn_pose: Pose, cnn_cov: np.ndarray,
                motion: Pose | None = None) -> TrackedAlignment:
         """The aligned pose and covariance (or the CNN's, when neither solve is accepted)."""
-        predicted = self.predict(stamp_s, motion)
-        if predicted is not None and self._agrees(predicted, cnn_pose, cnn_cov):
-            res = self.tracker.align(labels, predicted, self._prediction_covariance(predicted))
+        prediction = self.predict(stamp_s, motion)
+        start = cnn_pose
+        if prediction is not None and self._agrees(prediction[0], cnn_pose, cnn_cov):
+            res = self.tracker.align(labels, prediction[0], self._prediction_covariance(*prediction))
             if res.converged:
-                return self._keep(stamp_s, TrackedAlignment(res, "track"))
-        res = self.searcher.align(labels, cnn_pose, cnn_cov)
-        if not res.converged:
-            self.reset()
-        return self._keep(stamp_s, TrackedAlignment(res, "search" if res.converged else "fallback"))
+                return self._keep(stamp_s, TrackedAlignment(res, "track"), prediction, motion)
+            start = prediction[0]        # on a turn, say, where the CNN's heading is worse than the track's
+        res = self.searcher.align(labels, start, cnn_cov)
+        return self._keep(stamp_s, TrackedAlignment(res, "search" if res.converged else "fallback"), prediction,
+                          motion)
 
-    def _keep(self, stamp_s: float, out: TrackedAlignment) -> TrackedAlignment:
+    def _keep(self, stamp_s: float, out: TrackedAlignment, prediction, motion) -> TrackedAlignment:
         if out.result.converged:
             self.history = (self.history + [(stamp_s, out.result.pose)])[-2:]
+            self.carried, self.misses = out.result.pose, 0
+        else:            # the track goes on by odometry until max_gap_s has passed without an aligned frame
+            self.carried = prediction[0] if prediction is not None and motion is not None else None
+            self.misses += 1
         return out
 
     def _agrees(self, predicted: Pose, cnn_pose: Pose, cnn_cov: np.ndarray) -> bool:
-        d = deviation(cnn_pose.as_matrix(), predicted.as_matrix())
-        info = np.linalg.inv(covariance_to_camera(cnn_pose, cnn_cov))
-        return float(np.sqrt(d @ info @ d)) <= self.policy.agree_sigma
+        """Whether the prediction's position lies within agree_sigma of the CNN's (a track that slid to a
+        look-alike place does not); rotation is not compared: on turns the CNN's heading is the worse one."""
+        d = predicted.t - cnn_pose.t
+        return float(np.sqrt(d @ np.linalg.solve(cnn_cov[:3, :3], d))) <= self.policy.agree_sigma
 
-    def _prediction_covariance(self, predicted: Pose) -> np.ndarray:
-        p = self.policy
-        return covariance_to_map(predicted, np.diag([p.motion_sigma_m ** 2] * 3
-                                                    + [np.deg2rad(p.motion_sigma_deg) ** 2] * 3))
+    def _prediction_covariance(self, predicted: Pose, turn_deg: float) -> np.ndarray:
+        """The prediction's prior: a frame's motion sigmas, grown with the frames carried since the last
+        aligned one (and, without odometry, with the turn it extrapolated)."""
+        p, frames = self.policy, 1 + self.misses
+        sigma_rad = np.deg2rad(p.motion_sigma_deg + p.turn_share * turn_deg)
+        return covariance_to_map(predicted, frames * np.diag([p.motion_sigma_m ** 2] * 3 + [sigma_rad ** 2] * 3))

@@ -27,6 +27,7 @@ import numpy as np
 from .camera import PinholeCamera
 from .geometry import Pose
 from .labels import DEFAULT_TABLE, ClassTable
+from .render import splat_pixels
 
 # render(pose, camera, lod_pixels) -> (labels uint8 (H, W), depth float32 (H, W), 0 = no point)
 RenderFn = Callable[[Pose, PinholeCamera, float], tuple[np.ndarray, np.ndarray]]
@@ -49,6 +50,8 @@ class AlignmentConfig:
     lm_tries: int = 4                # raises of lambda in one iteration before the pose counts as a minimum
     stop_m: float = 0.005            # a step smaller than this and stop_deg ends a solve
     stop_deg: float = 0.05
+    settled_m: float = 0.03          # a solve that ran out of iterations moving less than this and settled_deg
+    settled_deg: float = 0.1         # has settled
     min_points: int = 60             # fewer boundary points than this: not aligned
     min_inliers: float = 0.35        # share of points within the truncation at the end, else not aligned
     gate_sigma: float = 4.0          # a result further than this many prior sigmas (Mahalanobis) is refused
@@ -78,6 +81,8 @@ class AlignmentResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+SPLAT_REACH_OFFSET = 1.0
+OCCLUSION_RATIO = 1.1   # a neighbour of another class this much nearer makes a boundary pixel an occluded one
 _PAD = 2     # pixels of truncation around each field: a sample's 4 x 4 neighbourhood never leaves it
 # the 4 x 4 neighbourhood (rows v0-1..v0+2, columns u0-1..u0+2) of a sample, as offsets in a padded row of width w
 _NEIGHBOURS = np.arange(-1, 3)
@@ -193,17 +198,47 @@ def deviation(m0: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.r_[rel[:3, 3], log_so3(rel[:3, :3])]
 
 
+def contour_sides(labels: np.ndarray, depth: np.ndarray, ratio: float = OCCLUSION_RATIO) -> tuple[np.ndarray, ...]:
+    """Per pixel, whether it lies behind an occluding contour (a 4-neighbour of another class nearer than
+    depth / ratio), and the outward direction (du, dv, summed over such neighbours) where it is the occluder: its
+    neighbour of another class is further than depth x ratio, or empty above it (the skyline)."""
+    behind = np.zeros(labels.shape, bool)
+    du, dv = np.zeros(labels.shape), np.zeros(labels.shape)
+    for axis, out in ((0, dv), (1, du)):
+        lo = (slice(0, -1), slice(None)) if axis == 0 else (slice(None), slice(0, -1))
+        hi = (slice(1, None), slice(None)) if axis == 0 else (slice(None), slice(1, None))
+        a, b, da, db = labels[lo], labels[hi], depth[lo], depth[hi]
+        diff = (a != b) & (a > 0) & (b > 0)
+        behind[lo] |= diff & (db * ratio < da)
+        behind[hi] |= diff & (da * ratio < db)
+        out[lo] += diff & (da * ratio < db)                                   # a in front: outward is +
+        out[hi] -= (diff & (db * ratio < da)) | ((a == 0) & (b > 0) & (axis == 0))   # b in front, or skyline
+    return behind, du, dv
+
+
 def boundary_points(labels: np.ndarray, depth: np.ndarray, camera: PinholeCamera, pose: np.ndarray,
-                    classes: np.ndarray, limit: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                    classes: np.ndarray, limit: int, rng: np.random.Generator,
+                    splat_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Map points (N, 3) and class ids (N,) of a render's class-boundary pixels of `classes` (at most limit);
-    pose: the camera-to-map matrix it was rendered from."""
-    mask = class_boundaries(labels) & (depth > 0) & np.isin(labels, classes)
+    pose: the camera-to-map matrix it was rendered from. The far side of an occluding contour is left out: the
+    background pixel there is a boundary only from this pose, so it would hold the pose where it is. With the
+    render's splat sizes (render.splat_pixels), an occluder's boundary pixel is moved in by half its splat less
+    half a pixel: splats reach that far past the surface they sample (2 px splats raised boundaries by ~1 px,
+    0.2 deg of pitch at 304 x 256)."""
+    behind, du, dv = contour_sides(labels, depth)
+    mask = class_boundaries(labels) & (depth > 0) & np.isin(labels, classes) & ~behind
     v, u = np.nonzero(mask)
     if len(u) > limit:
         pick = np.sort(rng.choice(len(u), limit, replace=False))
         u, v = u[pick], v[pick]
     z = depth[v, u].astype(np.float64)
-    cam = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1)
+    uf, vf = u.astype(np.float64), v.astype(np.float64)
+    if splat_px is not None:
+        n = np.stack([du[v, u], dv[v, u]], 1)
+        norm = np.linalg.norm(n, axis=1)
+        inward = np.where(norm > 0, (splat_px[v, u] - SPLAT_REACH_OFFSET) / 2 / np.maximum(norm, 1e-9), 0.0)
+        uf, vf = uf - inward * n[:, 0], vf - inward * n[:, 1]
+    cam = np.stack([(uf - camera.cx) / camera.fx * z, (vf - camera.cy) / camera.fy * z, z], 1)
     return cam @ pose[:3, :3].T + pose[:3, 3], labels[v, u].astype(np.int64)
 
 
@@ -278,6 +313,7 @@ def levenberg_marquardt(problem: ChamferProblem, m: np.ndarray, m0: np.ndarray, 
         r, _ = problem.residuals(mk, jacobian=False)
         d = deviation(m0, mk)
         return float(np.sum(_huber(r, huber)) / inflation + d @ prior_info @ d)
+    m_first = m
     cost, lam, converged, it = total(m), cfg.lm_lambda, False, 0
     while it < cfg.iterations and not converged:
         it += 1
@@ -300,6 +336,10 @@ def levenberg_marquardt(problem: ChamferProblem, m: np.ndarray, m0: np.ndarray, 
     r, j = problem.residuals(m)
     inl = r < trunc
     w = _huber_weight(r, huber) * inl
+    # out of iterations but settled (the steps go back and forth on the interpolated field): converged too
+    moved = deviation(m_first, m)
+    converged |= bool(np.linalg.norm(moved[:3]) < cfg.settled_m
+                      and np.linalg.norm(moved[3:]) < np.deg2rad(cfg.settled_deg))
     return Solve(m, converged, it, float(np.sum(_huber(r, huber)) / max(len(r), 1)), float(inl.mean()),
                  (j * w[:, None]).T @ j, float(np.sum(w * r ** 2) / max(inl.sum() - 6, 1)))
 
@@ -308,10 +348,11 @@ class Aligner:
     """Aligns a segmentation to the map from a start pose and its covariance (module docstring)."""
 
     def __init__(self, render: RenderFn, camera: PinholeCamera, config: AlignmentConfig = AlignmentConfig(),
-                 table: ClassTable = DEFAULT_TABLE) -> None:
+                 table: ClassTable = DEFAULT_TABLE, splat: np.ndarray | None = None) -> None:
+        """splat: the renderer's (256,) world splat sizes (render.map_splat_table), to undo the splats' reach."""
         if not len(config.renders_per_level) == len(config.lod_pixels) == len(config.levels):
             raise ValueError("alignment: renders_per_level and lod_pixels need one value per level")
-        self.render, self.config = render, config
+        self.render, self.config, self.splat = render, config, splat
         self.cameras = [camera.scaled(w, h) for w, h in config.levels]
         self.classes = np.array([c.id for c in table.classes if c.in_map], np.int64)
 
@@ -354,7 +395,9 @@ class Aligner:
             labels, depth = self.render(Pose.from_matrix(m), bf.camera, self.config.lod_pixels[level])
             clock.renders += 1
         with clock("points"):
-            x, k = boundary_points(labels, depth, bf.camera, m, bf.ids, self.config.points, rng)
+            lod = self.config.lod_pixels[level]
+            splat_px = None if self.splat is None else splat_pixels(self.splat, labels, depth, bf.camera.fx, lod)
+            x, k = boundary_points(labels, depth, bf.camera, m, bf.ids, self.config.points, rng, splat_px)
         return ChamferProblem(bf, x, k, self.config, self.cameras[-1].width)
 
     def _search(self, bf: BoundaryField, m0: np.ndarray, rng, clock) -> list[tuple[np.ndarray, float]]:

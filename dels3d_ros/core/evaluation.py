@@ -252,20 +252,25 @@ class PoseMethods:
                                                     image_view=self.image_view)(r, noisy)
         return self._cnn_poses[key]
 
-    def _gru(self, method: str, r: RoundInfo, noisy: list[Pose], measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
-        from .inference import PoseSmoother
+    def _odometry(self, r: RoundInfo, noisy: list[Pose]) -> list[Pose] | None:
+        """The car's odometry (each frame's camera motion from the one before) drawn around the truth, its generator
+        seeded by this drive's GPS/IMU draw: each simulation has its own, a rerun the same, and the GPS/IMU draws
+        stay those of the other rows; None where the car has none (`odometry` False)."""
         from .odometry import OdometryNoise, odometry_motions
 
-        smoother = self._model(method, PoseSmoother)
+        if not self.odometry:
+            return None
+        seed = int.from_bytes(hashlib.sha256(noisy[0].t.tobytes() + noisy[-1].q.tobytes()).digest()[:8])
         stamps = np.asarray(r.stamps_ns) / 1e9
-        odometry = None
-        if smoother.uses_odometry and self.odometry:
-            # the car's odometry drawn around the truth, its generator seeded by this drive's GPS/IMU draw: each
-            # simulation has its own, a rerun the same, and the GPS/IMU draws stay those of the other rows
-            seed = int.from_bytes(hashlib.sha256(noisy[0].t.tobytes() + noisy[-1].q.tobytes()).digest()[:8])
-            odometry = [Pose.from_matrix(m) for m in odometry_motions(r.poses, stamps, OdometryNoise(),
-                                                                       np.random.default_rng(seed))]
-        return smoother.smooth(stamps, measured, odometry)
+        return [Pose.from_matrix(m) for m in odometry_motions(r.poses, stamps, OdometryNoise(),
+                                                               np.random.default_rng(seed))]
+
+    def _gru(self, method: str, r: RoundInfo, noisy: list[Pose], measured: list[Pose]) -> list[tuple[Pose, np.ndarray]]:
+        from .inference import PoseSmoother
+
+        smoother = self._model(method, PoseSmoother)
+        odometry = self._odometry(r, noisy) if smoother.uses_odometry else None
+        return smoother.smooth(np.asarray(r.stamps_ns) / 1e9, measured, odometry)
 
     def __call__(self, method: str) -> Callable[[RoundInfo, list[Pose]], list]:
         from .map_store import road_prior
@@ -319,6 +324,7 @@ class PoseMethods:
         from .alignment import Aligner
         from .inference import Segmenter
         from .map_store import road_prior
+        from .render import map_splat_table
         from .road_prior import rectify_pose
 
         key = (method, r.name, noisy[0].t.tobytes(), noisy[-1].q.tobytes())
@@ -327,18 +333,21 @@ class PoseMethods:
         labels = self.segmentation(r)
         camera = self.dataset.camera
         track_config, search_config = configs_for(self._model("segnet", Segmenter).input_size, camera)
+        splat = map_splat_table(self.smap)
         if method == "align":
             road = road_prior(self.smap)
             starts = [(rectify_pose(p, road)[0], GpsImuNoise().covariance()) for p in noisy]
         else:
             starts = self._with_covariance(r, self._cnn("cnn_w_semantic", ALIGN_CNN_PASSES, r, noisy), ALIGN_CNN_PASSES)
         if method == "cnn_align_track":
-            track = AlignmentTrack(self.aligner_render, camera, track_config, search_config)
+            track = AlignmentTrack(self.aligner_render, camera, track_config, search_config, splat=splat)
             stamps = np.asarray(r.stamps_ns) / 1e9
-            results = [(o.result, o.mode) for o in (track.update(t, lb, p, c)
-                                                    for t, lb, (p, c) in zip(stamps, labels, starts, strict=True))]
+            motions = self._odometry(r, noisy) or [None] * len(starts)
+            motions[0] = None                       # the first frame's is from no frame
+            results = [(o.result, o.mode) for o in (track.update(t, lb, p, c, u) for t, lb, (p, c), u in
+                                                    zip(stamps, labels, starts, motions, strict=True))]
         else:
-            aligner = Aligner(self.aligner_render, camera, search_config)
+            aligner = Aligner(self.aligner_render, camera, search_config, splat=splat)
             results = [(aligner.align(lb, p, c), "search") for lb, (p, c) in zip(labels, starts, strict=True)]
         self.alignments.setdefault(method, []).extend(results)
         self._aligned[key] = [(res.pose, res.covariance) for res, _ in results]

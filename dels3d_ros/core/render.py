@@ -64,6 +64,16 @@ def map_splat_table(smap: SemanticMap, splat_range: tuple[float, float] | None =
     return splat_table_in_range(smap.splat_sizes, splat_range or smap.default_splat_range)
 
 
+def splat_pixels(splat: np.ndarray, labels: np.ndarray, depth: np.ndarray, fx: float,
+                 lod_pixels: float | None) -> np.ndarray:
+    """The side (pixels) of the splat that drew each pixel of a render, as the vertex shader sizes it: the class's
+    world size at that depth, grown beyond the level-of-detail distance; 0 where nothing was drawn."""
+    z = np.maximum(depth.astype(np.float64), 1e-3)
+    grow = np.maximum(1.0, z / (LOD_SPLAT * fx / lod_pixels)) if lod_pixels else 1.0
+    size = np.maximum(1.0, np.floor(splat[labels].astype(np.float64) * fx * grow / z + 0.5))
+    return np.where(labels > 0, size, 0.0)
+
+
 def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """(8, 3) corners of the axis-aligned box from lo to hi."""
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
