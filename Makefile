@@ -99,13 +99,13 @@ $(VENV)/.stamp-browser: $(VENV)/.stamp-apt
 	@touch $@
 
 demo: setup
-	$(VENV)/bin/dels3d demo
+	$(VENV)/bin/dels3d demo --params params/stack_align.yaml
 
 # The shipped weights, from scratch on SynthTown small (the README says how long each step takes here).
 TRAIN_DATA := data/synthtown-small
 DELS3D := $(VENV)/bin/dels3d
 ALL_MODELS := pose_cnn pose_cnn_correlation pose_cnn_no_semantic posenet pose_gru pose_gru_no_odometry pose_gru_no_cnn segnet segnet_gt segnet_pose_cnn \
-  segnet_pose_rnn lraspp
+  segnet_pose_rnn lraspp pose_gru_align pose_gru_align_no_odometry
 train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
@@ -125,6 +125,16 @@ train: setup
 	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-cnn --steps 1500
 	$(DELS3D) train lraspp $(TRAIN_DATA) --steps 4500
 	$(DELS3D) train ship
+# the GRUs over the alignment's poses (params/stack_align.yaml), measured on the train drives with the pose CNN and
+# segment CNN just shipped; the two share one cache of measured drives
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant align --pose-cnn dels3d_ros/weights/pose_cnn.safetensors \
+	  --simulations 6 --steps 1500 --out data/train/pose_gru_align_no_odometry --sequence-cache data/train/align_sequences
+	cd data/train/pose_gru_align_no_odometry && mv pose_gru_align.safetensors pose_gru_align_no_odometry.safetensors && \
+	  mv pose_gru_align.json pose_gru_align_no_odometry.json
+	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant align --pose-cnn dels3d_ros/weights/pose_cnn.safetensors \
+	  --simulations 6 --steps 2000 --odometry --without-odometry pose_gru_align_no_odometry.safetensors \
+	  --sequence-cache data/train/align_sequences
+	$(DELS3D) train ship --models pose_gru_align pose_gru_align_no_odometry
 	$(DELS3D) train ship --models $(ALL_MODELS) --to data/weights
 # the GRU's variances, calibrated on a town neither network trained on; both copies carry the factors
 	$(DELS3D) synth --preset small --seed 3 --out data/synthtown-small-seed3

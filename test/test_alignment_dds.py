@@ -5,11 +5,8 @@ import numpy as np
 import pytest
 import rclpy
 from node_process import NodeProcess, spin_until
-from rclpy.executors import SingleThreadedExecutor
-from test_pose_nodes_dds import Drive, diagnostics, noisy_test_round
+from test_pose_nodes_dds import diagnostics, driven, noisy_test_round
 
-from dels3d_ros.cli.processes import stop
-from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.geometry import rotation_error, translation_error
 from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
@@ -22,35 +19,14 @@ def graph(tiny_dataset):
              NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
              NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable", "align": True,
                                       "map_path": str(tiny_dataset / "map"), "tile_radius": 60.0})]
-    node = Drive()
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    yield Dataset.load(tiny_dataset), node, ex, procs
-    ex.shutdown()
-    node.destroy_node()
-    for proc in procs:
-        stop(proc.p)
-    rclpy.shutdown()
+    yield from driven(tiny_dataset, procs)
 
 
 def test_the_aligned_pose_of_every_frame_is_far_closer_than_the_cnns_and_each_frame_is_counted(graph):
     ds, node, ex, procs = graph
     name, r, rng, noisy = noisy_test_round(ds, 0)
     assert spin_until(ex, lambda: node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
-    sent: list[int] = []
-
-    def ready():
-        sent.append(r.stamps_ns[0] - 10 * 10**9 + len(sent) * 10**6)
-        node.send(ds, noisy[0], sent[-1])
-        return spin_until(ex, lambda: node.ready, 2.0)
-    assert spin_until(ex, ready, 60), procs[1].output
-    warmups: list[int] = []
-
-    def warmed_up():
-        warmups.append(r.stamps_ns[0] - 5 * 10**9 + len(warmups) * 10**8)
-        node.frame(ds, name, 0, noisy[0], warmups[-1])
-        return spin_until(ex, lambda: any(w in node.cnn for w in warmups), 2.0)
-    assert spin_until(ex, warmed_up, 60), procs[2].output[-2000:]
+    node.bring_up(ex, ds, name, noisy[0], r.stamps_ns[0], procs, lambda w: w in node.cnn, 60, 2.0)
     twists = OdometryNoise().draw(r.poses, np.asarray(r.stamps_ns) / 1e9, rng)     # the car's, camera frame
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k], twists[k])

@@ -62,10 +62,17 @@ PINNED_WITHOUT_ODOMETRY_ON_TINY = {"median_translation_m": 1.1507, "median_rotat
                                    "nees_translation": 10.3108, "nees_rotation": 24.3265}
 
 
-@pytest.mark.parametrize("extra, pinned", [([], PINNED_CNN_RNN_IT2_ON_TINY),
-                                           (["--no-odometry"], PINNED_WITHOUT_ODOMETRY_ON_TINY)])
-def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset, extra, pinned):
-    res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", "cnn_rnn_it2", "--no-render",
+# The chain with the alignment (params/stack_align.yaml: pose_cnn's tracker with the car's odometry, then the GRU
+# trained on its poses): `... --method cnn_align_rnn ...`, the same way.
+PINNED_ALIGNED_CHAIN_ON_TINY = {"median_translation_m": 0.2398, "median_rotation_deg": 0.3428,
+                                "nees_translation": 3.3994, "nees_rotation": 5.3164}
+
+
+@pytest.mark.parametrize("method, extra, pinned", [("cnn_rnn_it2", [], PINNED_CNN_RNN_IT2_ON_TINY),
+                                                   ("cnn_rnn_it2", ["--no-odometry"], PINNED_WITHOUT_ODOMETRY_ON_TINY),
+                                                   ("cnn_align_rnn", [], PINNED_ALIGNED_CHAIN_ON_TINY)])
+def test_the_shipped_pose_chain_gives_its_pinned_figures_on_tiny(tiny_dataset, method, extra, pinned):
+    res = dels3d("eval", "pose", "--dataset", str(tiny_dataset), "--method", method, "--no-render",
                  "--simulations", "2", "--threads", "1", "--json", *extra)
     assert res.returncode == 0, res.stderr
     row = json.loads(res.stdout.strip().splitlines()[-1])

@@ -1,4 +1,5 @@
 import importlib
+import json
 
 import pytest
 import yaml
@@ -17,3 +18,17 @@ def test_the_params_file_holds_exactly_the_parameters_the_node_declares_within_t
     for p in params:
         assert p.description and type(values[p.name]) is type(p.default), p.name
         assert p.range is None or p.range[0] <= p.default <= p.range[1] and p.range[0] <= values[p.name] <= p.range[1]
+
+
+def test_the_alignment_stack_turns_pose_cnns_alignment_on_and_gives_pose_gru_weights_made_for_it():
+    from pathlib import Path
+
+    from dels3d_ros.cli.stack_cmd import StackConfig, merged_params
+
+    specs = {s.name: s for s in StackConfig.load(Path("params/stack_align.yaml")).nodes}
+    plain = {s.name for s in StackConfig.load(Path("params/stack.yaml")).nodes}
+    assert set(specs) == plain
+    cnn, gru = merged_params(specs["pose_cnn"]), merged_params(specs["pose_gru"])
+    assert cnn["align"] is True and cnn["map_path"]
+    weights = Path(gru["weights"])
+    assert weights.is_file() and "align" in json.loads(weights.with_suffix(".json").read_text())["variant"]

@@ -53,6 +53,25 @@ class Drive(PosePlayer):
         self.path: Path | None = None
         self.create_subscription(Path, "/dels3d/path/refined", lambda m: setattr(self, "path", m), LATCHED)
 
+    def bring_up(self, ex, ds, name, pose, first_ns, procs, answered, warm_s: float, wait_s: float) -> None:
+        """Camera_info and tiles around the start (GPS/IMU poses again until the renderer says ready: a pose sent
+        before its subscription matched is lost), then warm-up frames before the drive, each under a stamp of its
+        own (the pose CNN answers a stamp once), until one is answered(stamp) (every DDS link has matched)."""
+        sent: list[int] = []
+
+        def ready():
+            sent.append(first_ns - 10 * 10**9 + len(sent) * 10**6)     # camera time goes forward from here
+            self.send(ds, pose, sent[-1])
+            return spin_until(ex, lambda: self.ready, 2.0)
+        assert spin_until(ex, ready, 60), procs[1].output
+        warmups: list[int] = []
+
+        def warmed_up():
+            warmups.append(first_ns - 5 * 10**9 + len(warmups) * 10**8)
+            self.frame(ds, name, 0, pose, warmups[-1])
+            return spin_until(ex, lambda: any(answered(w) for w in warmups), wait_s)
+        assert spin_until(ex, warmed_up, warm_s), [p.output[-1500:] for p in procs[2:]]
+
     @staticmethod
     def keep(store, msg):
         store[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg
@@ -92,10 +111,15 @@ def graph(tiny_dataset):
              NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable"}), NodeProcess("pose_gru", {}),
              NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S,
                                        "camera_reliability": "reliable"})]
+    yield from driven(tiny_dataset, procs)
+
+
+def driven(dataset, procs):
+    """A graph fixture's body: (the dataset, a Drive node, its executor, the processes), all torn down after."""
     node = Drive()
     ex = SingleThreadedExecutor()
     ex.add_node(node)
-    yield Dataset.load(tiny_dataset), node, ex, procs
+    yield Dataset.load(dataset), node, ex, procs
     ex.shutdown()
     node.destroy_node()
     for proc in procs:
@@ -108,25 +132,8 @@ def test_a_noisy_drive_gets_a_refined_pose_for_every_frame_closer_than_the_noise
     name, r, rng, noisy = noisy_test_round(ds, 0)
     assert spin_until(ex, lambda: node.count_subscribers("/dels3d/pose/cnn") > 1        # pose_gru and this node
                       and node.count_subscribers("/camera/image_raw") > 0, 30), [p.output for p in procs]
-    # camera_info, and tiles around the start (again until the renderer says ready: a pose sent before its
-    # subscription matched is lost)
-
-    sent: list[int] = []
-
-    def ready():
-        sent.append(r.stamps_ns[0] - 10 * 10**9 + len(sent) * 10**6)     # camera time goes forward from here
-        node.send(ds, noisy[0], sent[-1])
-        return spin_until(ex, lambda: node.ready, 2.0)
-    assert spin_until(ex, ready, 60), procs[1].output
-    # warm-up: frames before the drive, each under a stamp of its own (the pose CNN answers a stamp once), until
-    # one's refined pose and segmentation come (every DDS link has matched)
-    warmups: list[int] = []
-
-    def warmed_up():
-        warmups.append(r.stamps_ns[0] - 5 * 10**9 + len(warmups) * 10**8)
-        node.frame(ds, name, 0, noisy[0], warmups[-1])
-        return spin_until(ex, lambda: any(w in node.refined and w in node.seg for w in warmups), 1.0)
-    assert spin_until(ex, warmed_up, 30), [p.output[-1500:] for p in procs[2:]]
+    node.bring_up(ex, ds, name, noisy[0], r.stamps_ns[0], procs,
+                  lambda w: w in node.refined and w in node.seg, 30, 1.0)
     for k in range(len(r.frames)):
         node.frame(ds, name, k, noisy[k], r.stamps_ns[k])
         spin_until(ex, lambda s=r.stamps_ns[k]: s in node.refined, 5.0)

@@ -19,7 +19,11 @@ def add_parser(bsub) -> None:
                                     "label map in, corrected pose out, preprocessing included), the pose GRU "
                                     "(one streaming step) and the whole correction as the nodes do it (render at "
                                     "the road-rectified coarse pose at the renderer's size, the CNN and its "
-                                    "iterations, the GRU), with the nodes' thread count; median and p95.")
+                                    "iterations, the GRU), with the nodes' thread count; median and p95. With "
+                                    "--align, the alignment too, as pose_cnn runs it with align (its tracker along "
+                                    "the drive with the car's odometry, the search where it loses the track): the "
+                                    "segment CNN and the alignment apart, the alignment's parts, and the share of "
+                                    "frames it tracked.")
     b.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
     b.add_argument("--weights", type=Path, default=None, help="weights folder (default: the shipped ones)")
     b.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s, the nodes')")
@@ -29,6 +33,7 @@ def add_parser(bsub) -> None:
     b.add_argument("--render-size", default="152x128", help="the renderer node's coarse output (default %(default)s)")
     b.add_argument("--frames", type=int, default=100)
     b.add_argument("--warmup", type=int, default=10)
+    b.add_argument("--align", action="store_true", help="also time the alignment (pose_cnn's align)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench_pose)
 
@@ -87,6 +92,9 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
                 if i >= args.warmup:
                     times.append(time.perf_counter() - t)
             results.append(case_stats(case, times))
+        if args.align:
+            results += _alignment_cases(ds, r, ks, images, coarse, stamps, cnn, render, renderer, smap, weights,
+                                        args)
     finally:
         renderer.release()
     out = {"bench": "pose", "results": results, "threads": args.threads, "device": str(cnn.device),
@@ -98,3 +106,52 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
             print(f"{row['case']:>12}: median {row['median_ms']:8.2f} ms   p95 {row['p95_ms']:8.2f} ms")
     print(json.dumps(out))
     return 0
+
+
+def _alignment_cases(ds, r, ks, images, coarse, stamps, cnn, render, renderer, smap, weights, args) -> list[dict]:
+    """The segment CNN and the alignment (the tracker, odometry drawn around the truth) per frame, as pose_cnn."""
+    import time
+
+    import numpy as np
+
+    from ..core.align_track import AlignmentTrack, configs_for
+    from ..core.geometry import Pose
+    from ..core.inference import ResidualCovariance, Segmenter
+    from ..core.odometry import OdometryNoise, odometry_motions
+    from ..core.render import map_splat_table
+    from .bench_common import case_stats
+
+    segmenter = Segmenter(weights / "segnet.safetensors", args.threads, args.device)
+
+    def render_for_alignment(pose, camera, lod_pixels):
+        out = renderer.render(pose, camera, with_depth=True, lod_pixels=lod_pixels)
+        return out.labels, out.depth
+    track = AlignmentTrack(render_for_alignment, ds.camera, *configs_for(segmenter.input_size, ds.camera),
+                           splat=map_splat_table(smap))
+    motions = odometry_motions([r.poses[k] for k in ks], np.asarray(stamps), OdometryNoise(),
+                               np.random.default_rng(1))
+    covariance = ResidualCovariance.for_passes(args.iterations)
+    seg_times, align_times, parts, modes = [], [], [], []
+    for i, k in enumerate(ks):
+        pose = cnn.refine(images[k], render(coarse[i]), coarse[i], render, args.iterations)
+        cov, _ = covariance.update(stamps[i], pose)
+        t = time.perf_counter()
+        labels = segmenter.segment([images[k]])[0]
+        t1 = time.perf_counter()
+        motion = None if i == 0 or k == 0 else Pose.from_matrix(motions[i])   # a lap's start: no odometry across it
+        out = track.update(stamps[i], labels, pose, cov, motion)
+        t2 = time.perf_counter()
+        if i >= args.warmup:
+            seg_times.append(t1 - t)
+            align_times.append(t2 - t1)
+            parts.append(out.result.timings_ms)
+            modes.append(out.mode)
+    align = case_stats("alignment", align_times)
+    align["parts_median_ms"] = {p: round(float(np.median([d.get(p, 0.0) for d in parts])), 2)
+                                for p in sorted({p for d in parts for p in d})}
+    align["modes"] = {m: round(modes.count(m) / len(modes), 3) for m in sorted(set(modes))}
+    tracked = [a for a, m in zip(align_times, modes, strict=True) if m == "track"]
+    rows = [case_stats("segment_cnn", seg_times), align]
+    if tracked:
+        rows.append(case_stats("alignment_tracked", tracked))
+    return rows

@@ -44,8 +44,10 @@ def add_parser(sub) -> None:
                                      "gives the pixel accuracy of the label maps rendered at its poses, over the "
                                      "static classes a map can hold (sky left out, holes wrong), Table 1's column.")
     po.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"))
-    po.add_argument("--method", choices=[*POSE_METHODS, "all"], default="noisy",
-                    help="one row, or 'all' for the whole table (rows without weights are skipped and named)")
+    po.add_argument("--method", choices=[*POSE_METHODS, "all"], default=["noisy"], nargs="+",
+                    help="one row, several (they share what they have in common, e.g. the pose CNN's and the "
+                         "alignment's poses), or 'all' for the whole table (rows without weights are skipped and "
+                         "named)")
     po.add_argument("--weights", type=Path, default=None,
                     help="folder of the learned methods' weights (default: the ones the package ships)")
     po.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
@@ -204,13 +206,14 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     methods = PoseMethods(ds, smap, args.weights, args.threads, kalman,
                           image_view=None if view.identity else view.image, device=device,
                           odometry=not args.no_odometry)
-    wanted = list(POSE_METHODS) if args.method == "all" else [args.method]
+    table = "all" in args.method or len(args.method) > 1
+    wanted = list(POSE_METHODS) if "all" in args.method else list(dict.fromkeys(args.method))
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
     rows = []
     try:
         for method in wanted:
             missing = [w for w in methods.weight_files(method) if not w.is_file()]
-            if missing and args.method == "all":
+            if missing and "all" in args.method:
                 print(f"{method}: skipped, no weights {missing[0]} (make them with `make train`)", file=sys.stderr)
                 continue
             try:
@@ -239,13 +242,13 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
         common["render"] = {"size": list(size), "every": args.render_every,
                             "denominator": "ground-truth pixels of static classes a map can hold (sky left out); "
                                            "holes count as wrong"}
-    if args.method == "all":
+    if table:
         if not args.json:
             print(_pose_table(rows, common))
         result = {**common, "rows": rows}
     else:
         result = {**common, **rows[0]}
-        if args.method == "kalman":
+        if args.method == ["kalman"]:
             result.update(accel_sigma=kalman.accel_sigma, angular_accel_sigma=kalman.angular_accel_sigma)
     print(json.dumps(result))
     return 0

@@ -116,6 +116,9 @@ def add_parser(sub) -> None:
                                       "GRU's sidecar (WEIGHTS/pose_gru.json); the poses do not change.")
     cal.add_argument("dataset", type=Path, nargs="+", help="towns neither network trained on")
     cal.add_argument("--weights", type=Path, required=True, help="folder holding pose_cnn and pose_gru")
+    cal.add_argument("--gru", choices=sorted(CALIBRATED_CHAINS), default="pose_gru",
+                     help="which GRU: pose_gru over the pose CNN's poses (default), pose_gru_align over the "
+                          "alignment's (its chain: cnn_align_rnn, which also needs segnet in WEIGHTS)")
     cal.add_argument("--simulations", type=int, default=10)
     cal.add_argument("--seed", type=int, default=0)
     cal.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
@@ -142,13 +145,14 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "posenet", "pose_gru",
                   "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
-                  "segnet_pose_rnn", "lraspp")
+                  "segnet_pose_rnn", "lraspp", "pose_gru_align", "pose_gru_align_no_odometry")
 # the package carries what the nodes run and the small baselines (the segment CNNs are 0.4 MB each); the
 # 5-7 MB baselines (the other pose CNNs, LR-ASPP) stay in data/weights
 PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt",
-                   "segnet_pose_cnn", "segnet_pose_rnn")
+                   "segnet_pose_cnn", "segnet_pose_rnn", "pose_gru_align", "pose_gru_align_no_odometry")
 MAX_SHIPPED_BYTES = 10 * 2**20
 VALIDATION_SIMULATIONS = 2
+CALIBRATED_CHAINS = {"pose_gru": "cnn_rnn_it2", "pose_gru_align": "cnn_align_rnn"}   # GRU -> the eval row it ends
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
 ODOMETRY_FREE_SHARE = 0.25   # of the pose GRU's training windows, with --odometry
 BAD_START_SHARE = 0.25       # with --odometry, windows whose first measurement is GPS/IMU-grade (_bad_starts)
@@ -501,7 +505,7 @@ def cmd_train_calibrate(args: argparse.Namespace) -> int:
     from ..core.map_store import load_map
     from ..core.weights import WeightsError
 
-    side_path = args.weights / "pose_gru.json"
+    side_path = args.weights / f"{args.gru}.json"
     try:
         side = json.loads(side_path.read_text())
         datasets = [Dataset.load(d) for d in args.dataset]
@@ -515,7 +519,7 @@ def cmd_train_calibrate(args: argparse.Namespace) -> int:
         for path, ds in zip(args.dataset, datasets, strict=True):
             methods = PoseMethods(ds, load_map(ds.map_path), args.weights, args.threads)
             try:
-                row = evaluate_poses([ds.rounds[n] for n in ds.split("test")], methods("cnn_rnn_it2"),
+                row = evaluate_poses([ds.rounds[n] for n in ds.split("test")], methods(CALIBRATED_CHAINS[args.gru]),
                                      args.simulations, args.seed)
             finally:
                 methods.release()

@@ -185,7 +185,8 @@ ALIGN_RESULTS_OF = {"align": "align", "cnn_align": "cnn_align", "cnn_align_track
 WEIGHT_FILES = {"cnn_w_semantic": "pose_cnn.safetensors", "cnn_wo_semantic": "pose_cnn_no_semantic.safetensors",
                 "cnn_correlation": "pose_cnn_correlation.safetensors",
                 "posenet": "posenet.safetensors", "cnn_rnn": "pose_gru.safetensors",
-                "rnn_wo_cnn": "pose_gru_no_cnn.safetensors", "segnet": "segnet.safetensors"}
+                "rnn_wo_cnn": "pose_gru_no_cnn.safetensors", "segnet": "segnet.safetensors",
+                "cnn_align_rnn": "pose_gru_align.safetensors"}
 
 
 class PoseMethods:
@@ -224,7 +225,7 @@ class PoseMethods:
         base = method.rsplit("_it", 1)[0]
         needs = {"cnn_kf": ["cnn_w_semantic"], "cnn_rnn": ["cnn_w_semantic", "cnn_rnn"], "align": ["segnet"],
                  "cnn_align": ["cnn_w_semantic", "segnet"], "cnn_align_track": ["cnn_w_semantic", "segnet"],
-                 "cnn_align_rnn": ["cnn_w_semantic", "segnet", "cnn_rnn"]}.get(base, [base])
+                 "cnn_align_rnn": ["cnn_w_semantic", "segnet", "cnn_align_rnn"]}.get(base, [base])
         return [self.weights(m) for m in needs if m in WEIGHT_FILES]
 
     def _model(self, method: str, make):
@@ -300,7 +301,7 @@ class PoseMethods:
             "align": lambda r, noisy: self._align("align", r, noisy),
             "cnn_align": lambda r, noisy: self._align("cnn_align", r, noisy),
             "cnn_align_track": lambda r, noisy: self._align("cnn_align_track", r, noisy),
-            "cnn_align_rnn": lambda r, noisy: self._gru("cnn_rnn", r, noisy, [
+            "cnn_align_rnn": lambda r, noisy: self._gru("cnn_align_rnn", r, noisy, [
                 p for p, _ in self._align("cnn_align_track", r, noisy)]),
         }[base]
 
@@ -383,14 +384,17 @@ class PoseMethods:
 
 # Table 2's rows: the baseline, the label map alone, and the segment CNN without and with a label prior.
 SEG_METHODS = ("lraspp", "render_pose_rnn", "segcnn_wo_pose", "segcnn_gt_pose", "segcnn_pose_cnn",
-               "segcnn_pose_rnn")
+               "segcnn_pose_rnn", "segcnn_pose_align_rnn")
 SEG_WEIGHT_FILES = {"lraspp": "lraspp.safetensors", "segcnn_wo_pose": "segnet.safetensors",
                     "segcnn_gt_pose": "segnet_gt.safetensors", "segcnn_pose_cnn": "segnet_pose_cnn.safetensors",
-                    "segcnn_pose_rnn": "segnet_pose_rnn.safetensors"}
+                    "segcnn_pose_rnn": "segnet_pose_rnn.safetensors",
+                    "segcnn_pose_align_rnn": "segnet_pose_rnn.safetensors"}
 # where each row's label maps are rendered: none, the truth, or a localization row's poses under noise
 SEG_PRIOR_POSES = {"lraspp": None, "segcnn_wo_pose": None, "segcnn_gt_pose": "gt",
                    "segcnn_pose_cnn": "cnn_w_semantic_it2", "segcnn_pose_rnn": "cnn_rnn_it2",
-                   "render_pose_rnn": "cnn_rnn_it2"}
+                   "render_pose_rnn": "cnn_rnn_it2",
+                   # the same segment CNN with the label map at the refined pose of the graph with the alignment
+                   "segcnn_pose_align_rnn": "cnn_align_rnn"}
 
 
 def segmentation_row(conf: np.ndarray, table: ClassTable = DEFAULT_TABLE) -> dict:

@@ -1,0 +1,19 @@
+# params/stack.yaml's graph with the alignment (issue 36): pose_cnn registers each image's segmentation to the
+# map after its passes and publishes that pose (core/align_track.py), and pose_gru smooths with the GRU trained on
+# such poses (`dels3d train pose-gru --variant align`). `make demo` runs this graph.
+restart: false
+nodes:
+  - name: map_server
+    params: params/map_server.yaml
+  - name: renderer
+    params: params/renderer.yaml
+  - name: pose_cnn        # image + coarse label map -> CNN pose -> aligned pose
+    params: params/pose_cnn.yaml
+    parameters:
+      align: true
+  - name: pose_gru        # aligned poses over time -> refined pose with covariance
+    params: params/pose_gru.yaml
+    parameters:
+      weights: dels3d_ros/weights/pose_gru_align.safetensors
+  - name: segmenter
+    params: params/segmenter.yaml
