@@ -140,6 +140,8 @@ train: setup
 	$(DELS3D) synth --preset small --seed 3 --out data/synthtown-small-seed3
 	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights data/weights --simulations 10
 	cp data/weights/pose_gru.json dels3d_ros/weights/pose_gru.json
+	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights data/weights --gru pose_gru_align --simulations 10
+	cp data/weights/pose_gru_align.json dels3d_ros/weights/pose_gru_align.json
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -81,7 +81,6 @@ class AlignmentResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-SPLAT_REACH_OFFSET = 1.0
 OCCLUSION_RATIO = 1.1   # a neighbour of another class this much nearer makes a boundary pixel an occluded one
 _PAD = 2     # pixels of truncation around each field: a sample's 4 x 4 neighbourhood never leaves it
 # the 4 x 4 neighbourhood (rows v0-1..v0+2, columns u0-1..u0+2) of a sample, as offsets in a padded row of width w
@@ -236,7 +235,7 @@ def boundary_points(labels: np.ndarray, depth: np.ndarray, camera: PinholeCamera
     if splat_px is not None:
         n = np.stack([du[v, u], dv[v, u]], 1)
         norm = np.linalg.norm(n, axis=1)
-        inward = np.where(norm > 0, (splat_px[v, u] - SPLAT_REACH_OFFSET) / 2 / np.maximum(norm, 1e-9), 0.0)
+        inward = np.where(norm > 0, (splat_px[v, u] - 1) / 2 / np.maximum(norm, 1e-9), 0.0)
         uf, vf = uf - inward * n[:, 0], vf - inward * n[:, 1]
     cam = np.stack([(uf - camera.cx) / camera.fx * z, (vf - camera.cy) / camera.fy * z, z], 1)
     return cam @ pose[:3, :3].T + pose[:3, 3], labels[v, u].astype(np.int64)
