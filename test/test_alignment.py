@@ -197,3 +197,28 @@ def test_the_tracker_carries_the_track_by_odometry_and_falls_back_to_the_search_
     assert np.median(errors) < 0.1 and max(errors) < 0.3, errors
     track.reset()
     assert track.predict(stamps[1], None) is None
+
+
+def test_a_frame_both_solves_refuse_gets_the_prediction_with_the_cnns_covariance_or_coasting_its_own(tiny):
+    ds, render = tiny
+    r = ds.rounds[ds.split("test")[0]]
+    stamps = np.asarray(r.stamps_ns) / 1e9
+    configs = configs_for((304, 256), ds.camera, label_offset_px=0.0)
+    cnn_cov = np.diag([1.5 ** 2] * 3 + [np.deg2rad(1.5) ** 2] * 3)
+    sky = np.ones((256, 304), np.uint8)                 # nothing to align: both solves refuse
+    motion = r.poses[0].inverse() @ r.poses[1]
+    outs = {}
+    for coast in (False, True):
+        track = AlignmentTrack(render, ds.camera, *configs, TrackPolicy(max_gap_s=2.0, coast=coast), splat=render.splat)
+        first = track.update(stamps[0], _truth_labels(ds, 0), _nudged(r.poses[0], 1.0, 1.0, 0), cnn_cov)
+        assert first.mode == "search"
+        cnn = _nudged(r.poses[1], 1.5, 1.0, 1)
+        outs[coast] = (first.result.pose @ motion, cnn, track.update(stamps[1], sky, cnn, cnn_cov, motion))
+    for coast, mode in ((False, "fallback"), (True, "coast")):
+        predicted, cnn, out = outs[coast]
+        assert out.mode == mode and not out.result.converged
+        # the search started from the track's prediction, not from the CNN's pose 1.5 m off
+        assert translation_error(out.result.pose, predicted) < 1e-9
+        assert translation_error(out.result.pose, r.poses[1]) < translation_error(cnn, r.poses[1])
+    assert outs[False][2].result.covariance is cnn_cov
+    assert np.trace(outs[True][2].result.covariance) < np.trace(cnn_cov)      # the prediction's own

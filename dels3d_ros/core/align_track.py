@@ -49,12 +49,15 @@ class TrackPolicy:
     motion_sigma_deg: float = 0.5
     turn_share: float = 0.5           # without odometry: the rotation sigma grows by this share of the last turn
     agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's position
+    # where both solves refuse: publish the odometry-carried prediction (mode "coast") instead of the CNN's pose;
+    # off by default: tried on seeds 1 and small, README "Pose by alignment"
+    coast: bool = False
 
 
 @dataclass
 class TrackedAlignment:
     result: AlignmentResult
-    mode: str                         # "track", "search" (no track, or the track was refused) or "fallback"
+    mode: str      # "track", "search" (no track, or the track was refused), "coast" (TrackPolicy.coast) or "fallback"
 
 
 class AlignmentTrack:
@@ -90,7 +93,8 @@ class AlignmentTrack:
 
     def update(self, stamp_s: float, labels: np.ndarray, cnn_pose: Pose, cnn_cov: np.ndarray,
                motion: Pose | None = None) -> TrackedAlignment:
-        """The aligned pose and covariance (or the CNN's, when neither solve is accepted)."""
+        """The aligned pose and covariance; where neither solve is accepted, the search's start (the prediction
+        if there is a track, else the CNN's pose) with the CNN's covariance, or with coasting the prediction's."""
         prediction = self.predict(stamp_s, motion)
         start = cnn_pose
         if prediction is not None and self._agrees(prediction[0], cnn_pose, cnn_cov):
@@ -99,6 +103,9 @@ class AlignmentTrack:
                 return self._keep(stamp_s, TrackedAlignment(res, "track"), prediction, motion)
             start = prediction[0]        # on a turn, say, where the CNN's heading is worse than the track's
         res = self.searcher.align(labels, start, cnn_cov)
+        if not res.converged and self.policy.coast and prediction is not None and motion is not None:
+            res = replace(res, pose=prediction[0], covariance=self._prediction_covariance(*prediction))
+            return self._keep(stamp_s, TrackedAlignment(res, "coast"), prediction, motion)
         return self._keep(stamp_s, TrackedAlignment(res, "search" if res.converged else "fallback"), prediction,
                           motion)
 

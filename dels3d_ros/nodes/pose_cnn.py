@@ -6,7 +6,8 @@ the spread of the recent corrections' disagreement with a constant-velocity trac
 With `align` the pose is then registered to the map (core/align_track.AlignmentTrack): the image segmented by
 the segment CNN without a prior, its class boundaries aligned to the map's projection from the last aligned pose
 carried to this frame, or searched from the CNN's pose; the aligned pose and the covariance of its solve go out
-instead, and where neither solve is accepted the CNN's, counted in /diagnostics. It runs here, not in a node of
+instead, and where neither solve is accepted the search's start with the CNN's covariance, counted in
+/diagnostics. It runs here, not in a node of
 its own: it needs the image and the CNN's pose of the same frame, which this node pairs already, and a node
 between would add a hop and a second copy of every image to the graph."""
 
