@@ -110,8 +110,6 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
 
 def _alignment_cases(ds, r, ks, images, coarse, stamps, cnn, render, renderer, smap, weights, args) -> list[dict]:
     """The segment CNN and the alignment (the tracker, odometry drawn around the truth) per frame, as pose_cnn."""
-    import time
-
     import numpy as np
 
     from ..core.align_track import AlignmentTrack, configs_for
@@ -119,7 +117,6 @@ def _alignment_cases(ds, r, ks, images, coarse, stamps, cnn, render, renderer, s
     from ..core.inference import ResidualCovariance, Segmenter
     from ..core.odometry import OdometryNoise, odometry_motions
     from ..core.render import map_splat_table
-    from .bench_common import case_stats
 
     segmenter = Segmenter(weights / "segnet.safetensors", args.threads, args.device)
 

@@ -179,7 +179,14 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import ALIGN_RESULTS_OF, PoseMethods, RenderAccuracy, alignment_summary, evaluate_poses
+    from ..core.evaluation import (
+        ALIGN_METHODS,
+        ALIGN_RESULTS_OF,
+        PoseMethods,
+        RenderAccuracy,
+        alignment_summary,
+        evaluate_poses,
+    )
     from ..core.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
     from ..core.weights import WeightsError
@@ -223,8 +230,9 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
             row = {"method": method, **{k: round(v, 4) for k, v in summary.items()}}
-            if method in ALIGN_RESULTS_OF:
-                row["alignment"] = alignment_summary(methods.alignments.get(ALIGN_RESULTS_OF[method], []))
+            if method in ALIGN_METHODS:
+                source = ALIGN_RESULTS_OF.get(method, method)
+                row["alignment"] = alignment_summary(methods.alignments.get(source, []))
             rows.append(row)
             if not args.json:
                 print(_pose_row_line(row), flush=True)

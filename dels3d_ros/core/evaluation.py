@@ -180,8 +180,8 @@ def alignment_summary(results: Sequence[tuple]) -> dict:
 # the alignment's rows (core/alignment.py): from the GPS/IMU pose, from the CNN's (2 passes) frame by frame, the
 # node's tracker over the drive, and the GRU over the tracker's poses; each segments the images itself
 ALIGN_CNN_PASSES = 2
-ALIGN_RESULTS_OF = {"align": "align", "cnn_align": "cnn_align", "cnn_align_track": "cnn_align_track",
-                    "cnn_align_rnn": "cnn_align_track"}
+ALIGN_METHODS = ("align", "cnn_align", "cnn_align_track", "cnn_align_rnn")
+ALIGN_RESULTS_OF = {"cnn_align_rnn": "cnn_align_track"}      # a row whose alignment another row ran
 WEIGHT_FILES = {"cnn_w_semantic": "pose_cnn.safetensors", "cnn_wo_semantic": "pose_cnn_no_semantic.safetensors",
                 "cnn_correlation": "pose_cnn_correlation.safetensors",
                 "posenet": "posenet.safetensors", "cnn_rnn": "pose_gru.safetensors",
