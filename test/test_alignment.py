@@ -116,28 +116,30 @@ def test_covariances_go_to_the_camera_frame_and_back():
     np.testing.assert_allclose(covariance_to_map(pose, covariance_to_camera(pose, cov)), cov, atol=1e-12)
 
 
-def test_the_alignment_takes_a_pose_half_a_metre_and_a_degree_off_back_to_the_truth(tiny):
+def test_the_tracker_takes_a_pose_a_fifth_of_a_metre_and_0_4_deg_off_back_to_the_truth(tiny):
+    # the tracker's regime: its start is the last aligned pose carried one frame by odometry (from 0.5 m / 1 deg
+    # its one solve runs out of iterations on 8 of 11 frames and says so; from there the search is for)
     ds, render = tiny
     r = ds.rounds[ds.split("test")[0]]
     aligner = _aligner(ds, render, 0)
-    cov = np.diag([0.5 ** 2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
+    cov = np.diag([0.2 ** 2] * 3 + [np.deg2rad(0.4) ** 2] * 3)
     before, after = [], []
     for k in range(0, len(r.frames), 3):
-        start = _nudged(r.poses[k], 0.5, 1.0, k)
+        start = _nudged(r.poses[k], 0.2, 0.4, k)
         res = aligner.align(_truth_labels(ds, k), start, cov)
         if not res.converged:                              # then it says why and gives the start back
             assert res.pose is start and res.reason
             continue
         before.append((translation_error(start, r.poses[k]), np.rad2deg(rotation_error(start, r.poses[k]))))
         after.append((translation_error(res.pose, r.poses[k]), np.rad2deg(rotation_error(res.pose, r.poses[k]))))
-        assert res.renders == 2 and res.points > 100 and res.inlier_share > 0.6
+        assert res.renders == 1 and res.points > 100 and res.inlier_share > 0.6
         # its covariance: below the prior where the images fix the pose, positive definite
         assert np.all(np.linalg.eigvalsh(res.covariance) > 0) and np.trace(res.covariance) < np.trace(cov)
-    assert len(after) >= 8, after
+    assert len(after) >= 9, after
     t, rot = np.median(after, axis=0)
-    # measured 0.07 m / 0.26 deg: the map is LiDAR points 5 cm apart and splatted, the labels a mesh's
-    assert t < 0.12 and rot < 0.35, after
-    assert np.median(before, axis=0)[0] == pytest.approx(0.5)
+    # measured 0.076 m / 0.33 deg: the map is LiDAR points 5 cm apart splatted at 4 px, the labels a mesh's
+    assert t < 0.12 and rot < 0.4, after
+    assert np.median(before, axis=0)[0] == pytest.approx(0.2)
 
 
 def test_the_search_finds_poses_four_to_five_metres_along_the_road(tiny):
@@ -222,3 +224,24 @@ def test_a_frame_both_solves_refuse_gets_the_prediction_with_the_cnns_covariance
         assert translation_error(out.result.pose, r.poses[1]) < translation_error(cnn, r.poses[1])
     assert outs[False][2].result.covariance is cnn_cov
     assert np.trace(outs[True][2].result.covariance) < np.trace(cnn_cov)      # the prediction's own
+
+
+def test_the_track_is_kept_against_a_cnn_far_off_only_while_the_cnns_heading_is_the_one_that_is_off(tiny):
+    ds, render = tiny
+    r = ds.rounds[ds.split("test")[0]]
+    stamps = np.asarray(r.stamps_ns) / 1e9
+    configs = configs_for((304, 256), ds.camera, label_offset_px=0.0)
+    cnn_cov = np.diag([1.5 ** 2] * 3 + [np.deg2rad(1.5) ** 2] * 3)
+    motion = r.poses[0].inverse() @ r.poses[1]
+    modes = {}
+    for degrees in (0.5, 8.0):        # the CNN's pose 10 m off (6.7 of its sigmas), its heading near or far off
+        track = AlignmentTrack(render, ds.camera, *configs, TrackPolicy(max_gap_s=2.0), splat=render.splat)
+        assert track.update(stamps[0], _truth_labels(ds, 0), _nudged(r.poses[0], 1.0, 1.0, 0), cnn_cov).mode == \
+            "search"
+        out = track.update(stamps[1], _truth_labels(ds, 1), _nudged(r.poses[1], 10.0, degrees, 1), cnn_cov, motion)
+        modes[degrees] = out.mode
+        if out.mode == "track":
+            assert translation_error(out.result.pose, r.poses[1]) < 0.2
+    # a CNN that agrees on the heading but not the place says the track slid (a look-alike): search from it;
+    # one whose heading is off is itself what is off (a turn), and the track goes on
+    assert modes[0.5] in ("search", "fallback") and modes[8.0] == "track", modes

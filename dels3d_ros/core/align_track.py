@@ -19,9 +19,12 @@ from .alignment import (
 from .camera import PinholeCamera
 from .geometry import Pose, rotation_error
 
-# The tracker's solve: one render at half the segmenter's size, then one at its size, no search (DESIGN 6b:
-# from starts 0.3 m off, these two renders reach 0.13 m / 0.3 deg; the search is for (re)initialisation).
-TRACK_CONFIG = AlignmentConfig(levels=((152, 128), (304, 256)), renders_per_level=(1, 1), lod_pixels=(4.0, 2.0))
+# The tracker's solve: one render at the segmenter's size with 4 px splats, no search (the search is for
+# (re)initialisation). The odometry's prediction is close enough for one level: on `small` this gives the
+# refined pose of a 152 + 304 schedule at 2 px (README "Pose by alignment") in 32 ms instead of 72. Its inlier
+# share may fall to 0.2: the prediction's tight prior and the gate hold it, and fast turns (60-90 deg/s) keep
+# fewer boundaries within the truncation.
+TRACK_CONFIG = AlignmentConfig(levels=((304, 256),), renders_per_level=(1,), lod_pixels=(4.0,), min_inliers=0.2)
 SEARCH_CONFIG = AlignmentConfig(search_m=6.0)
 
 
@@ -45,10 +48,15 @@ class TrackPolicy:
     """When the track is trusted, and how unsure its prediction is."""
 
     max_gap_s: float = 1.0            # a longer gap between frames ends the track
-    motion_sigma_m: float = 0.3       # the prediction's prior sigma (per axis) over one frame
+    # the prediction's prior sigma (per axis) over one frame: odometry is good to centimetres over one; 0.3 m
+    # let the 4 px track slide 2-3 m along straight roads over a few frames
+    motion_sigma_m: float = 0.15
     motion_sigma_deg: float = 0.5
     turn_share: float = 0.5           # without odometry: the rotation sigma grows by this share of the last turn
     agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's position
+    # ... unless the CNN's heading is this far from the prediction's: then the CNN is the one that is off (a turn,
+    # where its rotation errs by 4-17 deg while the gyro carries the track's), and the track is kept
+    cnn_heading_deg: float = 3.0
     # where both solves refuse: publish the odometry-carried prediction (mode "coast") instead of the CNN's pose;
     # off by default: tried on seeds 1 and small, README "Pose by alignment"
     coast: bool = False
@@ -119,10 +127,13 @@ class AlignmentTrack:
         return out
 
     def _agrees(self, predicted: Pose, cnn_pose: Pose, cnn_cov: np.ndarray) -> bool:
-        """Whether the prediction's position lies within agree_sigma of the CNN's (a track that slid to a
-        look-alike place does not); rotation is not compared: on turns the CNN's heading is the worse one."""
+        """Whether the track is kept against the CNN: its position lies within agree_sigma of the CNN's (a track
+        that slid to a look-alike place along the road does not, and keeps its heading), or the CNN's heading is
+        off the track's by over cnn_heading_deg (the CNN is what is wrong: on turns its heading is the worse)."""
         d = predicted.t - cnn_pose.t
-        return float(np.sqrt(d @ np.linalg.solve(cnn_cov[:3, :3], d))) <= self.policy.agree_sigma
+        if float(np.sqrt(d @ np.linalg.solve(cnn_cov[:3, :3], d))) <= self.policy.agree_sigma:
+            return True
+        return float(np.rad2deg(rotation_error(predicted, cnn_pose))) > self.policy.cnn_heading_deg
 
     def _prediction_covariance(self, predicted: Pose, turn_deg: float) -> np.ndarray:
         """The prediction's prior: a frame's motion sigmas, grown with the frames carried since the last
