@@ -99,6 +99,7 @@ def test_every_frame_gets_a_refined_pose_and_a_segmentation_with_its_stamp_close
                                                             ("refined_map", rec.maps["refined"]))}
     assert not any(missing.values()), (missing, figures)
     assert figures["frames_with_refined"] == figures["frames_with_segmentation"] == len(stamps), figures
+    assert figures["replay"] == "lockstep", figures         # the demo's default: each frame once the last answered
     assert figures["refined_translation_m"] < figures["noisy_translation_m"], figures
     assert figures["refined_rotation_deg"] < figures["noisy_rotation_deg"], figures
     # the label map at the refined pose is the better prior, and the segmentation is better than chance

@@ -216,3 +216,27 @@ def test_the_recorder_gets_a_latched_message_published_before_it_started(tiny_da
         listen.close()
     recorded = list(BagSource(tmp_path / "rec").messages())
     assert len(recorded) == 1 and recorded[0].msgtype == "dels3d_msgs/msg/MapInfo"
+
+
+def test_lockstep_sends_each_frame_once_the_graph_answered_the_one_before_and_counts_what_never_was(drive_bag):
+    frames = sum(1 for m in BagSource(drive_bag).messages(["/camera/image_raw"]))
+    # a real node answers each image with its stamp (image_relay); the replay is told to go as fast as it can
+    relay = NodeProcess("image_relay", {"input": "/camera/image_raw", "output": "/answer"})
+    try:
+        play = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/camera/image_raw"]', "rate": 0.0,
+                                          "wait_for_subscribers": 1, "lockstep_topic": "/camera/image_raw",
+                                          "lockstep_answers": '["/answer"]'})
+        assert play.p.wait(120) == 0, play.output
+        assert f"{frames} frames answered, 0 timed out" in play.output, play.output
+        # a topic that never carries a frame's stamp (bag_replay's own /diagnostics): each frame waits its timeout,
+        # is counted, and the drive still ends
+        never = NodeProcess("bag_replay", {"bag_path": str(drive_bag), "topics": '["/camera/image_raw"]',
+                                           "rate": 0.0, "wait_for_subscribers": 1, "duration": 2.0,
+                                           "lockstep_topic": "/camera/image_raw", "lockstep_timeout": 0.3,
+                                           "lockstep_answers": '["/answer", "/diagnostics"]'})
+        assert never.p.wait(60) == 0, never.output
+        shown = next(line for line in never.output.splitlines() if "frames answered" in line)
+        assert "0 frames answered" in shown and " 0 timed out" not in shown, never.output
+        assert "no answer on /diagnostics" in never.output
+    finally:
+        stop(relay.p)

@@ -38,6 +38,10 @@ def add_parser(sub) -> None:
     add_drive_arguments(p)
     add_car_arguments(p)
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
+    p.add_argument("--realtime", action="store_true",
+                   help="play at the bag's pace, as a car would, whatever the graph keeps up with; default: lockstep, "
+                        "each frame sent once the graph has answered the one before (its refined pose and "
+                        "segmentation, or 10 s, counted), so a busy machine gives a calm one's figures")
     p.add_argument("--out", type=Path, default=Path("data/demo"),
                    help="folder for the recording and the report, replaced (default %(default)s)")
     p.add_argument("--settle", type=float, default=10.0,
@@ -104,10 +108,16 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
     return config
 
 
-def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: float, echo: bool = True) -> bool:
+# what answers a frame in lockstep (bag_replay's lockstep_answers): the refined pose and the segmentation
+LOCKSTEP_ANSWERS = ("/dels3d/pose/refined", "/dels3d/segmentation")
+
+
+def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: float, echo: bool = True,
+                         lockstep: bool = False) -> bool:
     """Bring up the graph, wait until the recorder (if any) holds the graph's topics, replay the drive once the
-    renderer has the tiles around its first pose, wait until the recorder has each of the frames' outputs (or none
-    came for settle_s), stop. True if it played."""
+    renderer has the tiles around its first pose (with lockstep, each frame once the graph answered the one
+    before), wait until the recorder has each of the frames' outputs (or none came for settle_s), stop. True if
+    it played."""
     from ..core.bags import BagSource
     from ..core.drive_report import RECORDED_TOPICS
     from ..nodes.recorder import wait_for_recorded
@@ -127,11 +137,16 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
             names = list(stack.procs)
             # the graph's own readers by name: a count would be met by a viewer or recorder beside the graph
             readers = [f"{t}:={','.join(n for n in nodes if n in names)}" for t, nodes in DRIVE_READERS.items()]
+            topics = [t for t in DRIVE_READERS if t in BagSource(bag).topics]
+            steps = {}
+            if lockstep:
+                camera = next(t for t in topics if t.startswith("/camera/image_raw"))
+                steps = {"lockstep_topic": camera, "lockstep_answers": json.dumps(list(LOCKSTEP_ANSWERS))}
             replay = start_node("bag_replay", {
                 "bag_path": str(bag), "rate": rate, "wait_for_subscribers": 1,
                 "topic_readers": json.dumps(readers),
                 "wait_for_ready": "/dels3d/render/ready", "initial_pose_from": "/gnss_imu/pose",
-                "topics": json.dumps([t for t in DRIVE_READERS if t in BagSource(bag).topics])})
+                "topics": json.dumps(topics), **steps})
             if replay.wait() != 0:
                 print("error: the replay failed (see its log above)", file=sys.stderr)
                 return False
@@ -179,14 +194,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     r = ds.rounds[test_round]
+    lockstep = not args.realtime
+    mode = ("in lockstep: each frame once the graph answered the one before (--realtime: at the bag's pace)"
+            if lockstep else "at the bag's pace (--realtime)")
+    print(f"demo: replaying {mode}", flush=True)
     if not replay_through_stack(stack_for(args.params, args.dataset, recording, car), bag, len(r.frames), args.rate,
-                                args.settle):
+                                args.settle, lockstep=lockstep):
         return 1
     frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
     rec = DriveRecording.read(recording, interface_msg_dirs())
     rec.mounting = car.mounting
     truth_of = lambda s: ds.labels(test_round, frame_of[s])
-    figures = drive_figures(rec, list(r.stamps_ns), truth_of)
+    figures = {"replay": "lockstep" if lockstep else "real time", **drive_figures(rec, list(r.stamps_ns), truth_of)}
     # the segmenter's image-only model on the same frames: what the prior adds, class by class
     alone = image_only_segmentation(lambda s: ds.image(test_round, frame_of[s]), list(r.stamps_ns))
     without = segmentation_figures(alone, list(r.stamps_ns), truth_of)
@@ -207,7 +226,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _print_figures(f: dict, wall_s: float) -> None:
-    print(f"demo: {f['frames']} frames replayed through the graph in {wall_s:.0f} s; {f['frames_with_refined']} got "
+    print(f"demo: {f['frames']} frames replayed ({f['replay']}) through the graph in {wall_s:.0f} s; "
+          f"{f['frames_with_refined']} got "
           f"a refined pose, {f['frames_with_segmentation']} a segmentation")
     if "refined_translation_m" in f:
         print("  median pose error  translation  rotation   (frames holding all three poses)")

@@ -19,6 +19,7 @@ from .labels import DEFAULT_TABLE
 # key, what it is, unit, the paper's Zpark figure (DeLS-3D Tables 1 and 2), our target (the localization issue's)
 FIGURE_ROWS = (
     ("frames", "frames in the drive", "", "", ""),
+    ("replay", "how the drive was played (lockstep: each frame once the graph answered the one before)", "", "", ""),
     ("frames_with_cnn", "frames with a pose CNN pose", "", "", "every frame"),
     ("frames_with_refined", "frames with a refined pose", "", "", "every frame"),
     ("frames_with_segmentation", "frames with a segmentation", "", "", "every frame"),

@@ -1,5 +1,10 @@
 """bag_replay: plays a drive bag (rosbag2 directory or bare .mcap) onto its topics, paced by its log
-times, header stamps untouched (messages go out as the serialized bytes in the bag)."""
+times, header stamps untouched (messages go out as the serialized bytes in the bag).
+
+With `lockstep_topic` (the camera's) each of its messages after the first goes out only once the graph has
+answered the one before on every `lockstep_answers` topic (a message with its header stamp), or after
+`lockstep_timeout` (counted): a recorded drive then gives the same figures on a slow or busy machine as on a
+calm one. The rest of the bag keeps its pace around those waits."""
 
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
 from ..core.bags import BagError, BagSource
+from ..core.stamps import serialized_header_stamp_ns
 from .diagnostics import Diagnostics
 from .qos import LATCHED
 from .runner import GuardedNode, StartupError, declare, run_node
@@ -57,10 +63,22 @@ class BagReplay(GuardedNode):
         depth = int(declare(self, "queue_depth", 100, "publisher history depth"))
         self.progress_period = float(declare(self, "progress_period", 5.0, "seconds between progress lines; 0: none"))
         publish_clock = bool(declare(self, "publish_clock", False, "publish /clock from the bag's log times"))
+        self.lockstep_topic = declare(self, "lockstep_topic", "", "a topic of the bag (the camera's) whose next "
+                                      "message goes out only once every lockstep_answers topic has answered the "
+                                      "last one (same header stamp); empty: play at the bag's pace")
+        self.lockstep_answers = [t for t in declare(self, "lockstep_answers", [""], "the graph's topics that "
+                                                    "answer each lockstep_topic message (with its stamp)") if t]
+        self.lockstep_timeout = float(declare(self, "lockstep_timeout", 10.0, "seconds to wait for the answers "
+                                              "before sending the next frame anyway (counted as a timeout)"))
+        if self.lockstep_topic and not self.lockstep_answers:
+            raise StartupError("bag_replay: parameter lockstep_topic needs lockstep_answers (the topics that answer)")
         try:
             self.source = BagSource(path)
             self.topics = topics or sorted(self.source.topics)
             self.source.check_topics(self.topics)
+            if self.lockstep_topic and self.lockstep_topic not in self.topics:
+                raise BagError(f"lockstep_topic {self.lockstep_topic!r} is not among the topics played "
+                               f"({self.topics})")
         except BagError as e:
             raise StartupError(f"bag_replay: parameter bag_path={path!r}: {e}") from None
         if self.source.warning:
@@ -149,6 +167,8 @@ class BagReplay(GuardedNode):
         waits = self.wait_subs or self.topic_subs
         if waits and self.ready_topic and not self._wait_for_subscribers():     # those discovered meanwhile
             return 1
+        if self.lockstep_topic and not self._subscribe_answers():
+            return 1
         stop = start + int(self.duration * 1e9) if self.duration > 0 else None
         while True:
             ok = self._play(start, stop)
@@ -162,9 +182,14 @@ class BagReplay(GuardedNode):
         played, t0_wall, t0_bag = 0, time.monotonic(), None
         next_report = t0_wall + self.progress_period
         next_diag = t0_wall
+        pending = None             # the stamp of the last lockstep frame sent
         try:
             for msg in self.source.messages(self.topics, start, stop):
                 t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
+                if msg.topic == self.lockstep_topic:
+                    if pending is not None:
+                        t0_wall += self._await_answers(pending)     # the bag's pace resumes after the wait
+                    pending = serialized_header_stamp_ns(msg.data)
                 if self.rate > 0:
                     delay = t0_wall + (msg.log_time_ns - t0_bag) / 1e9 / self.rate - time.monotonic()
                     if delay > 0:
@@ -185,15 +210,62 @@ class BagReplay(GuardedNode):
                 if self.progress_period > 0 and now >= next_report:
                     next_report += self.progress_period
                     self._report(played, msg.log_time_ns, t0_wall)
-        except BagError as e:
+        except (BagError, ValueError) as e:
             self.get_logger().error(f"replay stopped: {e}; {played} messages played")
             self.stats.error(str(e))
             self.diag.publish()
             return False
+        if pending is not None:
+            self._await_answers(pending)
+            c = self.stats.values
+            self.get_logger().info(f"lockstep on {self.lockstep_topic}: {c.get('lockstep_answered', 0)} frames "
+                                   f"answered, {c.get('lockstep_timeouts', 0)} timed out after "
+                                   f"{self.lockstep_timeout:g} s")
         self.diag.publish()
         self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
                                f"in {time.monotonic() - t0_wall:.1f} s")
         return True
+
+    def _subscribe_answers(self) -> bool:
+        """Subscriptions to the answer topics, of the types and reliability their publishers have; False (logged)
+        if one has no publisher within wait_timeout."""
+        self.answered: dict[str, set[int]] = {t: set() for t in self.lockstep_answers}
+        deadline = time.monotonic() + self.wait_timeout
+        for topic in self.lockstep_answers:
+            while not (infos := self.get_publishers_info_by_topic(topic)):
+                if time.monotonic() > deadline:
+                    self.get_logger().error(f"lockstep: nothing publishes {topic} after {self.wait_timeout} s")
+                    return False
+                time.sleep(0.05)
+            qos = QoSProfile(depth=100, reliability=infos[0].qos_profile.reliability)
+            self.create_subscription(message_class(infos[0].topic_type), topic,
+                                     lambda data, t=topic: self._on_answer(t, data), qos, raw=True)
+        return True
+
+    def _on_answer(self, topic: str, data: bytes) -> None:
+        try:
+            self.answered[topic].add(serialized_header_stamp_ns(data))
+        except ValueError as e:
+            self.stats.drop(self.get_logger(), f"lockstep answer on {topic} dropped: {e}")
+
+    def _await_answers(self, stamp: int) -> float:
+        """Spin until every answer topic has a message stamped `stamp`, or lockstep_timeout; the seconds waited."""
+        t0 = time.monotonic()
+        while any(stamp not in got for got in self.answered.values()):
+            if time.monotonic() - t0 > self.lockstep_timeout:
+                missing = [t for t, got in self.answered.items() if stamp not in got]
+                why = (f"lockstep: no answer on {', '.join(missing)} for the frame stamped {stamp} after "
+                       f"{self.lockstep_timeout:g} s: sending the next")
+                self.stats.count("lockstep_timeouts")
+                self.stats.error(why)
+                self.get_logger().warning(why, throttle_duration_sec=5.0)
+                break
+            rclpy.spin_once(self, timeout_sec=0.01)
+        else:
+            self.stats.count("lockstep_answered")
+        for got in self.answered.values():        # what is answered is not awaited again
+            got.difference_update([s for s in got if s <= stamp])
+        return time.monotonic() - t0
 
     def _flush(self) -> None:
         """Wait until reliable subscribers have every message: an exiting publisher drops what is in flight."""
