@@ -16,3 +16,6 @@ bag_replay:
     initial_pose_from: ""     # e.g. /gnss_imu/pose: its first message goes out on /initialpose while waiting
     queue_depth: 100
     publish_clock: false
+    lockstep_topic: ""        # e.g. /camera/image_raw: its next message waits until lockstep_answers answered it
+    lockstep_answers: [""]    # e.g. ["/dels3d/pose/refined", "/dels3d/segmentation"] (what dels3d demo waits for)
+    lockstep_timeout: 10.0    # s; then the next frame goes anyway, counted
