@@ -160,27 +160,6 @@ def test_the_search_finds_poses_four_to_five_metres_along_the_road(tiny):
     assert np.mean(found) >= 0.8, found
 
 
-def test_the_search_finds_headings_ten_degrees_off_that_the_search_along_the_road_alone_does_not(tiny):
-    # the CNN's heading on turns: 4-20 deg off, beyond one solve's basin
-    ds, render = tiny
-    r = ds.rounds[ds.split("test")[0]]
-    cov = np.diag([1.0] * 3 + [np.deg2rad(1.0) ** 2] * 3)
-    found = {}
-    for yaw in (0.0, 12.0):
-        aligner = _aligner(ds, render, 1, search_yaw_deg=yaw)
-        hits = []
-        for k in range(0, len(r.frames), 6):
-            truth = r.poses[k]
-            for sign in (1, -1):
-                turned = truth.as_matrix()
-                turned[:3, :3] = exp_so3(np.r_[0.0, 0.0, np.deg2rad(10.0 * sign)]) @ turned[:3, :3]
-                res = aligner.align(_truth_labels(ds, k), Pose.from_matrix(turned), cov)
-                hits.append(res.converged and np.rad2deg(rotation_error(res.pose, truth)) < 0.6
-                            and translation_error(res.pose, truth) < 0.2)
-        found[yaw] = np.mean(hits)
-    assert found[12.0] >= 0.8 and found[0.0] <= 0.5, found
-
-
 def test_an_alignment_with_nothing_to_align_gives_the_start_pose_back_and_says_why(tiny):
     ds, render = tiny
     pose = ds.rounds[ds.split("test")[0]].poses[0]

@@ -19,12 +19,12 @@ from .alignment import (
 from .camera import PinholeCamera
 from .geometry import Pose, rotation_error
 
-# The tracker's solve: one render at the segmenter's size with 4 px splats, no search (the search is for
-# (re)initialisation). The odometry's prediction is close enough for one level: on `small` this gives the
-# refined pose of a 152 + 304 schedule at 2 px (README "Pose by alignment") in 32 ms instead of 72. Its inlier
-# share may fall to 0.2: the prediction's tight prior and the gate hold it, and fast turns (60-90 deg/s) keep
-# fewer boundaries within the truncation.
-TRACK_CONFIG = AlignmentConfig(levels=((304, 256),), renders_per_level=(1,), lod_pixels=(4.0,), min_inliers=0.2)
+# The tracker's solve: one render at the segmenter's size (2 px splats), one solve, no search (the search is for
+# (re)initialisation). The odometry's prediction is close enough for one level: on `small` it gives the refined
+# pose of a 152 + 304 schedule in 52 ms instead of 72 (README "Pose by alignment"; 4 px splats, 32 ms, held
+# rotation 0.4 deg off on tiny's 7 m frames). Its inlier share may fall to 0.2: the prediction's prior and the
+# gate hold it, and fast turns (60-90 deg/s) keep fewer boundaries within the truncation.
+TRACK_CONFIG = AlignmentConfig(levels=((304, 256),), renders_per_level=(1,), lod_pixels=(2.0,), min_inliers=0.2)
 SEARCH_CONFIG = AlignmentConfig(search_m=6.0)
 
 
@@ -48,9 +48,7 @@ class TrackPolicy:
     """When the track is trusted, and how unsure its prediction is."""
 
     max_gap_s: float = 1.0            # a longer gap between frames ends the track
-    # the prediction's prior sigma (per axis) over one frame: odometry is good to centimetres over one; 0.3 m
-    # let the 4 px track slide 2-3 m along straight roads over a few frames
-    motion_sigma_m: float = 0.15
+    motion_sigma_m: float = 0.3       # the prediction's prior sigma (per axis) over one frame
     motion_sigma_deg: float = 0.5
     turn_share: float = 0.5           # without odometry: the rotation sigma grows by this share of the last turn
     agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's position

@@ -61,10 +61,6 @@ class AlignmentConfig:
     search_m: float = 0.0            # along-track search +- this (m) before the solve; 0: none
     search_step_m: float = 1.0
     search_keep: int = 3             # best candidates of the search, solved at the first level; the lowest goes on
-    # and +- this heading (deg, about the map's up) in these steps at each shift: the CNN's heading errs by 4-20
-    # deg on turns, beyond the solve's basin; 0: none
-    search_yaw_deg: float = 0.0
-    search_yaw_step_deg: float = 6.0
 
 
 @dataclass
@@ -404,22 +400,18 @@ class Aligner:
         return ChamferProblem(bf, x, k, self.config, self.cameras[-1].width)
 
     def _search(self, bf: BoundaryField, m0: np.ndarray, rng, clock) -> list[tuple[np.ndarray, float]]:
-        """Shifts along the camera's heading (level with the ground), at each heading of the yaw search, each
-        scored by the chamfer cost of its own render's points; the best search_keep."""
+        """Shifts along the camera's heading (level with the ground), each scored by the chamfer cost of its own
+        render's points; the best search_keep."""
         cfg = self.config
         forward = _level_heading(m0)
-        yaws = np.arange(-cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg) \
-            if cfg.search_yaw_deg > 0 else np.zeros(1)
         scored = []
-        for yaw in yaws:
-            for s in np.arange(-cfg.search_m, cfg.search_m + 1e-9, cfg.search_step_m):
-                m = m0.copy()
-                m[:3, :3] = exp_so3(np.r_[0.0, 0.0, np.deg2rad(yaw)]) @ m0[:3, :3]
-                m[:3, 3] += s * forward
-                problem = self._problem(0, bf, m, rng, clock)
-                r, _ = problem.residuals(m, jacobian=False)
-                cost = float(np.mean(_huber(r, cfg.huber_px))) if len(r) >= cfg.min_points else np.inf
-                scored.append((cost, float(s), m))
+        for s in np.arange(-cfg.search_m, cfg.search_m + 1e-9, cfg.search_step_m):
+            m = m0.copy()
+            m[:3, 3] += s * forward
+            problem = self._problem(0, bf, m, rng, clock)
+            r, _ = problem.residuals(m, jacobian=False)
+            cost = float(np.mean(_huber(r, cfg.huber_px))) if len(r) >= cfg.min_points else np.inf
+            scored.append((cost, float(s), m))
         scored.sort(key=lambda c: c[0])
         return [(m, s) for _, s, m in scored[:cfg.search_keep]]
 
@@ -463,9 +455,6 @@ class Aligner:
         d = deviation(m0, res.pose.as_matrix())
         along = _level_heading(m0) @ m0[:3, :3]            # the heading in the camera frame
         d[:3] -= along * np.clip(d[:3] @ along, -cfg.search_m, cfg.search_m)   # the search's range is allowed
-        up = m0[2, :3]                                       # the map's up in the camera frame
-        yaw = np.deg2rad(cfg.search_yaw_deg)
-        d[3:] -= up * np.clip(d[3:] @ up, -yaw, yaw)
         sigmas = float(np.sqrt(d @ prior_info @ d))
         if sigmas > cfg.gate_sigma:
             return refuse(f"moved {sigmas:.1f} prior sigmas (gate {cfg.gate_sigma})")
