@@ -118,7 +118,7 @@ def test_covariances_go_to_the_camera_frame_and_back():
 
 def test_the_tracker_takes_a_pose_a_fifth_of_a_metre_and_0_4_deg_off_back_to_the_truth(tiny):
     # the tracker's regime: its start is the last aligned pose carried one frame by odometry (from 0.5 m / 1 deg
-    # its one solve runs out of iterations on 8 of 11 frames and says so; from there the search is for)
+    # its one solve runs out of iterations on 7 of 11 frames and says so; from there the search is for)
     ds, render = tiny
     r = ds.rounds[ds.split("test")[0]]
     aligner = _aligner(ds, render, 0)
@@ -137,8 +137,8 @@ def test_the_tracker_takes_a_pose_a_fifth_of_a_metre_and_0_4_deg_off_back_to_the
         assert np.all(np.linalg.eigvalsh(res.covariance) > 0) and np.trace(res.covariance) < np.trace(cov)
     assert len(after) >= 9, after
     t, rot = np.median(after, axis=0)
-    # measured 0.076 m / 0.33 deg: the map is LiDAR points 5 cm apart splatted at 4 px, the labels a mesh's
-    assert t < 0.12 and rot < 0.4, after
+    # measured 0.056 m / 0.20 deg: the map is LiDAR points 5 cm apart and splatted, the labels a mesh's
+    assert t < 0.1 and rot < 0.3, after
     assert np.median(before, axis=0)[0] == pytest.approx(0.2)
 
 
