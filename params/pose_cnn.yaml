@@ -17,3 +17,4 @@ pose_cnn:
     base_frame: base_link
     camera_frame: camera_optical
     camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # identity: from /tf_static
+    max_age_s: 0.5           # s; a frame input that waited longer since it was published is skipped (newest first)

@@ -105,12 +105,14 @@ def noisy_test_round(ds, seed: int):
 def graph(tiny_dataset):
     rclpy.init()
     procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
-             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
+             # every frame worked on however late (max_age_s 0): this module counts each one, floods included
+             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0, "max_age_s": 0.0}),
              # the images as a replay sends them, reliably: every one of the fuzz test's mutants must arrive
              # (best effort lost 3 to 7 of 1023 under load)
-             NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable"}), NodeProcess("pose_gru", {}),
+             NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable", "max_age_s": 0.0}),
+             NodeProcess("pose_gru", {}),
              NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S,
-                                       "camera_reliability": "reliable"})]
+                                       "camera_reliability": "reliable", "max_age_s": 0.0})]
     yield from driven(tiny_dataset, procs)
 
 

@@ -5,6 +5,7 @@ its nodes with autostart false and drives the transitions over the lifecycle ser
 
 from __future__ import annotations
 
+import functools
 import traceback
 
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -110,7 +111,10 @@ class ManagedNode(GuardedNode, LifecycleNode):
         return super().create_subscription(msg_type, topic, callback, qos_profile, *args, **kwargs)
 
     def _while_active(self, callback):
-        return lambda msg: callback(msg) if self.active else None
+        @functools.wraps(callback)        # rclpy reads the callback's signature: (msg) or (msg, message_info)
+        def call(*args):
+            return callback(*args) if self.active else None
+        return call
 
     def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
         return super().create_service(

@@ -37,6 +37,7 @@ from .camera_image import (
     subscribe_camera_image,
 )
 from .diagnostics import Diagnostics
+from .freshness import FRESHNESS_PARAMS, Freshness
 from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
 from .runner import Param, StartupError, declare_params, run_node
@@ -59,6 +60,7 @@ PARAMS = (
                                    "empty: the one the package ships"),
     *CAMERA_IMAGE_PARAMS,
     *VEHICLE_PARAMS,
+    *FRESHNESS_PARAMS,
 )
 
 
@@ -108,10 +110,11 @@ class PoseCNNNode(ManagedNode):
         self.covariance = ResidualCovariance.for_passes(self.iterations)
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
+        self.fresh = Freshness(float(p["max_age_s"]), self.stats)     # images only: a label map answers one
         self.aspect = CameraAspectGuard(self, p, self.corrector.input_size, path, "dels3d train pose-cnn DATASET",
                                         self.stats)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
-        self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
+        self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
                                               lambda why: self.stats.drop(self.get_logger(), why))
         self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"

@@ -41,6 +41,7 @@ from ..core.semantic_map import road_block_cells, splat_range_for_spacing, tile_
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
+from .freshness import FRESHNESS_PARAMS, Freshness
 from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
 from .qos import CAMERA_RELIABILITY, LATCHED, camera_qos
@@ -101,6 +102,7 @@ class Renderer(ManagedNode):
                                                           "taken as lost: the graph relocalizes from GPS/IMU")))
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
         self.camera_reliability = str(declare_params(self, [CAMERA_RELIABILITY])[CAMERA_RELIABILITY.name])
+        self.max_age_s = float(declare_params(self, FRESHNESS_PARAMS)["max_age_s"])
 
     def configure(self) -> None:
         self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
@@ -118,6 +120,8 @@ class Renderer(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss",
                                                      "gnss_gate")}
+        # a camera frame or a refined pose that waited too long is not rendered: its frame has newer ones behind
+        self.fresh = {g: Freshness(self.max_age_s, self.stats[g]) for g in ("render_coarse", "render_refined")}
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
@@ -164,7 +168,9 @@ class Renderer(ManagedNode):
 
     # --- inputs ----------------------------------------------------------------------
 
-    def on_camera_info(self, msg: CameraInfo) -> None:
+    def on_camera_info(self, msg: CameraInfo, info: dict) -> None:
+        if self.fresh["render_coarse"].stale(info):
+            return
         try:
             cam = conv.msg_to_camera(msg)
         except ValueError as e:
@@ -211,11 +217,12 @@ class Renderer(ManagedNode):
         self._request_tiles(pose.t)
         self._cover_frames()
 
-    def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
+    def on_refined_pose(self, msg: PoseWithCovarianceStamped, info: dict) -> None:
         with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
             self._track_covariance = conv.msg_to_covariance(msg.pose.covariance)
-        self.on_pose(msg, "render_refined", False)
+        if not self.fresh["render_refined"].stale(info):
+            self.on_pose(msg, "render_refined", False)
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:

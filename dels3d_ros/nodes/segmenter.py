@@ -28,6 +28,7 @@ from .camera_image import (
     subscribe_camera_image,
 )
 from .diagnostics import Diagnostics
+from .freshness import FRESHNESS_PARAMS, Freshness
 from .managed import ManagedNode
 from .runner import Param, StartupError, declare_params, run_node
 
@@ -45,6 +46,7 @@ PARAMS = (
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
     *CAMERA_IMAGE_PARAMS,
+    *FRESHNESS_PARAMS,
 )
 MAX_ASPECT_DIFFERENCE = 0.02      # a label map of another size but this aspect is rescaled; of another aspect, refused
 
@@ -69,11 +71,12 @@ class SegmenterNode(ManagedNode):
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("segmenter")
+        self.fresh = Freshness(float(p["max_age_s"]), self.stats)     # images only: a label map answers one
         self.stats.values["prior"] = "waiting for the first frame"
         self.aspect = CameraAspectGuard(self, p, self.size, paths[0], "dels3d train segnet DATASET", self.stats)
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
-        self.rectify = subscribe_camera_image(self, p, lambda m: self.on_input("image", m),
+        self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
                                               lambda why: self.stats.drop(self.get_logger(), why))
         self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
         # runs only while images wait for their label map: an idle node costs nothing
