@@ -43,7 +43,8 @@ def tiny(tiny_dataset):
 
 def _aligner(ds, render, which: int, **changes):
     """The tracker's (0) or the search's (1) aligner for true labels (no offset), as the node makes them."""
-    config = configs_for((304, 256), ds.camera, label_offset_px=0.0)[which]
+    configs = configs_for((304, 256), ds.camera, label_offset_px=0.0)
+    config = (configs.track, configs.search)[which]
     return Aligner(render, ds.camera, replace(config, **changes), splat=render.splat)
 
 
@@ -118,7 +119,7 @@ def test_covariances_go_to_the_camera_frame_and_back():
 
 def test_the_tracker_takes_a_pose_a_fifth_of_a_metre_and_0_4_deg_off_back_to_the_truth(tiny):
     # the tracker's regime: its start is the last aligned pose carried one frame by odometry (from 0.5 m / 1 deg
-    # its one solve runs out of iterations on 7 of 11 frames and says so; from there the search is for)
+    # its one solve runs out of iterations on 8 of 11 frames and says so; from there the search is for)
     ds, render = tiny
     r = ds.rounds[ds.split("test")[0]]
     aligner = _aligner(ds, render, 0)
@@ -137,8 +138,8 @@ def test_the_tracker_takes_a_pose_a_fifth_of_a_metre_and_0_4_deg_off_back_to_the
         assert np.all(np.linalg.eigvalsh(res.covariance) > 0) and np.trace(res.covariance) < np.trace(cov)
     assert len(after) >= 9, after
     t, rot = np.median(after, axis=0)
-    # measured 0.056 m / 0.20 deg: the map is LiDAR points 5 cm apart and splatted, the labels a mesh's
-    assert t < 0.1 and rot < 0.3, after
+    # measured 0.076 m / 0.33 deg: the map is LiDAR points 5 cm apart splatted at 4 px, the labels a mesh's
+    assert t < 0.12 and rot < 0.4, after
     assert np.median(before, axis=0)[0] == pytest.approx(0.2)
 
 
@@ -188,14 +189,18 @@ def test_the_tracker_carries_the_track_by_odometry_and_falls_back_to_the_search_
     track = AlignmentTrack(render, ds.camera, *configs_for((304, 256), ds.camera, label_offset_px=0.0),
                            TrackPolicy(max_gap_s=2.0), splat=render.splat)
     cnn_cov = np.diag([1.5 ** 2] * 3 + [np.deg2rad(1.5) ** 2] * 3)
-    modes, errors = [], []
+    modes, errors, renders = [], [], []
     for k in range(6):
         motion = None if k == 0 else r.poses[k - 1].inverse() @ r.poses[k]
         out = track.update(stamps[k], _truth_labels(ds, k), _nudged(r.poses[k], 1.5, 1.0, k),
                            cnn_cov, motion)
         modes.append(out.mode)
         errors.append(translation_error(out.result.pose, r.poses[k]))
+        renders.append(out.result.renders)
     assert modes[0] == "search" and modes[1:] == ["track"] * 5, modes
+    # tiny's frames are 7 m apart, past TrackPolicy.far_m: each tracked one is solved coarse to fine (2 renders)
+    hops = [translation_error(r.poses[k - 1], r.poses[k]) for k in range(1, 6)]
+    assert renders[1:] == [1 if h <= TrackPolicy().far_m else 2 for h in hops] and max(hops) > 4, (renders, hops)
     assert np.median(errors) < 0.1 and max(errors) < 0.3, errors
     track.reset()
     assert track.predict(stamps[1], None) is None

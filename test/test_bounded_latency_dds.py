@@ -64,7 +64,8 @@ def test_beside_two_cpu_hogs_an_overfed_graph_skips_stale_frames_and_keeps_its_l
     latency = np.array([published[s] - sent[s] for s in got]) * 1e-9
     skipped = {n: int(diagnostics(node, g, n).get("skipped", 0))
                for n, g in (("pose_cnn", "pose_cnn"), ("segmenter", "segmenter"), ("renderer", "render_coarse"))}
-    print(f"refined: {len(got)} of {len(sent)}, latency p50 / p95 {np.percentile(latency, [50, 95])} s, skipped {skipped}")
+    print(f"refined: {len(got)} of {len(sent)}, latency p50 / p95 {np.percentile(latency, [50, 95])} s, "
+          f"skipped {skipped}")
     # measured here: 84 of 186 refined, p50 / p95 0.46 / 0.57 s; with max_age_s 0 every frame queues behind the
     # ones before it, 186 of 186 refined at 2.5 / 3.8 s, and a longer drive waits for its whole backlog
     assert len(got) >= 5 and np.percentile(latency, 95) < 1.5, (np.percentile(latency, [50, 95]), len(got), skipped)

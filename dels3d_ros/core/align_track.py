@@ -5,6 +5,7 @@ there is no track, the track disagrees with the CNN, or the cheap solve is refus
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,28 +20,38 @@ from .alignment import (
 from .camera import PinholeCamera
 from .geometry import Pose, rotation_error
 
-# The tracker's solve: one render at the segmenter's size (2 px splats), one solve, no search (the search is for
-# (re)initialisation). The odometry's prediction is close enough for one level: on `small` it gives the refined
-# pose of a 152 + 304 schedule in 52 ms instead of 72 (README "Pose by alignment"; 4 px splats, 32 ms, held
-# rotation 0.4 deg off on tiny's 7 m frames). Its inlier share may fall to 0.2: the prediction's prior and the
-# gate hold it, and fast turns (60-90 deg/s) keep fewer boundaries within the truncation.
-TRACK_CONFIG = AlignmentConfig(levels=((304, 256),), renders_per_level=(1,), lod_pixels=(2.0,), min_inliers=0.2)
+# The tracker's solve: one render at the segmenter's size with 4 px splats, one solve, no search (the search is for
+# (re)initialisation). The odometry's prediction is close enough for one level: on `small` this gives the refined
+# pose of a 152 + 304 schedule at 2 px (README "Pose by alignment") in 32 ms instead of 72. Its inlier share may
+# fall to 0.2: the prediction's prior and the gate hold it, and fast turns (60-90 deg/s) keep fewer boundaries
+# within the truncation.
+TRACK_CONFIG = AlignmentConfig(levels=((304, 256),), renders_per_level=(1,), lod_pixels=(4.0,), min_inliers=0.2)
+# ... and for a prediction carried far (TrackPolicy.far_m: a slow camera, frames skipped under load), coarse to
+# fine at 2 px: one level at 4 px left tiny's 7 m frames 0.2 m / 0.5 deg off, 15 % refused, against 0.11 / 0.24
+FAR_TRACK_CONFIG = AlignmentConfig(levels=((152, 128), (304, 256)), renders_per_level=(1, 1), lod_pixels=(4.0, 2.0),
+                                   min_inliers=0.2)
 SEARCH_CONFIG = AlignmentConfig(search_m=6.0)
 
 
-def configs_for(size: tuple[int, int], camera: PinholeCamera, track: AlignmentConfig = TRACK_CONFIG,
-                search: AlignmentConfig = SEARCH_CONFIG,
-                label_offset_px: float | None = None) -> tuple[AlignmentConfig, AlignmentConfig]:
-    """The tracker's and the search's configurations for a segmenter's labels at size (width, height) of the
-    camera: the finest level at its size, each coarser one half the one after, and its labels' offset (default:
-    a segmenter trained on labels downsampled from the camera's size with INTER_NEAREST, as ours are)."""
+class AlignConfigs(NamedTuple):
+    track: AlignmentConfig
+    far_track: AlignmentConfig
+    search: AlignmentConfig
+
+
+def configs_for(size: tuple[int, int], camera: PinholeCamera, configs: AlignConfigs | None = None,
+                label_offset_px: float | None = None) -> AlignConfigs:
+    """The tracker's, far tracker's and search's configurations (default: this module's) for a segmenter's labels
+    at size (width, height) of the camera: the finest level at its size, each coarser one half the one after, and
+    its labels' offset (default: a segmenter trained on labels downsampled from the camera's size with
+    INTER_NEAREST, as ours are)."""
     offset = nearest_downsample_offset(camera.width, size[0]) if label_offset_px is None else label_offset_px
 
     def fit(c: AlignmentConfig) -> AlignmentConfig:
         n = len(c.levels)
         levels = tuple((size[0] >> (n - 1 - i), size[1] >> (n - 1 - i)) for i in range(n))
         return replace(c, levels=levels, label_offset_px=(offset, offset))
-    return fit(track), fit(search)
+    return AlignConfigs(*map(fit, configs or AlignConfigs(TRACK_CONFIG, FAR_TRACK_CONFIG, SEARCH_CONFIG)))
 
 
 @dataclass(frozen=True)
@@ -48,7 +59,13 @@ class TrackPolicy:
     """When the track is trusted, and how unsure its prediction is."""
 
     max_gap_s: float = 1.0            # a longer gap between frames ends the track
-    motion_sigma_m: float = 0.3       # the prediction's prior sigma (per axis) over one frame
+    # the prediction's prior sigma (per axis): this much a frame, and motion_sigma_per_m of the distance it was
+    # carried (the wheel speed's scale error, and how much the view changed). Tight: at 0.3 m a frame the 4 px
+    # track slid 2-3 m along straight roads in a few frames (SynthTown small, 2 m a frame); loose enough for tiny's
+    # 7 m a frame, where 0.15 m held the track 1-2 m off
+    motion_sigma_m: float = 0.1
+    motion_sigma_per_m: float = 0.05
+    far_m: float = 4.0                # a prediction carried further than this is solved with the far tracker
     motion_sigma_deg: float = 0.5
     turn_share: float = 0.5           # without odometry: the rotation sigma grows by this share of the last turn
     agree_sigma: float = 5.0          # the prediction must lie within this many CNN sigmas of the CNN's position
@@ -70,10 +87,11 @@ class AlignmentTrack:
     """update(stamp, segmentation, CNN pose, CNN covariance, motion) -> the pose to publish, per frame."""
 
     def __init__(self, render: RenderFn, camera: PinholeCamera, track: AlignmentConfig = TRACK_CONFIG,
-                 search: AlignmentConfig = SEARCH_CONFIG, policy: TrackPolicy = TrackPolicy(),
-                 splat: np.ndarray | None = None) -> None:
+                 far_track: AlignmentConfig = FAR_TRACK_CONFIG, search: AlignmentConfig = SEARCH_CONFIG,
+                 policy: TrackPolicy = TrackPolicy(), splat: np.ndarray | None = None) -> None:
         """splat: the renderer's world splat sizes (Aligner)."""
         self.tracker = Aligner(render, camera, track, splat=splat)
+        self.far_tracker = Aligner(render, camera, far_track, splat=splat)
         self.searcher = Aligner(render, camera, search, splat=splat)
         self.policy = policy
         self.reset()
@@ -104,7 +122,9 @@ class AlignmentTrack:
         prediction = self.predict(stamp_s, motion)
         start = cnn_pose
         if prediction is not None and self._agrees(prediction[0], cnn_pose, cnn_cov):
-            res = self.tracker.align(labels, prediction[0], self._prediction_covariance(*prediction))
+            far = self._carried_m(prediction[0]) > self.policy.far_m
+            res = (self.far_tracker if far else self.tracker).align(labels, prediction[0],
+                                                                     self._prediction_covariance(*prediction))
             if res.converged:
                 return self._keep(stamp_s, TrackedAlignment(res, "track"), prediction, motion)
             start = prediction[0]        # on a turn, say, where the CNN's heading is worse than the track's
@@ -135,7 +155,12 @@ class AlignmentTrack:
 
     def _prediction_covariance(self, predicted: Pose, turn_deg: float) -> np.ndarray:
         """The prediction's prior: a frame's motion sigmas, grown with the frames carried since the last
-        aligned one (and, without odometry, with the turn it extrapolated)."""
+        aligned one and the distance carried (and, without odometry, with the turn it extrapolated)."""
         p, frames = self.policy, 1 + self.misses
+        variance_m2 = frames * p.motion_sigma_m ** 2 + (p.motion_sigma_per_m * self._carried_m(predicted)) ** 2
         sigma_rad = np.deg2rad(p.motion_sigma_deg + p.turn_share * turn_deg)
-        return covariance_to_map(predicted, frames * np.diag([p.motion_sigma_m ** 2] * 3 + [sigma_rad ** 2] * 3))
+        return covariance_to_map(predicted, np.diag([variance_m2] * 3 + [frames * sigma_rad ** 2] * 3))
+
+    def _carried_m(self, predicted: Pose) -> float:
+        """How far the prediction was carried from the last aligned pose."""
+        return float(np.linalg.norm(predicted.t - self.history[-1][1].t))

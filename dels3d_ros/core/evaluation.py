@@ -333,7 +333,7 @@ class PoseMethods:
             return self._aligned[key]
         labels = self.segmentation(r)
         camera = self.dataset.camera
-        track_config, search_config = configs_for(self._model("segnet", Segmenter).input_size, camera)
+        configs = configs_for(self._model("segnet", Segmenter).input_size, camera)
         splat = map_splat_table(self.smap)
         if method == "align":
             road = road_prior(self.smap)
@@ -341,14 +341,14 @@ class PoseMethods:
         else:
             starts = self._with_covariance(r, self._cnn("cnn_w_semantic", ALIGN_CNN_PASSES, r, noisy), ALIGN_CNN_PASSES)
         if method == "cnn_align_track":
-            track = AlignmentTrack(self.aligner_render, camera, track_config, search_config, splat=splat)
+            track = AlignmentTrack(self.aligner_render, camera, *configs, splat=splat)
             stamps = np.asarray(r.stamps_ns) / 1e9
             motions = self._odometry(r, noisy) or [None] * len(starts)
             motions[0] = None                       # the first frame's is from no frame
             results = [(o.result, o.mode) for o in (track.update(t, lb, p, c, u) for t, lb, (p, c), u in
                                                     zip(stamps, labels, starts, motions, strict=True))]
         else:
-            aligner = Aligner(self.aligner_render, camera, search_config, splat=splat)
+            aligner = Aligner(self.aligner_render, camera, configs.search, splat=splat)
             results = [(aligner.align(lb, p, c), "search") for lb, (p, c) in zip(labels, starts, strict=True)]
         self.alignments.setdefault(method, []).extend(results)
         self._aligned[key] = [(res.pose, res.covariance) for res, _ in results]
