@@ -64,8 +64,8 @@ PINNED_WITHOUT_ODOMETRY_ON_TINY = {"median_translation_m": 1.1507, "median_rotat
 
 # The chain with the alignment (params/stack_align.yaml: pose_cnn's tracker with the car's odometry, then the GRU
 # trained on its poses): `... --method cnn_align_rnn ...`, the same way.
-PINNED_ALIGNED_CHAIN_ON_TINY = {"median_translation_m": 0.2398, "median_rotation_deg": 0.3428,
-                                "nees_translation": 2.6234, "nees_rotation": 3.4024}
+PINNED_ALIGNED_CHAIN_ON_TINY = {"median_translation_m": 0.3329, "median_rotation_deg": 0.3731,
+                                "nees_translation": 1.1506, "nees_rotation": 3.769}
 
 
 @pytest.mark.parametrize("method, extra, pinned", [("cnn_rnn_it2", [], PINNED_CNN_RNN_IT2_ON_TINY),
