@@ -71,7 +71,7 @@ def test_the_replay_waits_for_ready_and_every_frame_is_rendered_with_its_tiles(p
         LabelMap, "/dels3d/render/coarse",
         lambda m: maps.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m), 100)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
-    renderer = NodeProcess("renderer", {})
+    renderer = NodeProcess("renderer", {"max_age_s": 0.0})       # every frame, however late: each is counted
     play = None
     try:
         # ready says the renderer's tiles are in, not that this process's subscription is matched yet
