@@ -1,5 +1,6 @@
 """bag_replay and recorder as real processes over DDS: a drive bag goes through and comes back."""
 
+import collections
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from node_process import NodeProcess, wait_until
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagError, BagSource
+from dels3d_ros.nodes.bag_replay import frames_marked
 
 TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]
 
@@ -240,3 +242,14 @@ def test_lockstep_sends_each_frame_once_the_graph_answered_the_one_before_and_co
         assert "no answer on /diagnostics" in never.output
     finally:
         stop(relay.p)
+
+
+def test_a_lockstep_frame_starts_at_its_first_message_so_the_last_frames_later_poses_go_before_the_wait():
+    m = collections.namedtuple("m", "topic log_time_ns")
+    # as a car records it: camera_info and image at 100 and 200, GPS/IMU on its own clock between and after
+    bag = [m("/info", 100), m("/image", 100), m("/gnss", 110), m("/gnss", 190), m("/info", 200), m("/image", 200),
+           m("/gnss", 200), m("/gnss", 210)]
+    marks = [(msg.topic, msg.log_time_ns) for msg, starts in frames_marked(bag, "/image") if starts]
+    assert marks == [("/info", 100), ("/info", 200)]
+    assert [msg for msg, _ in frames_marked(bag, "/image")] == bag          # every message, in order
+    assert not any(starts for _, starts in frames_marked(bag, ""))

@@ -32,6 +32,24 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
+def frames_marked(messages, topic: str):
+    """(message, whether the next frame of `topic` starts there) for a lockstep replay: at the first message logged
+    at or after that frame's, so that its camera_info waits with it and what was logged before it (the last
+    frame's GPS/IMU after its stamp, which the renderer waits for) goes first. One frame is read ahead; with no
+    topic, nothing starts a frame."""
+    if not topic:
+        yield from ((m, False) for m in messages)
+        return
+    held = []
+    for m in messages:
+        held.append(m)
+        if m.topic == topic:
+            first = next(i for i, h in enumerate(held) if h.log_time_ns >= m.log_time_ns)
+            yield from ((h, i == first) for i, h in enumerate(held))
+            held = []
+    yield from ((h, False) for h in held)
+
+
 class BagReplay(GuardedNode):
     def __init__(self) -> None:
         super().__init__("bag_replay")
@@ -184,11 +202,12 @@ class BagReplay(GuardedNode):
         next_diag = t0_wall
         pending = None             # the stamp of the last lockstep frame sent
         try:
-            for msg in self.source.messages(self.topics, start, stop):
+            for msg, frame_starts in frames_marked(self.source.messages(self.topics, start, stop),
+                                                   self.lockstep_topic):
                 t0_bag = msg.log_time_ns if t0_bag is None else t0_bag
+                if frame_starts and pending is not None:
+                    t0_wall += self._await_answers(pending)     # the bag's pace resumes after the wait
                 if msg.topic == self.lockstep_topic:
-                    if pending is not None:
-                        t0_wall += self._await_answers(pending)     # the bag's pace resumes after the wait
                     pending = serialized_header_stamp_ns(msg.data)
                 if self.rate > 0:
                     delay = t0_wall + (msg.log_time_ns - t0_bag) / 1e9 / self.rate - time.monotonic()
