@@ -198,6 +198,7 @@ class BagReplay(GuardedNode):
 
     def _play(self, start: int, stop: int | None) -> bool:
         played, t0_wall, t0_bag = 0, time.monotonic(), None
+        started = t0_wall          # t0_wall moves on by each lockstep wait; this does not
         next_report = t0_wall + self.progress_period
         next_diag = t0_wall
         pending = None             # the stamp of the last lockstep frame sent
@@ -222,13 +223,13 @@ class BagReplay(GuardedNode):
                 self.stats.count("played")
                 self.stats.values["bag_time_s"] = round((msg.log_time_ns - self.source.start_ns) / 1e9, 3)
                 # the pacing as published (a listener's receive times also measure its own load)
-                self.stats.values["pass_wall_s"] = round(now - t0_wall, 3)     # the first goes out at t0_wall
+                self.stats.values["pass_wall_s"] = round(now - started, 3)     # the first goes out at started
                 if now >= next_diag:
                     next_diag = now + 1.0
                     self.diag.publish()
                 if self.progress_period > 0 and now >= next_report:
                     next_report += self.progress_period
-                    self._report(played, msg.log_time_ns, t0_wall)
+                    self._report(played, msg.log_time_ns, started)
         except (BagError, ValueError) as e:
             self.get_logger().error(f"replay stopped: {e}; {played} messages played")
             self.stats.error(str(e))
@@ -242,7 +243,7 @@ class BagReplay(GuardedNode):
                                    f"{self.lockstep_timeout:g} s")
         self.diag.publish()
         self.get_logger().info(f"played {played} messages of {len(self.topics)} topics "
-                               f"in {time.monotonic() - t0_wall:.1f} s")
+                               f"in {time.monotonic() - started:.1f} s")
         return True
 
     def _subscribe_answers(self) -> bool:
