@@ -17,4 +17,5 @@ pose_cnn:
     base_frame: base_link
     camera_frame: camera_optical
     camera_in_base_link: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # identity: from /tf_static
-    max_age_s: 0.5           # s; a frame input that waited longer since it was published is skipped (newest first)
+    max_age_s: 0.5           # s; a frame input that waited longer since it was published is skipped
+    newest_first: true       # frame inputs at queue depth 1: the newest replaces the one waiting (counted as skipped)

@@ -11,4 +11,5 @@ segmenter:
     image_transport: raw     # raw: sensor_msgs/Image (rgb8, bgr8, mono8, bayer_*); compressed: JPEG/PNG on /camera/image_raw/compressed
     rectify: true            # with /camera/camera_info's distortion (K, D -> P); false: images rectified already
     camera_info_wait_s: 0.5  # at configure: a camera_info of an aspect the weights were not trained for is refused
-    max_age_s: 0.5           # s; a frame input that waited longer since it was published is skipped (newest first)
+    max_age_s: 0.5           # s; a frame input that waited longer since it was published is skipped
+    newest_first: true       # frame inputs at queue depth 1: the newest replaces the one waiting (counted as skipped)

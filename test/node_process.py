@@ -18,6 +18,8 @@ from dels3d_ros.core.noise import GpsImuNoise
 from dels3d_ros.nodes import conversions as conv
 
 GPS_IMU_COVARIANCE = GpsImuNoise().covariance().ravel().tolist()
+# a frame node's parameters for a test that counts every frame: none skipped, however late, none replaced
+EVERY_FRAME = {"max_age_s": 0.0, "newest_first": False}
 
 
 def spin_until(ex, cond, timeout):

@@ -120,12 +120,13 @@ def test_help_explains_each_command(args):
 
 
 def test_bench_map_on_a_dataset_serves_and_renders_its_drive_and_reports_each_nodes_memory(tiny_dataset, tmp_path):
-    res = run("bench", "map", "--dataset", str(tiny_dataset), "--frames", "6", "--rate", "4", "--bags",
+    # 4 s of drive: in a loaded suite the first tiles took longer than a 1.5 s one (CI: no complete label map)
+    res = run("bench", "map", "--dataset", str(tiny_dataset), "--frames", "12", "--rate", "3", "--bags",
               str(tmp_path), "--json")
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     (row,) = out["results"]
-    assert out["bench"] == "map_serving" and row["frames"] == 6 and row["label_maps"] == 6, row
-    assert 0 < row["complete_label_maps"] <= 6 and 0 < row["first_complete_label_map_s"] < 30, row
+    assert out["bench"] == "map_serving" and row["frames"] == 12 and row["label_maps"] == 12, row
+    assert 0 < row["complete_label_maps"] <= 12 and 0 < row["first_complete_label_map_s"] < 30, row
     assert row["peak_rss_mb"]["map_server"] > 50 and row["peak_rss_mb"]["renderer"] > 50
     assert row["renderer_cpu_ms_per_frame"] > 0 and row["renderer_cpu_over_first"] == 1.0

@@ -10,7 +10,7 @@ import rclpy
 from dels3d_msgs.msg import LabelMap
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovariance, PoseWithCovarianceStamped
-from node_process import NodeProcess, spin_until, spin_while_coming
+from node_process import EVERY_FRAME, NodeProcess, spin_until, spin_while_coming
 from rclpy.executors import SingleThreadedExecutor
 from scipy.spatial.transform import Rotation, Slerp
 from sensor_msgs.msg import CameraInfo
@@ -50,7 +50,7 @@ def graph(tiny_dataset):
     # SynthTown's slow camera: a pose may be 1.5 s from the next one
     # the mounting: /tf_static; the replay's camera_info reliably (a best-effort reader loses the first frames)
     renderer = NodeProcess("renderer", {"gnss_wait_s": 1.0, "gnss_max_gap_s": 2.0, "camera_reliability": "reliable",
-                                        "max_age_s": 0.0})      # every frame, however late: each is counted
+                                        **EVERY_FRAME})      # every frame, however late: each is counted
     # The renderer's label-map writer matched to this listener before any drive: a loaded run rendered all 31
     # frames and the first two went out before the writer had matched this (volatile) reader. Only a label map
     # received shows it: a warm-up frame, 100 s after the drives (their stamps jump back: the track restarts).

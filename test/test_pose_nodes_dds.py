@@ -8,7 +8,7 @@ import rclpy
 from dels3d_msgs.msg import LabelMap
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Path
-from node_process import NodeProcess, PosePlayer, spin_until, spin_while_coming
+from node_process import EVERY_FRAME, NodeProcess, PosePlayer, spin_until, spin_while_coming
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool
@@ -106,13 +106,13 @@ def graph(tiny_dataset):
     rclpy.init()
     procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
              # every frame worked on however late (max_age_s 0): this module counts each one, floods included
-             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0, "max_age_s": 0.0}),
+             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0, **EVERY_FRAME}),
              # the images as a replay sends them, reliably: every one of the fuzz test's mutants must arrive
              # (best effort lost 3 to 7 of 1023 under load)
-             NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable", "max_age_s": 0.0}),
+             NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable", **EVERY_FRAME}),
              NodeProcess("pose_gru", {}),
              NodeProcess("segmenter", {"threads": 1, "prior_timeout_s": SEG_TIMEOUT_S,
-                                       "camera_reliability": "reliable", "max_age_s": 0.0})]
+                                       "camera_reliability": "reliable", **EVERY_FRAME})]
     yield from driven(tiny_dataset, procs)
 
 

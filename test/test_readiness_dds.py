@@ -6,7 +6,7 @@ import pytest
 import rclpy
 from dels3d_msgs.msg import LabelMap
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from node_process import NodeProcess, PosePlayer, spin_until
+from node_process import EVERY_FRAME, NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Bool
 
@@ -71,7 +71,7 @@ def test_the_replay_waits_for_ready_and_every_frame_is_rendered_with_its_tiles(p
         LabelMap, "/dels3d/render/coarse",
         lambda m: maps.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m), 100)
     server = NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")})
-    renderer = NodeProcess("renderer", {"max_age_s": 0.0})       # every frame, however late: each is counted
+    renderer = NodeProcess("renderer", EVERY_FRAME)       # every frame, however late: each is counted
     play = None
     try:
         # ready says the renderer's tiles are in, not that this process's subscription is matched yet

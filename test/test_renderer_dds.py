@@ -96,34 +96,35 @@ def test_off_road_pose_is_moved_onto_the_road_and_flagged(graph):
 def test_bad_poses_are_dropped_counted_and_the_renderer_keeps_running(graph):
     ds, node, ex, _, renderer = graph
     r = ds.rounds["round_02"]
+
+    def dropped(group, n):
+        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
+                if s.name == f"renderer: {group}"]
+        return bool(vals) and int(vals[-1].get("dropped", 0)) >= n
+    # one at a time, each until it is counted: camera_info is newest first, so a burst would replace the bad ones
     bad = conv.pose_to_msg(r.poses[3])
     bad.position.y = math.nan
-    node.send(ds, bad, 7)
     far_q = conv.pose_to_msg(r.poses[3])
     far_q.orientation.w = 3.0
-    node.send(ds, far_q, 8)
     far = conv.pose_to_msg(r.poses[3])
     far.position.x = 1e30                     # finite, but no map is that large (overflowed the road prior)
-    node.send(ds, far, 9)
+    for n, (stamp, pose) in enumerate(((7, bad), (8, far_q), (9, far)), 1):
+        node.send(ds, pose, stamp)
+        assert spin_until(ex, lambda n=n: dropped("gnss", n), 10), renderer.output
     zero_focal = conv.camera_to_msg(ds.camera, conv.header(frame_id="camera_optical"))
     zero_focal.k = [0.0] * 9
-    node.info_pub.publish(zero_focal)
     # finite and > 0, so once accepted: the next render raised OverflowError and the renderer exited
     tiny_focal = conv.camera_to_msg(ds.camera, conv.header(frame_id="camera_optical"))
     tiny_focal.k = [1e-300, 0.0, 303.5, 0.0, 1e-300, 255.5, 0.0, 0.0, 1.0]
-    node.info_pub.publish(tiny_focal)
+    for n, info in enumerate((zero_focal, tiny_focal), 1):
+        node.info_pub.publish(info)
+        assert spin_until(ex, lambda n=n: dropped("inputs", n), 10), renderer.output
     node.send(ds, r.poses[3], 10)       # stamps far back (a looped replay): the GPS/IMU buffer starts again
     assert spin_until(ex, lambda: 10 in node.out, 10), renderer.output
     node.send(ds, r.poses[3], r.stamps_ns[3] + 2)
     assert spin_until(ex, lambda: r.stamps_ns[3] + 2 in node.out and 10 in node.out, 10), renderer.output
     assert node.out[10].camera_info.k[0] == pytest.approx(ds.camera.scaled(152, 128).fx)
     assert not {7, 8, 9} & set(node.out) and renderer.p.poll() is None
-
-    def dropped(group, n):
-        vals = [{kv.key: kv.value for kv in s.values} for arr in node.diag for s in arr.status
-                if s.name == f"renderer: {group}"]
-        return bool(vals) and int(vals[-1].get("dropped", 0)) >= n
-    assert spin_until(ex, lambda: dropped("gnss", 3) and dropped("inputs", 2), 5)
     assert "Traceback" not in renderer.output and "internal error" not in renderer.output
 
 

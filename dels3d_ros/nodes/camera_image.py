@@ -62,18 +62,19 @@ class Rectifier:
         return remap(rgb, self._maps)
 
 
-def subscribe_camera_image(node, params: dict, callback, drop) -> Rectifier:
-    """The camera image subscription the parameters ask for, and camera_info's when they rectify (a bad one
-    goes to drop(why)); the Rectifier for the images. StartupError naming a bad parameter."""
+def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100) -> Rectifier:
+    """The camera image subscription (of that queue depth) the parameters ask for, and camera_info's when they
+    rectify (a bad one goes to drop(why)); the Rectifier for the images. StartupError naming a bad parameter."""
     try:
         qos = camera_qos(str(params["camera_reliability"]))
     except ValueError as e:
         raise StartupError(str(e)) from None
     transport = params["image_transport"]
+    images = camera_qos(str(params["camera_reliability"]), depth)
     if transport == "raw":
-        node.create_subscription(Image, IMAGE_TOPIC, callback, qos)
+        node.create_subscription(Image, IMAGE_TOPIC, callback, images)
     elif transport == "compressed":
-        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, qos)
+        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, images)
     else:
         raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
     rectifier = Rectifier()

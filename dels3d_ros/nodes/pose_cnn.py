@@ -110,13 +110,16 @@ class PoseCNNNode(ManagedNode):
         self.covariance = ResidualCovariance.for_passes(self.iterations)
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_cnn")
-        self.fresh = Freshness(float(p["max_age_s"]), self.stats)     # images only: a label map answers one
+        self.fresh = Freshness(p, self.stats)
         self.aspect = CameraAspectGuard(self, p, self.corrector.input_size, path, "dels3d train pose-cnn DATASET",
                                         self.stats)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
+        # the renderer picks the frames (the newest when it falls behind) and this node follows: its label maps
+        # newest first, the images queued (each waits in the pairer for its label map)
         self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
                                               lambda why: self.stats.drop(self.get_logger(), why))
-        self.create_subscription(LabelMap, "/dels3d/render/coarse", lambda m: self.on_input("render", m), 100)
+        self.create_subscription(LabelMap, "/dels3d/render/coarse",
+                                 self.fresh.only(lambda m: self.on_input("render", m)), self.fresh.depth)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"
                                f"{self.corrector.input_size[1]}")
 

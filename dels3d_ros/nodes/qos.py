@@ -37,9 +37,9 @@ CAMERA_RELIABILITY = Param("camera_reliability", "best_effort",
                            "reliable (a reliable publisher such as bag_replay: nothing lost at the start)")
 
 
-def camera_qos(reliability: str) -> QoSProfile:
+def camera_qos(reliability: str, depth: int = 100) -> QoSProfile:
     """The camera subscriptions' QoS for a camera_reliability value; ValueError names a bad one."""
     policies = {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}
     if reliability not in policies:
         raise ValueError(f"parameter camera_reliability={reliability!r}: expected best_effort or reliable")
-    return QoSProfile(depth=100, reliability=policies[reliability])
+    return QoSProfile(depth=depth, reliability=policies[reliability])

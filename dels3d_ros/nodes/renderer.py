@@ -102,7 +102,7 @@ class Renderer(ManagedNode):
                                                           "taken as lost: the graph relocalizes from GPS/IMU")))
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
         self.camera_reliability = str(declare_params(self, [CAMERA_RELIABILITY])[CAMERA_RELIABILITY.name])
-        self.max_age_s = float(declare_params(self, FRESHNESS_PARAMS)["max_age_s"])
+        self.freshness_params = declare_params(self, FRESHNESS_PARAMS)
 
     def configure(self) -> None:
         self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
@@ -121,7 +121,7 @@ class Renderer(ManagedNode):
         self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss",
                                                      "gnss_gate")}
         # a camera frame or a refined pose that waited too long is not rendered: its frame has newer ones behind
-        self.fresh = {g: Freshness(self.max_age_s, self.stats[g]) for g in ("render_coarse", "render_refined")}
+        self.fresh = {g: Freshness(self.freshness_params, self.stats[g]) for g in ("render_coarse", "render_refined")}
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
@@ -149,10 +149,14 @@ class Renderer(ManagedNode):
             qos = camera_qos(self.camera_reliability)         # a replay's frames: reliable (qos.py says why)
         except ValueError as e:
             raise StartupError(str(e)) from None
-        self.create_subscription(CameraInfo, "/camera/camera_info", self.on_camera_info, qos)
+        coarse, refined = self.fresh["render_coarse"], self.fresh["render_refined"]
+        self.create_subscription(CameraInfo, "/camera/camera_info", coarse.only(self.on_camera_info), coarse.qos(qos))
         # deep queues: no pose may be lost while another callback (a 13 MB tile answer arriving) runs
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose", self.on_gnss_pose, 100)
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", self.on_refined_pose, 100)
+        # the same poses again, newest first, for their label maps: the track above wants each of them
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera",
+                                 refined.only(lambda m: self.on_pose(m, "render_refined", False)), refined.depth)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
@@ -168,9 +172,7 @@ class Renderer(ManagedNode):
 
     # --- inputs ----------------------------------------------------------------------
 
-    def on_camera_info(self, msg: CameraInfo, info: dict) -> None:
-        if self.fresh["render_coarse"].stale(info):
-            return
+    def on_camera_info(self, msg: CameraInfo) -> None:
         try:
             cam = conv.msg_to_camera(msg)
         except ValueError as e:
@@ -217,12 +219,10 @@ class Renderer(ManagedNode):
         self._request_tiles(pose.t)
         self._cover_frames()
 
-    def on_refined_pose(self, msg: PoseWithCovarianceStamped, info: dict) -> None:
+    def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
         with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
             self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
             self._track_covariance = conv.msg_to_covariance(msg.pose.covariance)
-        if not self.fresh["render_refined"].stale(info):
-            self.on_pose(msg, "render_refined", False)
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:

@@ -71,14 +71,18 @@ class SegmenterNode(ManagedNode):
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("segmenter")
-        self.fresh = Freshness(float(p["max_age_s"]), self.stats)     # images only: a label map answers one
+        self.fresh = Freshness(p, self.stats)
         self.stats.values["prior"] = "waiting for the first frame"
         self.aspect = CameraAspectGuard(self, p, self.size, paths[0], "dels3d train segnet DATASET", self.stats)
         self.pub = self.create_publisher(Image, "/dels3d/segmentation", 10)
         self.color_pub = self.create_publisher(Image, "/dels3d/segmentation/color", 10)
+        # the renderer picks the frames and this node follows: its label maps newest first, the images queued
+        # (each waits in the pairer for its label map, which comes after the pose CNN and the GRU)
         self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
                                               lambda why: self.stats.drop(self.get_logger(), why))
-        self.create_subscription(LabelMap, "/dels3d/render/refined", lambda m: self.on_input("render", m), 100)
+        self.create_subscription(LabelMap, "/dels3d/render/refined",
+                                 self.fresh.only(lambda m: self.on_input("render", m)),
+                                 self.fresh.depth)
         # runs only while images wait for their label map: an idle node costs nothing
         self.stale_timer = self.create_timer(max(self.timeout_s / 4, 0.02), self.on_timer)
         self.stale_timer.cancel()
@@ -98,8 +102,16 @@ class SegmenterNode(ManagedNode):
             self.stale_timer.reset()
 
     def on_timer(self) -> None:
-        for _, alone in self.pairer.take_stale("image", time.monotonic() - self.timeout_s):
-            self.segment(alone["image"], None)
+        now, max_age_s = time.monotonic(), self.fresh.max_age_ns * 1e-9
+        # images that waited for their label map past max_age_s too: the node fell behind, the newest of them goes
+        behind = self.pairer.take_stale("image", now - self.timeout_s - max_age_s) if max_age_s > 0 else []
+        alone = self.pairer.take_stale("image", now - self.timeout_s)
+        if behind and not alone:
+            alone = [behind.pop()]
+        if behind:
+            self.stats.count("skipped", len(behind))
+        for _, slot in alone:
+            self.segment(slot["image"], None)
         if not self.pairer.pending:
             self.stale_timer.cancel()
 
