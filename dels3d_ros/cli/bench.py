@@ -3,9 +3,9 @@ machine, the versions and a calibration workload (bench_common)."""
 
 from __future__ import annotations
 
-from . import bench_import, bench_map, bench_memory, bench_pose, bench_render, bench_seg, bench_stack
+from . import bench_import, bench_map, bench_memory, bench_pose, bench_render, bench_runtimes, bench_seg, bench_stack
 
-BENCHMARKS = (bench_map, bench_render, bench_stack, bench_pose, bench_seg, bench_import, bench_memory)
+BENCHMARKS = (bench_map, bench_render, bench_stack, bench_pose, bench_seg, bench_runtimes, bench_import, bench_memory)
 
 
 def add_parser(sub) -> None:
