@@ -42,6 +42,10 @@ def add_parser(bsub) -> None:
     st.add_argument("--idle-seconds", type=float, default=60.0,
                     help="before the first step, how long each node's CPU is measured with no input (default "
                          "%(default)s; 0: not measured)")
+    st.add_argument("--every-rate", action="store_true",
+                    help="play every rate, also past the first with drops: how the graph sheds when the camera is "
+                         "faster than the machine (a 30 frames/s camera: --rates 30 --every-rate); each step gives "
+                         "the outputs a second and the latency of those that came")
     st.add_argument("--no-single-process", action="store_true", help="skip the --single-process run")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_bench_stack)
@@ -101,9 +105,10 @@ def idle_cpu_pct(meter: NodeMeter, seconds: float) -> dict[str, float]:
     return {n: round(100 * (cpu1[n] - cpu0[n]) / dt, 2) for n in cpu1 if n in cpu0}
 
 
-def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, idle_s: float = 0.0) -> dict:
-    """Each node's idle CPU after the warm-up (when idle_s > 0); then whole frames published at each rate: the
-    highest rate with every output back, with its latencies."""
+def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, idle_s: float = 0.0,
+                     every_rate: bool = False) -> dict:
+    """Each node's idle CPU after the warm-up (when idle_s > 0); then whole frames published at each rate (up to
+    the first with drops, or every_rate): the highest rate with every output back, with its latencies."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import Image
 
@@ -140,7 +145,9 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, i
             time.sleep(3.0)
             cpu1 = meter.cpu_s()
             lat = {k: latencies(sent, received[k]) for k in OUTPUTS}
+            played_s = len(frames) / rate
             step = {"rate": rate, "drops": max(v["drops"] for v in lat.values()),
+                    **{f"{k}_per_s": round((len(sent) - v["drops"]) / played_s, 2) for k, v in lat.items()},
                     **{f"latency_{k}_{m}": v[m] for k, v in lat.items() for m in ("median_ms", "p95_ms")},
                     "cpu_ms_per_frame": {n: round((cpu1[n] - cpu0[n]) * 1e3 / len(frames), 1)
                                          for n in cpu1 if n in cpu0}}
@@ -150,6 +157,8 @@ def play_and_measure(frames: list[dict], rates: list[float], meter: NodeMeter, i
             queue = any(step[f"latency_{k}_median_ms"] is None or step[f"latency_{k}_median_ms"]
                         > 2 * first[f"latency_{k}_median_ms"] for k in OUTPUTS)
             if step["drops"] or queue:
+                if every_rate:
+                    continue
                 break
             best = step
         return {"best": best, "steps": steps, "idle_cpu_pct": idle,
@@ -212,7 +221,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
         stack = ProcessStack(config, Path(tmp), echo=False)
         try:
             multi = play_and_measure(frames, args.rates, NodeMeter({n: p.pid for n, p in stack.procs.items()}),
-                                     args.idle_seconds)
+                                     args.idle_seconds, args.every_rate)
         finally:
             stack.stop()
         progress(f"  stopped in {stack.stop_s:.1f} s: {stack.ended}")
@@ -223,7 +232,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
                                      "--params", str(_stack_file(config, Path(tmp)))],
                                     env=ros_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             try:
-                single = play_and_measure(frames, args.rates, NodeMeter({"stack": proc.pid}))
+                single = play_and_measure(frames, args.rates, NodeMeter({"stack": proc.pid}), 0.0, args.every_rate)
             finally:
                 stop(proc)
     best = multi["best"] or {"rate": 0.0, "drops": None}

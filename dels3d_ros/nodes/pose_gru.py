@@ -51,8 +51,8 @@ PARAMS = (
     Param("outage_cnn_inflation", 4.0, "in an outage with odometry and a GRU without it, the pose CNN's covariance "
           "is multiplied by this before it is fused with the dead reckoning (its errors are correlated while "
           "tracking)", (1.0, 1e6)),
-    Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers); "
-          "0: not published", (0, 100000)),
+    Param("path_length", 500, "refined poses kept on /dels3d/path/refined (nav_msgs/Path, latched, for viewers; "
+                              "published while one subscribes); 0: not kept", (0, 100000)),
 )
 
 
@@ -160,7 +160,8 @@ class PoseGRUNode(ManagedNode):
             if new_trajectory:
                 self.path.clear()       # a restarted GRU starts a new trajectory
             self.path.append(PoseStamped(header=out.header, pose=out.pose.pose))
-            self.path_pub.publish(Path(header=out.header, poses=list(self.path)))
+            if self.path_pub.get_subscription_count():      # 500 poses a frame for no viewer: a tenth of the node
+                self.path_pub.publish(Path(header=out.header, poses=list(self.path)))
 
     def on_set_pose(self, request: SetPose.Request, response: SetPose.Response) -> SetPose.Response:
         """The tracked pose set by hand: the GRU and the outage tracker start again from it, and it goes out as

@@ -1,8 +1,8 @@
 """segmenter: the camera image and the label map rendered at the refined pose, paired by exact stamp, into the
 segment CNN; class ids go out on /dels3d/segmentation (mono8) and the class colours blended over the image on
-/dels3d/segmentation/color (rgb8), both at the network's input size with the image's stamp. An image whose
-label map has not come within `prior_timeout_s` is segmented from the image alone (the image-only model),
-counted and said in /diagnostics, rather than waited for."""
+/dels3d/segmentation/color (rgb8, made only while something subscribes), both at the network's input size with
+the image's stamp. An image whose label map has not come within `prior_timeout_s` is segmented from the image
+alone (the image-only model), counted and said in /diagnostics, rather than waited for."""
 
 from __future__ import annotations
 
@@ -136,9 +136,10 @@ class SegmenterNode(ManagedNode):
             self.stats.values["prior"] = "label map rendered at the refined pose"
         hdr = conv.header(image_msg.header.stamp, image_msg.header.frame_id)
         self.pub.publish(conv.image_to_msg(ids, "mono8", hdr))
-        color = DEFAULT_TABLE.colorize(ids).astype(np.float32)
-        blended = (self.alpha * color + (1 - self.alpha) * image).astype(np.uint8)
-        self.color_pub.publish(conv.image_to_msg(blended, "rgb8", hdr))
+        if self.color_pub.get_subscription_count():           # for viewers only: none, no blend
+            color = DEFAULT_TABLE.colorize(ids)
+            blended = cv2.addWeighted(color, self.alpha, image, 1 - self.alpha, 0.0)
+            self.color_pub.publish(conv.image_to_msg(blended, "rgb8", hdr))
         self.stats.count("published")
         self.stats.processed((time.perf_counter() - t0) * 1e3)
 
