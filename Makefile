@@ -9,7 +9,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup demo test lint train colcon-check clean
+.PHONY: setup demo test test-unit test-graph test-tools lint train colcon-check clean
 setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm $(VENV)/.stamp-browser $(if $(filter 1,$(GPU)),$(VENV)/.stamp-gpu)
 
 # GPU=1: torch from PyTorch's CUDA index instead of the CPU build, the version constraints.txt pins (the nodes,
@@ -151,6 +151,11 @@ lint: setup
 TEST_WORKERS ?= 2
 test: lint
 	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
+
+# The tests by kind (markers, test/conftest.py): unit (no process, no DDS: before a push), graph (real nodes
+# over DDS), tools (the CLI and other processes). `make test` runs them all.
+test-unit test-graph test-tools: test-%: setup
+	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile -m $*
 
 # colcon build of this repo (both packages) with the venv as underlay, as on a full ROS 2 install.
 colcon-check: setup

@@ -126,5 +126,34 @@ SLOW_MODULES_FIRST = ("test_train_cmd.py", "test_restarts.py", "test_end_to_end.
 
 
 def pytest_collection_modifyitems(items):
+    # tests by kind: a module marked graph (real nodes over DDS) or tools (the CLI, other processes) says so in
+    # its pytestmark; every other test is a unit test (`make test-unit`), which the fixture below holds to it
+    for item in items:
+        if not any(item.get_closest_marker(kind) for kind in ("graph", "tools", "bench")):
+            item.add_marker(pytest.mark.unit)
     rank = {name: i for i, name in enumerate(SLOW_MODULES_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable: each module keeps its order
+
+
+@pytest.fixture(autouse=True)
+def unit_tests_start_no_process(request, monkeypatch):
+    """A unit test that starts one of this project's processes (a node, the CLI) or a ROS context fails, naming
+    the marker its module should carry (the session's shared fixtures, made before it, may; so may libraries'
+    own helpers: ldconfig, a spawned worker)."""
+    if request.node.get_closest_marker("unit") is None:
+        return
+    import subprocess
+
+    import rclpy
+
+    def refuse(what: str) -> None:
+        raise AssertionError(f"a unit test started {what}: mark {request.module.__name__} with "
+                             "`pytestmark = pytest.mark.graph` (nodes over DDS) or `.tools` (processes)")
+    popen = subprocess.Popen.__init__
+
+    def guarded_popen(self, args, *rest, **kwargs):
+        if "dels3d" in str(args):
+            refuse(f"a process ({args})")
+        popen(self, args, *rest, **kwargs)
+    monkeypatch.setattr(subprocess.Popen, "__init__", guarded_popen)
+    monkeypatch.setattr(rclpy, "init", lambda *a, **k: refuse("a ROS context"))

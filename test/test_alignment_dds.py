@@ -11,6 +11,8 @@ from dels3d_ros.core.geometry import rotation_error, translation_error
 from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):

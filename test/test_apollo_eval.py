@@ -13,6 +13,8 @@ from dels3d_ros.core.datasets.apollo_eval import euler_to_quaternions, score_sce
 from dels3d_ros.core.datasets.format import DatasetError
 from dels3d_ros.core.geometry import Pose
 
+pytestmark = pytest.mark.tools
+
 DATA = Path(__file__).parent / "data" / "apolloscape_eval"
 
 

@@ -12,6 +12,8 @@ from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
 from dels3d_ros.core.noise import GpsImuNoise
 
+pytestmark = pytest.mark.tools
+
 
 @pytest.fixture(scope="module")
 def bag(tiny_dataset, tmp_path_factory):

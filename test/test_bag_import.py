@@ -16,6 +16,8 @@ from dels3d_ros.core.mounting import Mounting
 from dels3d_ros.core.noise import GpsImuNoise
 from dels3d_ros.core.semantic_map import SemanticMap
 
+pytestmark = pytest.mark.tools
+
 # as `bag export --car` records it: 50 Hz GPS/IMU 13 ms after the camera, the camera 1.6 m ahead, 1.4 m up
 CAR = CarRecording(GnssClock(50.0, 13.0), Mounting.from_list([1.6, 0, 1.4, 0.512917, -0.512917, 0.486740, -0.486740]),
                    compressed=True, lens=Lens("plumb_bob", (-0.25, 0.0, 0.0, 0.0, 0.0)))

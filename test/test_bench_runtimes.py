@@ -8,6 +8,8 @@ import sys
 import pytest
 from cli_in_process import dels3d
 
+pytestmark = pytest.mark.tools
+
 RUNTIMES = ("eager", "compile", "onnxruntime", "openvino")
 
 

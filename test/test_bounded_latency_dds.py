@@ -15,6 +15,8 @@ from test_pose_nodes_dds import diagnostics, driven, noisy_test_round
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.stamps import stamp_ns
 
+pytestmark = pytest.mark.graph
+
 RATE = 40.0           # frames a second: several times what the graph does here
 REPEATS = 6           # the test drive this many times over, each under stamps of its own
 MAX_AGE_S = 0.3

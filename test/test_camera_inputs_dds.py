@@ -4,6 +4,7 @@ and counted; and a distorted camera (camera_info's D) rectified before it is seg
 
 import cv2
 import numpy as np
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from node_process import NodeProcess, spin_until
@@ -15,6 +16,8 @@ from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.stamps import stamp_ns
 from dels3d_ros.nodes import conversions as conv
+
+pytestmark = pytest.mark.graph
 
 
 def test_jpeg_images_are_segmented_under_their_stamps_and_a_corrupt_one_is_dropped_and_counted(tiny_dataset):

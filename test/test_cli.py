@@ -5,6 +5,8 @@ import pytest
 from cli_in_process import dels3d
 from node_process import run_cli
 
+pytestmark = pytest.mark.tools
+
 
 def run(*args, **kw):
     return run_cli(list(args), 300, **kw)

@@ -3,7 +3,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from dels3d_ros.cli.processes import ros_env
+
+pytestmark = pytest.mark.tools
 
 ROOT = Path(__file__).resolve().parents[1]
 

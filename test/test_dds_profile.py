@@ -4,7 +4,11 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
+
 from dels3d_ros.cli.processes import ros_env, start_node, stop
+
+pytestmark = pytest.mark.graph
 
 SHM = Path("/dev/shm")
 

@@ -26,6 +26,8 @@ from dels3d_ros.core.drive_report import RECORDED_TOPICS, DriveRecording
 from dels3d_ros.nodes.recorder import interface_msg_dirs
 from dels3d_ros.nodes.viewer import DEFAULT_TOPICS
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 # what the demo's graph publishes of the viewer's topics, and the label maps colourised. Not /tf_static: SynthTown's
 # GPS/IMU poses are the camera's, no mounting goes out (test_viewer sends one)

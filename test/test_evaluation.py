@@ -8,6 +8,8 @@ from dels3d_ros.core.evaluation import RenderAccuracy, RenderScores, evaluate_po
 from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.core.semantic_map import SemanticMap
 
+pytestmark = pytest.mark.tools
+
 SKY, ROAD, POLE, CAR = (DEFAULT_TABLE.by_name(n).id for n in ("sky", "car-lane", "light-pole", "car"))
 
 

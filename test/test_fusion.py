@@ -9,6 +9,8 @@ from dels3d_ros.core.fusion import ConsistencyFilter, temporal_consistency
 from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.core.semantic_map import SemanticMap, write_ply
 
+pytestmark = pytest.mark.tools
+
 POLE, ROAD, CAR = (DEFAULT_TABLE.by_name(n).id for n in ("light-pole", "car-lane", "car"))
 
 

@@ -26,6 +26,8 @@ from dels3d_ros.core.stamps import stamp_ns
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
+pytestmark = pytest.mark.graph
+
 CAMERA_HZ = 1.35     # SynthTown tiny's frames are 0.74 s apart
 # the camera 1.6 m ahead of base_link and 1.4 m above it, facing forward, pitched 3 deg down
 OPTICAL = Rotation.from_euler("y", 3, degrees=True) * Rotation.from_matrix([[0, 0, 1], [-1, 0, 0], [0, -1, 0]])

@@ -4,8 +4,11 @@ import subprocess
 import sys
 import time
 
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+
+pytestmark = pytest.mark.graph
 
 FAULTY_NODE = '''
 import sys

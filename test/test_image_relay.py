@@ -3,6 +3,7 @@
 import time
 
 import numpy as np
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from node_process import NodeProcess
@@ -11,6 +12,8 @@ from sensor_msgs.msg import Image
 
 from dels3d_ros.cli.processes import stop
 from dels3d_ros.nodes import conversions as conv
+
+pytestmark = pytest.mark.graph
 
 
 def test_image_relay_returns_each_image_unchanged_and_drops_a_bad_one():

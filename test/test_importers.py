@@ -27,6 +27,8 @@ from dels3d_ros.core.geometry import Pose
 from dels3d_ros.core.labels import APOLLOSCAPE_TO_NAME, DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping
 from dels3d_ros.core.semantic_map import SemanticMap
 
+pytestmark = pytest.mark.tools
+
 SEQ = "2013_05_28_drive_0003_sync"
 NAME = {c.name: c.id for c in DEFAULT_TABLE.classes}
 # The KITTI-360 semantic PLY record: '=fffBBBiiBf' (x y z, rgb, semantic, instanceId, isVisible, confidence)

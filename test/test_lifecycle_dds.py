@@ -19,6 +19,8 @@ from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.lifecycle_client import LifecycleClient, TransitionFailed
 from dels3d_ros.nodes.managed import ManagedNode
 
+pytestmark = pytest.mark.graph
+
 
 def test_the_graph_nodes_and_only_they_are_lifecycle_nodes():
     names = [e.name for e in entry_points(group="console_scripts") if e.value.startswith("dels3d_ros.nodes.")]

@@ -15,6 +15,8 @@ from dels3d_ros.core.map_writer import MapWriterConfig, StreamingMapWriter, map_
 from dels3d_ros.core.semantic_map import MapFormatError, SemanticMap, voxel_downsample
 from dels3d_ros.core.synth.simple_world import SimpleWorld
 
+pytestmark = pytest.mark.tools
+
 NAME = {c.name: c.id for c in DEFAULT_TABLE.classes}
 # a survey's own class ids (LAS-style numbers), and the mapping a user writes for them
 THEIR_IDS = {NAME["car-lane"]: 201, NAME["ped-lane"]: 202, NAME["curb"]: 203, NAME["building"]: 206,

@@ -19,6 +19,8 @@ from dels3d_ros.cli.processes import node_executable, ros_env, stop
 from dels3d_ros.core.semantic_map import SemanticMap
 from dels3d_ros.nodes.map_client import MapClient
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture(scope="module")
 def ros():

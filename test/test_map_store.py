@@ -14,6 +14,8 @@ from dels3d_ros.core.map_store import TileWindow, open_map, viewer_cloud
 from dels3d_ros.core.render import ReferenceRenderer, map_splat_table
 from dels3d_ros.core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
 
+pytestmark = pytest.mark.tools
+
 
 def test_an_opened_map_answers_like_the_loaded_one_while_holding_at_most_its_cache(small_map):
     whole = SemanticMap.load(small_map)

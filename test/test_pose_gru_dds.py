@@ -12,6 +12,8 @@ from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.stamps import stamp_ns
 from dels3d_ros.nodes import conversions as conv
 
+pytestmark = pytest.mark.graph
+
 
 def test_stamps_going_backwards_restart_the_gru_each_counted_and_every_pose_is_answered():
     rclpy.init()

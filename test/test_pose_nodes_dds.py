@@ -21,6 +21,8 @@ from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
+pytestmark = pytest.mark.graph
+
 SEG_TIMEOUT_S = 10.0    # long: on a loaded machine the refined label map can take seconds
 
 

@@ -16,6 +16,8 @@ from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture
 def player():

@@ -9,6 +9,8 @@ from dels3d_ros.core.render import LabelRenderer, map_splat_table, render_refere
 from dels3d_ros.core.road_prior import RoadGrid, rectify_pose
 from dels3d_ros.core.semantic_map import SemanticMap
 
+pytestmark = pytest.mark.tools
+
 CAM = PinholeCamera(200.0, 200.0, 79.5, 59.5, 160, 120)
 LOOK_X = Pose.from_matrix(np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.5], [0, 0, 0, 1.0]]))  # z along +x
 

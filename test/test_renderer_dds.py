@@ -12,6 +12,8 @@ from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.nodes import conversions as conv
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):

@@ -14,6 +14,8 @@ from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagError, BagSource
 from dels3d_ros.nodes.bag_replay import frames_marked
 
+pytestmark = pytest.mark.graph
+
 TOPICS = ["/camera/image_raw", "/gnss_imu/pose", "/ground_truth/pose"]
 
 

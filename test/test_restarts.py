@@ -4,9 +4,12 @@ SynthTown drive, a town the weights never saw): the graph recovers and the recor
 import json
 from pathlib import Path
 
+import pytest
 from node_process import run_cli
 
 from dels3d_ros.cli.eval_restarts import lost_once_matched
+
+pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,6 +14,8 @@ from rclpy.executors import SingleThreadedExecutor
 
 from dels3d_ros.core.datasets.format import Dataset
 
+pytestmark = pytest.mark.graph
+
 DELS3D = [sys.executable, "-m", "dels3d_ros.cli"]
 
 

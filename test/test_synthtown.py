@@ -16,6 +16,8 @@ from dels3d_ros.core.synth.preview import contact_sheet, project_labels
 from dels3d_ros.core.synth.synthtown import PRESETS
 from dels3d_ros.core.synth.world import MoverCounts, TownLayout, movers_for_round, movers_mesh, static_world
 
+pytestmark = pytest.mark.tools
+
 ID = {c.name: c.id for c in DEFAULT_TABLE.classes}
 
 

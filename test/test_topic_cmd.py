@@ -8,6 +8,8 @@ from node_process import NodeProcess
 
 from dels3d_ros.cli.processes import stop
 
+pytestmark = pytest.mark.graph
+
 DELS3D = [sys.executable, "-m", "dels3d_ros.cli", "topic"]
 
 

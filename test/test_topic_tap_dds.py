@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 
+import pytest
 import rclpy
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
@@ -24,6 +25,8 @@ from websockets.sync.client import connect
 from dels3d_ros.cli.processes import ros_env, stop
 from dels3d_ros.core.bags import BagSource
 from dels3d_ros.nodes.qos import LATCHED
+
+pytestmark = pytest.mark.graph
 
 TYPES = {"/camera/image_raw": Image, "/tap/reliable": String, "/tap/latched": String, "/tap/mix": String}
 N = 20

@@ -12,6 +12,8 @@ torch = pytest.importorskip("torch")
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.weights import WeightsError, load_weights  # noqa: E402
 
+pytestmark = pytest.mark.tools
+
 
 def train(dataset, out, steps, *options):
     return dels3d("train", "pose-cnn", str(dataset), "--out", str(out), "--steps", str(steps), "--batch-size", "2",

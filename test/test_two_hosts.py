@@ -18,6 +18,8 @@ import pytest
 
 from dels3d_ros.cli.processes import node_executable, ros_env, stop
 
+pytestmark = pytest.mark.graph
+
 HERE = Path(__file__).resolve().parent
 UDP_ONLY = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

@@ -24,6 +24,8 @@ from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture
 def ros():
