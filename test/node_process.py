@@ -13,8 +13,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 
-from dels3d_ros.cli.processes import start_node
 from dels3d_ros.core.noise import GpsImuNoise
+from dels3d_ros.launch.processes import start_node
 from dels3d_ros.nodes import conversions as conv
 
 GPS_IMU_COVARIANCE = GpsImuNoise().covariance().ravel().tolist()

@@ -12,8 +12,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from node_process import NodeProcess, spin_until
 from test_pose_nodes_dds import diagnostics, driven, noisy_test_round
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.launch.processes import stop
 
 pytestmark = pytest.mark.graph
 

@@ -12,9 +12,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 
 pytestmark = pytest.mark.graph

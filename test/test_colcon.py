@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from dels3d_ros.cli.processes import ros_env
+from dels3d_ros.launch.processes import ros_env
 
 pytestmark = pytest.mark.tools
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from dels3d_ros.cli.processes import ros_env, start_node, stop
+from dels3d_ros.launch.processes import ros_env, start_node, stop
 
 pytestmark = pytest.mark.graph
 

@@ -16,13 +16,13 @@ from scipy.spatial.transform import Rotation, Slerp
 from sensor_msgs.msg import CameraInfo
 from tf2_msgs.msg import TFMessage
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource
 from dels3d_ros.core.datasets.bag_export import CarRecording, GnssClock, export_round
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.drive_report import pose_of
 from dels3d_ros.core.mounting import Mounting
 from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 

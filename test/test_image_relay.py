@@ -10,7 +10,7 @@ from node_process import NodeProcess
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Image
 
-from dels3d_ros.cli.processes import stop
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 
 pytestmark = pytest.mark.graph

@@ -13,10 +13,10 @@ from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.task import Future
 
-from dels3d_ros.cli.processes import LIFECYCLE_NODES, stop
-from dels3d_ros.cli.stack_cmd import node_class
+from dels3d_ros.launch.lifecycle_client import LifecycleClient, TransitionFailed
+from dels3d_ros.launch.processes import LIFECYCLE_NODES, stop
+from dels3d_ros.launch.stack import node_class
 from dels3d_ros.nodes import conversions as conv
-from dels3d_ros.nodes.lifecycle_client import LifecycleClient, TransitionFailed
 from dels3d_ros.nodes.managed import ManagedNode
 
 pytestmark = pytest.mark.graph

@@ -23,7 +23,7 @@ def test_the_params_file_holds_exactly_the_parameters_the_node_declares_within_t
 def test_the_alignment_stack_turns_pose_cnns_alignment_on_and_gives_pose_gru_weights_made_for_it():
     from pathlib import Path
 
-    from dels3d_ros.cli.stack_cmd import StackConfig, merged_params
+    from dels3d_ros.launch.stack import StackConfig, merged_params
 
     specs = {s.name: s for s in StackConfig.load(Path("params/stack_align.yaml")).nodes}
     plain = {s.name for s in StackConfig.load(Path("params/stack.yaml")).nodes}
@@ -32,3 +32,13 @@ def test_the_alignment_stack_turns_pose_cnns_alignment_on_and_gives_pose_gru_wei
     assert cnn["align"] is True and cnn["map_path"]
     weights = Path(gru["weights"])
     assert weights.is_file() and "align" in json.loads(weights.with_suffix(".json").read_text())["variant"]
+
+
+def test_the_nodes_that_read_the_map_around_the_pose_hold_the_same_tiles_as_the_map_store_default():
+    from dels3d_ros.core.map_store import TILE_RADIUS
+
+    for node in ("renderer", "pose_cnn"):          # pose_cnn's second pass must see the map the renderer sees
+        with open(f"params/{node}.yaml") as f:
+            assert yaml.safe_load(f)[node]["ros__parameters"]["tile_radius"] == TILE_RADIUS, node
+    declared = {p.name: p.default for p in importlib.import_module("dels3d_ros.nodes.pose_cnn").PARAMS}
+    assert declared["tile_radius"] == TILE_RADIUS

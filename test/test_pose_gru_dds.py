@@ -8,8 +8,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from node_process import NodeProcess, spin_until
 from rclpy.executors import SingleThreadedExecutor
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.stamps import stamp_ns
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 
 pytestmark = pytest.mark.graph

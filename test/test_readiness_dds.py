@@ -10,9 +10,9 @@ from node_process import EVERY_FRAME, NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Bool
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagSource
 from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 

@@ -8,8 +8,8 @@ import rclpy
 from node_process import NodeProcess, PosePlayer, spin_until
 from rclpy.executors import SingleThreadedExecutor
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 
 pytestmark = pytest.mark.graph

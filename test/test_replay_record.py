@@ -10,8 +10,8 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from node_process import NodeProcess, wait_until
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.bags import BagError, BagSource
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes.bag_replay import frames_marked
 
 pytestmark = pytest.mark.graph
@@ -86,7 +86,7 @@ def test_an_mcap_with_nothing_readable_is_refused_naming_the_file(tmp_path):
 
 
 def test_dels3d_record_keeps_everything_it_received_when_interrupted(drive_bag, tmp_path):
-    from dels3d_ros.cli.processes import ros_env
+    from dels3d_ros.launch.processes import ros_env
 
     rec = subprocess.Popen([sys.executable, "-m", "dels3d_ros.cli", "record", "/gnss_imu/pose", "--out",
                             str(tmp_path / "r")], env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -6,7 +6,7 @@ import sys
 import pytest
 from node_process import NodeProcess
 
-from dels3d_ros.cli.processes import stop
+from dels3d_ros.launch.processes import stop
 
 pytestmark = pytest.mark.graph
 

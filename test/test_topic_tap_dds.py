@@ -22,8 +22,8 @@ from std_msgs.msg import String
 from test_viewer import _advertised
 from websockets.sync.client import connect
 
-from dels3d_ros.cli.processes import ros_env, stop
 from dels3d_ros.core.bags import BagSource
+from dels3d_ros.launch.processes import ros_env, stop
 from dels3d_ros.nodes.qos import LATCHED
 
 pytestmark = pytest.mark.graph

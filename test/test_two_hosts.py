@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from dels3d_ros.cli.processes import node_executable, ros_env, stop
+from dels3d_ros.launch.processes import node_executable, ros_env, stop
 
 pytestmark = pytest.mark.graph
 

@@ -19,8 +19,8 @@ from sensor_msgs.msg import Image
 from tf2_msgs.msg import TFMessage
 from websockets.sync.client import connect
 
-from dels3d_ros.cli.processes import stop
 from dels3d_ros.core.labels import DEFAULT_TABLE
+from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED
 

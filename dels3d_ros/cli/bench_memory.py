@@ -32,7 +32,7 @@ def add_parser(bsub) -> None:
 def node_rss_mb(name: str, params: dict, ready: str, settle_s: float, timeout_s: float = 300.0) -> dict:
     import psutil
 
-    from .processes import start_node, stop_all
+    from ..launch.processes import start_node, stop_all
 
     t0 = time.perf_counter()
     proc = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

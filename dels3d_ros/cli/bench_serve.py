@@ -23,10 +23,10 @@ def serve_and_render(dataset: Path, frames: int, rate: float, bags: Path, timeou
     from rclpy.serialization import deserialize_message
 
     from ..core.map_store import open_map
+    from ..launch.processes import start_node, stop_all
     from ..nodes.drive_player import DrivePlayer, load_frames
     from .bench_stack import NodeMeter
     from .demo import prepare_drive
-    from .processes import start_node, stop_all
 
     _, _, bag = prepare_drive(dataset, bags)
     drive = load_frames(bag, frames)

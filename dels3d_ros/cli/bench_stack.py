@@ -15,10 +15,10 @@ from pathlib import Path
 
 import yaml
 
+from ..launch.processes import ros_env, stop
 from .bag_cmd import add_car_arguments, car_recording
 from .bench_common import machine_info, progress
 from .demo import add_drive_arguments
-from .processes import ros_env, stop
 
 OUTPUTS = {"pose": "/dels3d/pose/refined", "seg": "/dels3d/segmentation"}
 
@@ -205,9 +205,9 @@ def resized(frames: list[dict], size: str) -> list[dict]:
 
 
 def cmd_bench_stack(args: argparse.Namespace) -> int:
+    from ..launch.stack import ProcessStack
     from ..nodes.drive_player import load_frames
     from .demo import own_domain, prepare_drive, stack_for
-    from .stack_cmd import ProcessStack
 
     car = car_recording(args)
     _, _, bag = prepare_drive(args.dataset, car=car)

@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..launch.processes import start_node, stop_all
 from .bag_cmd import add_car_arguments, car_recording
-from .processes import start_node, stop_all
 from .synth_cmd import ensure_dataset
 
 MAP_PATH_NODES = ("map_server", "pose_cnn")      # the nodes that read the map from disk
@@ -93,7 +93,7 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
     publishes them, reliable; JPEG ones when the CarRecording `car` has them; the mounting comes on the drive's
     /tf_static), plus a recorder of the demo's topics when asked."""
     from ..core.drive_report import RECORDED_TOPICS
-    from .stack_cmd import NodeSpec, StackConfig
+    from ..launch.stack import NodeSpec, StackConfig
 
     config = StackConfig.load(params)
     for spec in config.nodes:
@@ -120,8 +120,8 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
     it played."""
     from ..core.bags import BagSource
     from ..core.drive_report import RECORDED_TOPICS
+    from ..launch.stack import ProcessStack
     from ..nodes.recorder import wait_for_recorded
-    from .stack_cmd import ProcessStack
 
     with tempfile.TemporaryDirectory(prefix="dels3d-stack-") as tmp:
         stack = ProcessStack(config, Path(tmp), echo=echo)

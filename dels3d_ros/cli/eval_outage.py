@@ -151,8 +151,8 @@ def replay_over_dds(frames: list[dict], window: tuple[int, int], withheld: tuple
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.serialization import deserialize_message
 
+    from ..launch.stack import ProcessStack
     from .demo import own_domain
-    from .stack_cmd import ProcessStack
 
     own_domain()
     outputs = {"/dels3d/pose/refined": PoseWithCovarianceStamped}
@@ -177,9 +177,9 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
     from ..core.weights import SHIPPED_WEIGHTS
+    from ..launch.stack import merged_params
     from ..nodes import conversions as conv
     from ..nodes.pose_gru import outage_tracker
-    from .stack_cmd import merged_params
 
     cnn = merged_params(next(n for n in config.nodes if n.name == "pose_cnn"))
     corrector = PoseCorrector(cnn.get("weights") or SHIPPED_WEIGHTS / "pose_cnn.safetensors")
@@ -210,12 +210,12 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
 def cmd_eval_outage(args: argparse.Namespace) -> int:
 
     from ..core.metrics import nees, pose_errors
+    from ..launch.stack import merged_params
     from ..nodes import conversions as conv
     from ..nodes.drive_player import load_frames
     from ..nodes.odometry_input import MountingSource, OdometryInput
     from ..nodes.pose_gru import with_defaults
     from .demo import prepare_drive, stack_for
-    from .stack_cmd import merged_params
 
     ds, round_name, bag = prepare_drive(args.dataset, args.bags, args.round)
     frames = load_frames(bag)

@@ -149,9 +149,9 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import Image
 
+    from ..launch.stack import NodeSpec, ProcessStack
     from ..nodes.drive_player import DrivePlayer, load_frames
     from .demo import own_domain, prepare_drive, stack_for
-    from .stack_cmd import NodeSpec, ProcessStack
 
     car = car_recording(args)
     _, _, bag = prepare_drive(args.dataset, args.bags, car=car)

@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from ..launch.processes import stop_on_signals
 from ..nodes.dds import use_project_profile
 from . import (
     bag_cmd,
@@ -24,7 +25,6 @@ from . import (
     train_cmd,
     view_cmd,
 )
-from .processes import stop_on_signals
 
 COMMANDS = (synth_cmd, map_cmd, bag_cmd, import_cmd, render_cmd, train_cmd, eval_cmd, stack_cmd, record_cmd, topic_cmd,
             export_cmd, view_cmd, bench, demo, soak_cmd)

@@ -95,9 +95,9 @@ def halves(sent: dict[int, int]) -> tuple[dict[int, int], dict[int, int]]:
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
+    from ..launch.stack import ProcessStack
     from ..nodes.drive_player import load_frames
     from .demo import own_domain, prepare_drive, stack_for
-    from .stack_cmd import ProcessStack
 
     car = car_recording(args)
     _, _, bag = prepare_drive(args.dataset, args.bags, car=car)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from ..core.models import POSE_CNN_ARCHITECTURES
+from ..core.provenance import file_digest, git_commit
 from .options import add_device_argument
 
 
@@ -156,14 +156,6 @@ CALIBRATED_CHAINS = {"pose_gru": "cnn_rnn_it2", "pose_gru_align": "cnn_align_rnn
 MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
 ODOMETRY_FREE_SHARE = 0.25   # of the pose GRU's training windows, with --odometry
 BAD_START_SHARE = 0.25       # with --odometry, windows whose first measurement is GPS/IMU-grade (_bad_starts)
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                              cwd=Path(__file__).parent).stdout.strip()
-    except OSError:
-        return ""
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
@@ -315,9 +307,9 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
                "input_size": list(size), "samples": vars(samples_config),
                "camera_jitter_deg": args.camera_jitter, "camera_jitter_share": args.camera_jitter_share,
                "turn_fraction": args.turn_fraction,
-               **({"init": f"{args.init} ({_file_digest(args.init)})"} if args.init else {}),
+               **({"init": f"{args.init} ({file_digest(args.init)})"} if args.init else {}),
                "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
+               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": git_commit(),
                "steps": result.step, "best_step": result.best_step, **figures,
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
@@ -327,12 +319,6 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
                       "best_step": result.best_step, **figures}))
     return 0
-
-
-def _file_digest(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
@@ -368,14 +354,14 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.sequence_cache:
         args.sequence_cache.mkdir(parents=True, exist_ok=True)
-    source = f"pose_cnn {_file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
+    source = f"pose_cnn {file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
     if args.variant == "align":
         segnet = args.pose_cnn.parent / "segnet.safetensors"
         if not segnet.is_file():
             print(f"error: variant align segments with {segnet} (beside --pose-cnn), which is not there",
                   file=sys.stderr)
             return 2
-        source = f"alignment track from pose_cnn {_file_digest(args.pose_cnn)} x2, segnet {_file_digest(segnet)}"
+        source = f"alignment track from pose_cnn {file_digest(args.pose_cnn)} x2, segnet {file_digest(segnet)}"
     total = args.simulations + VALIDATION_SIMULATIONS
     parts, val_ids = [], []
     for path, ds in zip(args.dataset, datasets, strict=True):
@@ -424,7 +410,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
                **({"without_odometry": args.without_odometry} if args.odometry and args.without_odometry else {}),
                "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
                "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": _commit(),
+               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": git_commit(),
                "steps": result.step, "best_step": result.best_step,
                "validation_pose_loss": round(result.best_validation, 4),
                "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
@@ -535,7 +521,7 @@ def cmd_train_calibrate(args: argparse.Namespace) -> int:
              "rotation": round(float(old.get("rotation", 1.0)) * float(np.mean(nees_r)) / 3, 4),
              "calibrated_on": [str(d) for d in args.dataset], "nees_before": [round(float(np.mean(nees_t)), 3),
                                                                                round(float(np.mean(nees_r)), 3)],
-             "command": " ".join(["dels3d", *sys.argv[1:]]), "commit": _commit()}
+             "command": " ".join(["dels3d", *sys.argv[1:]]), "commit": git_commit()}
     side["variance_scale"] = scale
     tmp = side_path.with_suffix(".json.partial")
     tmp.write_text(json.dumps(side, indent=2))

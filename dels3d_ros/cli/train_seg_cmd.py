@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..core.provenance import file_digest, git_commit
 from .options import add_device_argument
 
 # --prior -> the weights file stem (data/train/<stem>/<stem>.safetensors)
@@ -69,14 +70,13 @@ def _frames(args, ds, size, out: Path):
     from ..core.noise import GpsImuNoise
     from ..core.render import renderer_for_map
     from ..core.train import is_main_process
-    from .train_cmd import _file_digest
 
     rounds = ds.split("train")
     source = args.prior
     if args.prior in PRIOR_POSE_METHODS:
         method = PRIOR_POSE_METHODS[args.prior]
         methods = PoseMethods(ds, None, args.weights, args.threads)
-        source = f"{method} {' '.join(_file_digest(f) for f in methods.weight_files(method))} x{args.simulations}"
+        source = f"{method} {' '.join(file_digest(f) for f in methods.weight_files(method))} x{args.simulations}"
     cache = out / f"frames_{size[0]}x{size[1]}.npz"
     if cache.is_file():
         frames = SegFrames.load(cache)
@@ -126,7 +126,6 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
     from ..core.train import TrainConfig, is_main_process, train
     from ..core.weights import WeightsError, init_from_narrower, save_weights
     from .render_cmd import parse_size
-    from .train_cmd import _commit
 
     try:
         ds = Dataset.load(args.dataset)
@@ -189,7 +188,7 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
                "crop": list(crop), "frames_source": frames.source,
                "initialised_from": str(args.init) if fresh else None, "fresh_tensors": fresh,
                "command": " ".join(["dels3d", *sys.argv[1:]]), "dataset": str(args.dataset), "seed": args.seed,
-               "commit": _commit(), "steps": result.step, "best_step": result.best_step,
+               "commit": git_commit(), "steps": result.step, "best_step": result.best_step,
                "validation_loss": round(result.best_validation, 4), "validation_scores_percent": val,
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
                "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}

@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
-
-# a Foxglove layout for the graph's topics (Layouts -> Import from file)
-LAYOUT = Path(__file__).resolve().parents[1] / "nodes" / "foxglove_layout.json"
 
 
 def add_parser(sub) -> None:
@@ -29,11 +25,12 @@ def add_parser(sub) -> None:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    from ..nodes.runner import run_node
+    from ..nodes.viewer import LAYOUT, Viewer
+
     if args.layout:
         print(LAYOUT)
         return 0
-    from ..nodes.runner import run_node
-    from ..nodes.viewer import Viewer
 
     ros_args = ["--ros-args", "-p", f"host:={args.host}", "-p", f"port:={args.port}"]
     if args.topics:

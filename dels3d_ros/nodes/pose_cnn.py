@@ -22,7 +22,7 @@ from sensor_msgs.msg import Image
 
 from ..core.align_track import AlignmentTrack, configs_for
 from ..core.inference import PoseCorrector, ResidualCovariance, Segmenter
-from ..core.map_store import TileWindow, open_map
+from ..core.map_store import TILE_RADIUS, TileWindow, open_map
 from ..core.odometry import Odometry
 from ..core.pairing import ExactStampPairer
 from ..core.render import map_splat_table, open_renderer
@@ -50,7 +50,7 @@ PARAMS = (
     Param("iterations", 1, "pose CNN passes: each one after the first renders the map again at the last "
                            "pass's pose (needs map_path)", (1, 5)),
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
-    Param("tile_radius", 150.0, "tiles of map_path within this distance (m) of the pose are held for those "
+    Param("tile_radius", TILE_RADIUS, "tiles of map_path within this distance (m) of the pose are held for those "
                                 "renders, read from disk as the vehicle moves", (10.0, 10000.0)),
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),

@@ -25,6 +25,7 @@ from std_msgs.msg import Bool
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
 from ..core.gnss_gate import CHI2_6DOF_999, GnssGate, GnssGatePolicy
+from ..core.map_store import TILE_RADIUS
 from ..core.outage import CoarsePoseSource, OutagePolicy
 from ..core.pose_track import PoseTrack, TrackLimits
 from ..core.render import (
@@ -64,7 +65,7 @@ class Renderer(ManagedNode):
                                          int(declare(self, "refined_height", 256, "refined label map height, "
                                                                                   "pixels")))}
         self.with_depth = bool(declare(self, "render_depth", False, "also fill the 32FC1 depth image"))
-        self.radius = float(declare(self, "tile_radius", 150.0, "tiles within this distance (m) are kept loaded"))
+        self.radius = float(declare(self, "tile_radius", TILE_RADIUS, "tiles within this distance (m) are kept loaded"))
         self.refetch = float(declare(self, "refetch_distance", 25.0, "ask for tiles again after moving this far (m)"))
         self.answer_points = int(declare(self, "tile_answer_points", 1_000_000,
                                          "at most this many points per tile answer, nearest tiles first (the rest "

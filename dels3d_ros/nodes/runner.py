@@ -14,7 +14,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from ..cli.processes import end_with_parent
+from ..launch.processes import end_with_parent
 from .dds import use_project_profile
 
 

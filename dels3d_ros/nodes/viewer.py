@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import foxglove
 from dels3d_msgs.msg import LabelMap
@@ -15,7 +16,6 @@ from foxglove.websocket import ServerListener
 from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
-from ..cli.view_cmd import LAYOUT
 from ..core.bags import typestore_with
 from ..core.labels import DEFAULT_TABLE
 from . import conversions as conv
@@ -24,6 +24,8 @@ from .recorder import interface_msg_dirs
 from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 from .topic_tap import TopicTap
 
+# a Foxglove layout for the graph's topics (Layouts -> Import from file)
+LAYOUT = Path(__file__).resolve().parent / "foxglove_layout.json"
 LABEL_MAP = "dels3d_msgs/msg/LabelMap"
 RESEND_DELAY_S = 0.2
 IMAGE = "sensor_msgs/msg/Image"
