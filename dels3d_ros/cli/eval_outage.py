@@ -10,10 +10,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .demo import add_drive_arguments
+
+if TYPE_CHECKING:
+    from ..core.coarse_pose import CoarsePolicy
 
 
 def add_parser(esub) -> None:
@@ -129,8 +133,9 @@ def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: in
 
 
 def frame_inputs(frame: dict, odometry, skip: tuple[str, ...] = ()) -> tuple:
-    """A drive frame's GPS/IMU pose and the camera's odometry (linear, angular; decoded by odometry, pose_gru's
-    nodes/odometry_input.OdometryInput); None where it has none (or skipped)."""
+    """A drive frame's GPS/IMU pose with its covariance (None: unknown) and the camera's odometry (linear,
+    angular; decoded by odometry, pose_gru's nodes/odometry_input.OdometryInput); None where it has none (or
+    skipped)."""
     from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
     from rclpy.serialization import deserialize_message
 
@@ -139,10 +144,29 @@ def frame_inputs(frame: dict, odometry, skip: tuple[str, ...] = ()) -> tuple:
     msgs = {t: d for t, d in frame["msgs"] if t not in skip}
     gnss = twist = None
     if "/gnss_imu/pose" in msgs:
-        gnss = conv.msg_to_pose(deserialize_message(msgs["/gnss_imu/pose"], PoseWithCovarianceStamped).pose.pose)
+        msg = deserialize_message(msgs["/gnss_imu/pose"], PoseWithCovarianceStamped)
+        gnss = conv.msg_to_pose(msg.pose.pose), conv.msg_to_covariance(msg.pose.covariance)
     if "/vehicle/twist" in msgs:
         twist = odometry(deserialize_message(msgs["/vehicle/twist"], TwistWithCovarianceStamped))[1:]
     return gnss, twist
+
+
+def coarse_policy(config) -> CoarsePolicy:
+    """The renderer's coarse-pose choice as the stack file configures it (its declared defaults elsewhere)."""
+    from ..core.coarse_pose import CoarsePolicy
+    from ..core.gnss_gate import GnssGatePolicy
+    from ..core.outage import OutagePolicy
+    from ..core.pose_track import TrackLimits
+    from ..launch.stack import merged_params
+
+    p, d = merged_params(next(n for n in config.nodes if n.name == "renderer")), CoarsePolicy()
+    return CoarsePolicy(
+        TrackLimits(float(p.get("gnss_max_gap_s", d.limits.max_gap_s)),
+                    float(p.get("gnss_max_extrapolation_s", d.limits.max_extrapolation_s))),
+        OutagePolicy(float(p.get("gnss_timeout_s", d.outage.timeout_s)),
+                     float(p.get("gnss_error_after_s", d.outage.error_after_s))),
+        GnssGatePolicy(float(p.get("gnss_gate", d.gate.gate)), float(p.get("gnss_lost_after_s", d.gate.lost_after_s))),
+        float(p.get("gnss_wait_s", d.wait_s)))
 
 
 def replay_over_dds(frames: list[dict], window: tuple[int, int], withheld: tuple[str, ...], config,
@@ -172,7 +196,6 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     from tqdm import tqdm
 
     from ..core.inference import PoseCorrector, PoseSmoother, StreamPolicy
-    from ..core.outage import OutagePolicy
     from ..core.pose_path import GraphPosePath
     from ..core.render import renderer_for_map
     from ..core.semantic_map import SemanticMap
@@ -188,7 +211,7 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     smap = SemanticMap.load(Path(cnn["map_path"]))
     renderer = renderer_for_map(smap)
     path = GraphPosePath(corrector, smoother, renderer, ds.camera.scaled(*corrector.input_size), smap.road_grid,
-                         int(cnn.get("iterations", 1)), OutagePolicy(float(gru["gnss_timeout_s"])),
+                         int(cnn.get("iterations", 1)), coarse_policy(config),
                          outage_tracker(gru, smoother.uses_odometry))
     r = ds.rounds[round_name]
     images = dict(zip(r.stamps_ns, r.frames, strict=True))
@@ -239,7 +262,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
         refined = replay_over_dds(frames, window, no_odometry, config, args.rate)
     r = ds.rounds[round_name]
     truth = dict(zip(r.stamps_ns, r.poses, strict=True))
-    noisy = {f["stamp"]: frame_inputs(f, odometry)[0] for f in frames}
+    noisy = {f["stamp"]: frame_inputs(f, odometry)[0][0] for f in frames}
     during = [f["stamp"] for f in frames if window[0] <= f["stamp"] < window[1]]
     after = [f["stamp"] for f in frames if f["stamp"] >= window[1]]
     have = [s for s in during if s in refined]

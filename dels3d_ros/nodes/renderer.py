@@ -23,11 +23,12 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Bool
 
 from ..core.camera import PinholeCamera
+from ..core.coarse_pose import CoarsePolicy, CoarsePoseClock, CoarseVerdict
 from ..core.geometry import Pose
-from ..core.gnss_gate import CHI2_6DOF_999, GnssGate, GnssGatePolicy
+from ..core.gnss_gate import CHI2_6DOF_999, GnssGatePolicy
 from ..core.map_store import TILE_RADIUS
-from ..core.outage import CoarsePoseSource, OutagePolicy
-from ..core.pose_track import PoseTrack, TrackLimits
+from ..core.outage import OutagePolicy
+from ..core.pose_track import TrackLimits
 from ..core.render import (
     ReferenceRenderer,
     RenderResult,
@@ -77,30 +78,31 @@ class Renderer(ManagedNode):
             self, "splat_range", [0.0, 0.0], "world size range (m) the map's Eq. 2 class splat sizes are mapped "
                                              "into; [0, 0]: derived from the map's point spacing"))
         # a GNSS outage: the refined trajectory, extrapolated to each camera frame, stands in for the coarse pose
-        self.outage_policy = OutagePolicy(
+        outage = OutagePolicy(
             float(declare(self, "gnss_timeout_s", 0.5, "camera time (s) without a GPS/IMU pose after which the "
                                                        "coarse label map is rendered at the refined pose "
                                                        "predicted to the frame; 0: never")),
             float(declare(self, "gnss_error_after_s", 5.0, "an outage this long (s) is an ERROR in /diagnostics "
                                                            "(a WARN before)")))
         # the GPS/IMU runs on its own clock: each camera frame's coarse pose is read off its recent poses
-        self.gnss_wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for a "
+        wait_s = float(declare(self, "gnss_wait_s", 0.4, "wall time (s) a camera frame waits for a "
                                                                     "GPS/IMU pose stamped after it before its pose "
                                                                     "is extrapolated (or predicted)"))
-        self.gnss_limits = TrackLimits(
+        limits = TrackLimits(
             float(declare(self, "gnss_max_gap_s", 0.5, "GPS/IMU poses further apart than this (s) are not "
                                                        "interpolated between")),
             float(declare(self, "gnss_max_extrapolation_s", 0.1, "a frame at most this long (s) past the last "
                                                                  "GPS/IMU pose gets it extrapolated at constant "
                                                                  "velocity; further, the outage path")))
         # a GPS/IMU pose far from the tracked pose is a GNSS fault, until it lasts: then the track is lost
-        self.gate_policy = GnssGatePolicy(
+        gate = GnssGatePolicy(
             float(declare(self, "gnss_gate", CHI2_6DOF_999, "a GPS/IMU pose whose squared Mahalanobis distance "
                                                             "from the tracked pose predicted to its frame exceeds "
                                                             "this (chi-square, 6 dof) is refused and the prediction "
                                                             "rendered; 0: every one believed")),
             float(declare(self, "gnss_lost_after_s", 3.0, "refused this long (camera time, s), the tracked pose is "
                                                           "taken as lost: the graph relocalizes from GPS/IMU")))
+        self.coarse_policy = CoarsePolicy(limits, outage, gate, wait_s)
         self.vehicle_params = declare_params(self, VEHICLE_PARAMS)
         self.camera_reliability = str(declare_params(self, [CAMERA_RELIABILITY])[CAMERA_RELIABILITY.name])
         self.freshness_params = declare_params(self, FRESHNESS_PARAMS)
@@ -108,12 +110,7 @@ class Renderer(ManagedNode):
     def configure(self) -> None:
         self.mount = MountingSource(self, self.vehicle_params, lambda why: self._reject("inputs", why))
         self.odometry_input = OdometryInput(self.vehicle_params, self.mount)
-        self.coarse_source = CoarsePoseSource(self.outage_policy)
-        self.gnss_gate = GnssGate(self.gate_policy)
-        self._track_covariance: np.ndarray | None = None      # the last refined camera pose's (None: unknown)
-        self._awaiting_gnss: dict[int, float] = {}               # camera frame stamp -> wall deadline
-        self.gnss_track = PoseTrack(self.gnss_limits)
-        self._went_on_without = -1        # the newest frame rendered without a GPS/IMU pose after it
+        self.clock = CoarsePoseClock(self.coarse_policy)       # each frame's coarse pose, on the wall clock
         self.gl = open_renderer(splat_table({}))
         if isinstance(self.gl, ReferenceRenderer):
             self.get_logger().warning("no EGL OpenGL context: rendering with the numpy reference (slow)")
@@ -157,7 +154,7 @@ class Renderer(ManagedNode):
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", self.on_refined_pose, 100)
         # the same poses again, newest first, for their label maps: the track above wants each of them
         self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera",
-                                 refined.only(lambda m: self.on_pose(m, "render_refined", False)), refined.depth)
+                                 refined.only(self.on_refined_render), refined.depth)
         self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
@@ -182,14 +179,11 @@ class Renderer(ManagedNode):
         self.cameras = {group: cam.scaled(*size) for group, size in self.sizes.items()}
         self.frame_id = msg.header.frame_id or self.frame_id
         while self._before_camera_info:
-            self.on_pose(*self._before_camera_info.popleft())
-        self._await_gnss(stamp_ns(msg.header.stamp))
-
-    # --- the coarse pose of each camera frame: the GPS/IMU's, read at the frame's stamp ----------------
-
-    def _await_gnss(self, stamp: int) -> None:
-        self._awaiting_gnss[stamp] = time.monotonic() + self.gnss_wait_s
+            self.on_refined_render(self._before_camera_info.popleft())
+        self.clock.add_frame(stamp_ns(msg.header.stamp), time.monotonic())
         self._cover_frames()
+
+    # --- the coarse pose of each camera frame (core/coarse_pose): its verdicts said and rendered ----------
 
     def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
         group = self.stats["gnss"]
@@ -202,18 +196,16 @@ class Renderer(ManagedNode):
         except ValueError as e:
             return self._reject("gnss", f"GPS/IMU pose dropped: {e}")
         stamp = stamp_ns(msg.header.stamp)
-        note = self.gnss_track.add(stamp, pose, np.zeros((6, 6)) if covariance is None else covariance)
+        note, late = self.clock.add_gnss(stamp, pose, covariance)
         if note in ("duplicate", "out of order"):
             return self._reject("gnss", f"GPS/IMU pose dropped: {note} (stamp {stamp * 1e-9:.3f} s, the last "
-                                        f"{self.gnss_track.latest_ns * 1e-9:.3f} s)")
+                                        f"{self.clock.track.latest_ns * 1e-9:.3f} s)")
         if note == "restart":
-            self._went_on_without = -1
             self.get_logger().info("GPS/IMU stamps jumped back (a replay looped?): its buffer starts again")
         if note is not None:
             group.count(f"{note}s")
-        if stamp <= self._went_on_without:      # too late: its frame went on with an extrapolated or predicted pose
+        if late:      # its frame went on with an extrapolated or predicted pose
             group.count("late")
-        self.coarse_source.on_gnss(stamp * 1e-9)
         if group.condition is not None:
             group.clear_condition()
             self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
@@ -221,50 +213,58 @@ class Renderer(ManagedNode):
         self._cover_frames()
 
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        with contextlib.suppress(ValueError):        # a bad pose is counted by on_pose
-            self.coarse_source.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose))
-            self._track_covariance = conv.msg_to_covariance(msg.pose.covariance)
+        with contextlib.suppress(ValueError):        # a bad pose is counted by on_refined_render
+            self.clock.on_refined(stamp_ns(msg.header.stamp) * 1e-9, conv.msg_to_pose(msg.pose.pose),
+                                  conv.msg_to_covariance(msg.pose.covariance))
 
     def on_twist(self, msg: TwistWithCovarianceStamped) -> None:
         try:
-            self.coarse_source.odometry.add(*self.odometry_input(msg))
+            self.clock.add_odometry(*self.odometry_input(msg))
         except ValueError as e:
             self._reject("inputs", f"odometry dropped: {e}")
 
     def _cover_frames(self) -> None:
-        """Each waiting frame, in stamp order, gets its coarse label map: at the GPS/IMU pose interpolated to
-        its stamp once a pose after it came; else, once it waited gnss_wait_s, extrapolated up to
-        gnss_max_extrapolation_s; else at the refined pose predicted to it (the outage path). A frame that must
-        still wait holds back the later ones: the pose CNN pairs in stamp order."""
-        now = time.monotonic()
-        group, track = self.stats["gnss"], self.gnss_track
-        for stamp in sorted(self._awaiting_gnss):
-            waited = self._awaiting_gnss[stamp] <= now
-            # no better pose will come, unless the camera's clock jumped back (a looped replay) and so will this
-            after = track.latest_ns is not None and 0 <= track.latest_ns - stamp <= track.limits.horizon_s * 1e9
-            got = track.at(stamp, extrapolate=waited or after)
-            if got is None and not (waited or after):
-                break
-            del self._awaiting_gnss[stamp]
-            if got is not None:
-                group.count("extrapolated" if got.extrapolated_s > 0 else "interpolated")
-                group.values["interpolation_span_ms"] = round(got.span_s * 1e3, 1)
-                if got.extrapolated_s > 0:
-                    group.values["extrapolated_ms"] = round(got.extrapolated_s * 1e3, 1)
-                    self._went_on_without = max(self._went_on_without, stamp)
-                camera = self.mount.mounting.camera_pose(got.pose)                      # base_link's
-                self._say_mounting()
-                if self._believe_gnss(stamp, camera, got.covariance):
-                    self._render_coarse(stamp, camera)
-                else:
-                    self._cover_with_prediction(stamp)
-            else:
-                self._went_on_without = max(self._went_on_without, stamp)
-                self._cover_with_prediction(stamp)
-        if self._awaiting_gnss and self._gnss_timer.is_canceled():
+        """Each frame the clock has decided gets its coarse label map; the timer runs while frames wait."""
+        for verdict in self.clock.ready(time.monotonic(), self.mount.mounting.camera_pose):
+            self._say(verdict)
+            if verdict.pose is not None:
+                self._render(verdict.stamp_ns, verdict.pose, "render_coarse", True)
+        if self.clock.waiting and self._gnss_timer.is_canceled():
             self._gnss_timer.reset()
-        elif not self._awaiting_gnss and not self._gnss_timer.is_canceled():
+        elif not self.clock.waiting and not self._gnss_timer.is_canceled():
             self._gnss_timer.cancel()
+
+    def _say(self, verdict: CoarseVerdict) -> None:
+        """A frame's verdict in /diagnostics, and logged once per burst."""
+        group, read = self.stats["gnss"], verdict.read
+        if read is not None:
+            group.count("extrapolated" if read.extrapolated_s > 0 else "interpolated")
+            group.values["interpolation_span_ms"] = round(read.span_s * 1e3, 1)
+            if read.extrapolated_s > 0:
+                group.values["extrapolated_ms"] = round(read.extrapolated_s * 1e3, 1)
+            self._say_mounting()
+            self._say_gate(verdict.gate, verdict.stamp_ns * 1e-9)
+        if verdict.source in ("interpolated", "extrapolated"):
+            return
+        if verdict.source == "without_pose":
+            return group.count("frames_without_pose")
+        age = verdict.outage_age_s
+        if age is not None:
+            group.values["age_s"] = round(age, 2)
+            error = age > self.coarse_policy.outage.error_after_s
+            if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
+                self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose "
+                                          "predicted to each frame")
+            group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
+                                f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
+        if verdict.source == "predicted":
+            return group.count("predicted")
+        group.count("frames_without_prediction")      # the frame goes without a coarse label map: a lost frame
+        latest = self.clock.track.latest_ns
+        self.get_logger().warning(
+            f"frame {verdict.stamp_ns * 1e-9:.3f} s has no coarse pose: the GPS/IMU's last is "
+            f"{'none' if latest is None else f'{(latest - verdict.stamp_ns) * 1e-9:+.3f} s from it'} after "
+            f"waiting {self.coarse_policy.wait_s} s, and no refined pose to predict from", throttle_duration_sec=5.0)
 
     def _say_mounting(self) -> None:
         """The mounting's source in /diagnostics, logged when it changes (a bag without one gives nonsense)."""
@@ -273,16 +273,9 @@ class Renderer(ManagedNode):
             self.stats["inputs"].values["mounting"] = source
             self.get_logger().info(f"camera mounting: {source}")
 
-    def _believe_gnss(self, stamp: int, camera: Pose, covariance: np.ndarray) -> bool:
-        """The gate's verdict on the frame's GPS/IMU pose (camera frame; the base_link covariance stands in for
-        the camera's: a metre's lever arm adds centimetres), said in /diagnostics and logged once per burst."""
-        group, gate, t = self.stats["gnss_gate"], self.gnss_gate, stamp * 1e-9
-        track = None
-        if self.coarse_source.refined and self._track_covariance is not None:
-            predicted = self.coarse_source.predict(t)
-            if predicted is not None:
-                track = (self.coarse_source.refined[-1][0], predicted, self._track_covariance)
-        verdict = gate.check(t, camera, covariance, track)
+    def _say_gate(self, verdict: str, t: float) -> None:
+        """The gate's verdict on a frame's GPS/IMU pose, in /diagnostics and logged once per burst."""
+        group, gate = self.stats["gnss_gate"], self.clock.gate
         group.values.update(last_d2=round(gate.last_d2, 2), last_distance_m=round(gate.last_distance_m, 2))
         if verdict == "refuse":
             group.count("refused")
@@ -292,8 +285,7 @@ class Renderer(ManagedNode):
                                           "the prediction")
             group.set_condition(DiagnosticStatus.WARN, f"GPS/IMU refused for {gate.refused_for_s(t):.1f} s: "
                                                        f"{gate.last_distance_m:.1f} m from the tracked pose")
-            return False
-        if verdict == "relocalize":
+        elif verdict == "relocalize":
             group.count("relocalizations")
             self.get_logger().warning(f"lost: GPS/IMU has disagreed with the tracked pose for "
                                       f"{gate.policy.lost_after_s:.1f} s ({gate.last_distance_m:.1f} m): "
@@ -304,40 +296,6 @@ class Renderer(ManagedNode):
         elif group.condition is not None and gate.last_d2 <= gate.policy.gate:
             group.clear_condition()
             self.get_logger().info("GPS/IMU agrees with the tracked pose again")
-        return True
-
-    def _cover_with_prediction(self, stamp: int) -> None:
-        """No GPS/IMU pose for the frame: the refined pose predicted to it (dead-reckoned over /vehicle/twist
-        when it comes, else at constant velocity); past gnss_timeout_s of camera time it is an outage (WARN,
-        then ERROR)."""
-        group, source = self.stats["gnss"], self.coarse_source
-        if source.policy.timeout_s <= 0:
-            return group.count("frames_without_pose")
-        age = source.gnss_age(stamp * 1e-9)
-        if source.in_outage(stamp * 1e-9):
-            group.values["age_s"] = round(age, 2)
-            error = age > source.policy.error_after_s
-            if group.condition is None or (error and group.condition[0] != DiagnosticStatus.ERROR):
-                self.get_logger().warning(f"no GPS/IMU pose for {age:.1f} s: rendering at the refined pose "
-                                          "predicted to each frame")
-            group.set_condition(DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN,
-                                f"GPS/IMU stale for {age:.1f} s: rendering at the predicted pose")
-        predicted = source.predict(stamp * 1e-9)
-        if predicted is None:      # the frame goes without a coarse label map: say so, it is a lost frame
-            group.count("frames_without_prediction")
-            latest = self.gnss_track.latest_ns
-            return self.get_logger().warning(
-                f"frame {stamp * 1e-9:.3f} s has no coarse pose: the GPS/IMU's last is "
-                f"{'none' if latest is None else f'{(latest - stamp) * 1e-9:+.3f} s from it'} after waiting "
-                f"{self.gnss_wait_s} s, and no refined pose to predict from", throttle_duration_sec=5.0)
-        group.count("predicted")
-        self._render_coarse(stamp, predicted)
-
-    def _render_coarse(self, stamp: int, pose: Pose) -> None:
-        msg = PoseWithCovarianceStamped(header=conv.header(conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
-                                                           self.map_frame))
-        msg.pose.pose = conv.pose_to_msg(pose)
-        self.on_pose(msg, "render_coarse", True)
 
     def on_map_info(self, msg: MapInfo) -> None:
         sizes = {c.id: c.splat_size for c in msg.classes if c.splat_size > 0}
@@ -369,13 +327,13 @@ class Renderer(ManagedNode):
             return self._reject("inputs", f"initial pose dropped: {e}")
         self._request_tiles(pose.t)
 
-    def on_pose(self, msg: PoseWithCovarianceStamped, group: str, use_road_prior: bool) -> None:
-        t0 = time.perf_counter()
-        stats = self.stats[group]
+    def on_refined_render(self, msg: PoseWithCovarianceStamped) -> None:
+        """A refined pose's label map (the segmenter's prior), at the refined label map's size, as it is."""
+        group = "render_refined"
         if self.camera is None:
             if len(self._before_camera_info) == self._before_camera_info.maxlen:
                 self._reject(group, "pose dropped: no valid camera_info received yet")
-            self._before_camera_info.append((msg, group, use_road_prior))
+            self._before_camera_info.append(msg)
             return
         if msg.header.frame_id not in (self.map_frame, ""):
             return self._reject(group, f"pose dropped: frame {msg.header.frame_id!r}, not the map's "
@@ -384,6 +342,11 @@ class Renderer(ManagedNode):
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
             return self._reject(group, f"pose dropped: {e}")
+        self._render(stamp_ns(msg.header.stamp), pose, group, False)
+
+    def _render(self, stamp: int, pose: Pose, group: str, use_road_prior: bool) -> None:
+        t0 = time.perf_counter()
+        stats = self.stats[group]
         self._run_for_gl()
         self._request_tiles(pose.t)
         input_pose = pose
@@ -396,7 +359,7 @@ class Renderer(ManagedNode):
         xy = pose.t[:2]
         outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
         missing = self._tiles_missing(pose)
-        out = self._to_msg(result, input_pose, msg.header.stamp, outside, camera)
+        out = self._to_msg(result, input_pose, conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), outside, camera)
         out.tiles_missing = missing
         self.pubs[group].publish(out)
         stats.count("rendered")
