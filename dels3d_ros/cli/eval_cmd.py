@@ -131,9 +131,8 @@ def cmd_eval_pose_files(args: argparse.Namespace) -> int:
 
 def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import RenderScores
+    from ..core.evaluation import RenderAccuracy
     from ..core.map_store import load_map
-    from ..core.render import map_splat_table, renderer_for_map
     from .render_cmd import parse_size
 
     try:
@@ -144,19 +143,12 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
         return 2
     smap = load_map(ds.map_path)
     lo, hi = args.splat_range or smap.default_splat_range
-    renderer = renderer_for_map(smap)
-    renderer.set_splat(map_splat_table(smap, (lo, hi)))
-    cam = ds.camera.scaled(w, h)
-    scores = RenderScores()
-    for name in ds.split("test"):
-        r = ds.rounds[name]
-        for k in ds.labelled(name)[:: args.every]:
-            gt = ds.labels(name, r.frames[k])
-            if gt.shape != (h, w):
-                import cv2
-                gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_NEAREST)
-            scores.add(renderer.render(r.poses[k], cam, lod_pixels=args.lod_pixels or None).labels, gt)
-    renderer.release()
+    names = ds.split("test")
+    accuracy = RenderAccuracy(ds, names, smap, (w, h), args.every, args.lod_pixels or None, (lo, hi))
+    try:
+        scores = accuracy.scores([p for name in names for p in ds.rounds[name].poses])
+    finally:
+        accuracy.release()
     result = {"eval": "render", "dataset": str(args.dataset), "size": [w, h],
               "splat_range": [round(lo, 4), round(hi, 4)], "lod_pixels": args.lod_pixels,
               "denominator": "ground-truth pixels of static classes a map can hold (sky and movers left out)",

@@ -35,45 +35,32 @@ def run_single_process(config: StackConfig, folder: Path, duration: float) -> in
     """All nodes in this process: a multi-threaded executor, except for nodes that own an OpenGL context
     (an EGL context is current on one thread only), which spin on this, their creating, thread."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
-    from ..launch.processes import end_with_parent
-    from ..nodes.runner import StartupError
+    from ..nodes.runner import StartupError, ros_process
 
-    end_with_parent()
     args = ["--ros-args"]
     for spec in config.nodes:
         args += ["--params-file", str(merged_params_file(spec, folder))]
-    rclpy.init(args=args)
-    pool, gl_thread = MultiThreadedExecutor(), SingleThreadedExecutor()
-    nodes = []
-    try:
-        for spec in config.nodes:
-            try:
-                nodes.append(node_class(spec.name)())
-                if hasattr(nodes[-1], "bring_up"):     # in the stack file's order
-                    nodes[-1].bring_up()
-            except StartupError as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 2
-            (gl_thread if getattr(nodes[-1], "owns_gl_context", False) else pool).add_node(nodes[-1])
-        threading.Thread(target=pool.spin, daemon=True).start()
-        deadline = time.monotonic() + duration if duration > 0 else None
-        while rclpy.ok() and (deadline is None or time.monotonic() < deadline):
-            gl_thread.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # SIGINT while spinning: rclpy's handler shut the context down under spin_once (RCLError "context is
-        # not valid"); that is a stop
-    finally:
-        pool.shutdown()
-        gl_thread.shutdown()
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown()
+    with ros_process(args) as nodes:
+        pool, gl_thread = MultiThreadedExecutor(), SingleThreadedExecutor()
+        try:
+            for spec in config.nodes:
+                try:
+                    nodes.append(node_class(spec.name)())
+                    if hasattr(nodes[-1], "bring_up"):     # in the stack file's order
+                        nodes[-1].bring_up()
+                except StartupError as e:
+                    print(f"error: {e}", file=sys.stderr)
+                    return 2
+                (gl_thread if getattr(nodes[-1], "owns_gl_context", False) else pool).add_node(nodes[-1])
+            threading.Thread(target=pool.spin, daemon=True).start()
+            deadline = time.monotonic() + duration if duration > 0 else None
+            while rclpy.ok() and (deadline is None or time.monotonic() < deadline):
+                gl_thread.spin_once(timeout_sec=0.1)
+        finally:
+            pool.shutdown()
+            gl_thread.shutdown()
     return 0
 
 

@@ -87,29 +87,38 @@ class RenderScores:
 
 class RenderAccuracy:
     """The pixel accuracy of label maps rendered at a set of poses of a dataset's frames (the paper's Table 1
-    column), with the renderer node's defaults; ground truth is read and resized once."""
+    column), with the renderer node's defaults: every `every`-th labelled frame of each round; ground truth is
+    read and resized once. `eval render` and `eval pose` both score through it."""
 
     def __init__(self, dataset, rounds: list[str], smap, size: tuple[int, int] = (304, 256), every: int = 1,
-                 lod_pixels: float = 8.0) -> None:
+                 lod_pixels: float | None = 8.0, splat_range: tuple[float, float] | None = None) -> None:
         import cv2
 
-        from .render import renderer_for_map
+        from .render import map_splat_table, renderer_for_map
 
-        self.every, self.lod_pixels = max(1, every), lod_pixels
+        self.lod_pixels = lod_pixels
         self.camera = dataset.camera.scaled(*size)
         self.renderer = renderer_for_map(smap)
-        frames = [(name, f) for name in rounds for f in dataset.rounds[name].frames]
-        self.scored = [i for i in range(0, len(frames), self.every)                    # every-th, with a label
-                       if dataset.label_path(*frames[i]).is_file()]
-        self.truth = [cv2.resize(dataset.labels(frames[i][0], frames[i][1]), size, interpolation=cv2.INTER_NEAREST)
-                      for i in self.scored]
+        if splat_range is not None:
+            self.renderer.set_splat(map_splat_table(smap, splat_range))
+        self.scored, first = [], 0          # indices into the rounds' frames, one after the other
+        for name in rounds:
+            self.scored += [(first + k, name, dataset.rounds[name].frames[k])
+                            for k in dataset.labelled(name)[:: max(1, every)]]
+            first += len(dataset.rounds[name].frames)
+        self.truth = [cv2.resize(dataset.labels(name, frame), size, interpolation=cv2.INTER_NEAREST)
+                      for _, name, frame in self.scored]
+
+    def scores(self, poses: Sequence[Pose]) -> RenderScores:
+        """The label maps at poses (one per frame of the rounds, one after the other) scored on the map classes."""
+        scores = RenderScores()
+        for (i, _, _), gt in zip(self.scored, self.truth, strict=True):
+            scores.add(self.renderer.render(poses[i], self.camera, lod_pixels=self.lod_pixels).labels, gt)
+        return scores
 
     def __call__(self, poses: Sequence[Pose]) -> float:
         """Pixel accuracy over the map classes (holes count as wrong) at poses, one per frame of the rounds."""
-        scores = RenderScores()
-        for i, gt in zip(self.scored, self.truth, strict=True):
-            scores.add(self.renderer.render(poses[i], self.camera, lod_pixels=self.lod_pixels).labels, gt)
-        return scores.pixel_accuracy
+        return self.scores(poses).pixel_accuracy
 
     def release(self) -> None:
         self.renderer.release()

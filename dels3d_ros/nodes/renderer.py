@@ -8,15 +8,12 @@ are loaded."""
 from __future__ import annotations
 
 import contextlib
-import queue
 import sys
 import time
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from dels3d_msgs.msg import LabelMap, MapInfo
-from dels3d_msgs.srv import GetTiles
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from sensor_msgs.msg import CameraInfo
@@ -32,14 +29,12 @@ from ..core.pose_track import TrackLimits
 from ..core.render import (
     ReferenceRenderer,
     RenderResult,
-    box_corners,
     open_renderer,
     splat_table,
     splat_table_in_range,
-    visible_tiles,
 )
-from ..core.road_prior import RoadBlocks, rectify_pose
-from ..core.semantic_map import road_block_cells, splat_range_for_spacing, tile_index
+from ..core.road_prior import rectify_pose
+from ..core.semantic_map import splat_range_for_spacing
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .diagnostics import Diagnostics
@@ -48,8 +43,7 @@ from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
 from .qos import CAMERA_RELIABILITY, LATCHED, camera_qos
 from .runner import StartupError, declare, declare_params, run_node
-
-REQUEST_TIMEOUT_S = 5.0
+from .tile_feed import TileFeed
 
 
 class Renderer(ManagedNode):
@@ -118,27 +112,16 @@ class Renderer(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = {g: self.diag.group(g) for g in ("render_coarse", "render_refined", "tiles", "inputs", "gnss",
                                                      "gnss_gate")}
-        # a camera frame or a refined pose that waited too long is not rendered: its frame has newer ones behind
+        # newest first: the frame clock (camera_info) and the refined poses' label maps (nodes/freshness.py)
         self.fresh = {g: Freshness(self.freshness_params, self.stats[g]) for g in ("render_coarse", "render_refined")}
         self.camera: PinholeCamera | None = None      # at the source image's size
         self.cameras: dict[str, PinholeCamera] = {}
         self.frame_id = "camera_optical"
         self.map_frame = "map"          # the frame poses must be in: the map's, once its info comes
-        self.road: RoadBlocks | None = None       # the road prior cells of the tiles held (None: no road prior)
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None
-        self._pending = None        # (future, sent_at)
         self._before_camera_info: deque = deque(maxlen=10)   # poses that came before the first camera_info
-        self._last_center: np.ndarray | None = None
-        self._map_tiles: tuple[list[str], np.ndarray, dict[str, np.ndarray]] | None = None   # ids, xy boxes, corners
-        self._uploads_pending = 0
-        self._first_answer_complete = False     # every tile answer for the first center has arrived
-        self.ready = False
-        # Slow work (tile preparation: decoding, sorting, unpacking road cells) runs on a worker thread and hands
-        # its results to the GL thread through a queue drained between renders, so no frame waits for it.
-        self._tile_ids: set[str] = set()              # uploaded or being prepared
-        self._for_gl: queue.SimpleQueue = queue.SimpleQueue()     # callables for the GL thread
-        self._gl_wake = self.create_guard_condition(self._run_for_gl)    # the worker wakes the GL thread
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="renderer_worker")
+        self.tiles = TileFeed(self, self.gl, self.run_for_gl, self.stats["tiles"],
+                              lambda why: self._reject("tiles", why), self.radius, self.refetch, self.answer_points)
         # runs only while frames wait for their GPS/IMU pose: an idle node costs nothing
         self._gnss_timer = self.create_timer(0.02, self._cover_frames)
         self._gnss_timer.cancel()
@@ -159,14 +142,13 @@ class Renderer(ManagedNode):
         self.create_subscription(MapInfo, "/dels3d/map/info", self.on_map_info, LATCHED)
         self.pubs = {"render_coarse": self.create_publisher(LabelMap, "/dels3d/render/coarse", 100),
                      "render_refined": self.create_publisher(LabelMap, "/dels3d/render/refined", 100)}
-        self.tile_client = self.create_client(GetTiles, "/dels3d/map/get_tiles")
         self.ready_pub = self.create_publisher(Bool, "/dels3d/render/ready", LATCHED)
         self.stats["tiles"].values["ready"] = False
         # the standard initial-pose topic (RViz, nav2, Autoware): load the tiles there before the drive starts
         self.create_subscription(PoseWithCovarianceStamped, "/initialpose", self.on_initial_pose, 10)
 
     def activate(self) -> None:
-        self.ready_pub.publish(Bool(data=self.ready))
+        self.ready_pub.publish(Bool(data=self.tiles.ready))
 
     # --- inputs ----------------------------------------------------------------------
 
@@ -209,7 +191,7 @@ class Renderer(ManagedNode):
         if group.condition is not None:
             group.clear_condition()
             self.get_logger().info("GPS/IMU poses again: the coarse label map follows them")
-        self._request_tiles(pose.t)
+        self.tiles.request(pose.t)
         self._cover_frames()
 
     def on_refined_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -303,20 +285,7 @@ class Renderer(ManagedNode):
         self.gl.set_splat(splat_table_in_range(sizes, (lo, hi)))
         self.stats["tiles"].values["splat_range_m"] = f"{lo:.4f}-{hi:.4f}"
         self.bounds = (np.array([msg.min.x, msg.min.y]), np.array([msg.max.x, msg.max.y]))
-        tiles = [t for t in msg.tiles if t.num_points > 0]
-        boxes = np.array([[t.min.x, t.min.y, t.max.x, t.max.y] for t in tiles], np.float64).reshape(-1, 4)
-        corners = {t.id: box_corners([t.min.x, t.min.y, t.min.z], [t.max.x, t.max.y, t.max.z]) for t in tiles}
-        self._map_tiles = ([t.id for t in tiles], boxes, corners)
-        try:     # kept over a map server's restart: the tiles held keep their road cells
-            cells = road_block_cells(msg.tile_size, msg.road_resolution) if msg.road_resolution > 0 else 0
-        except ValueError as e:
-            cells = 0
-            self._reject("inputs", f"map info: road prior off: {e}")
-        if not cells:
-            self.road = None
-        elif self.road is None or (self.road.block_cells, self.road.resolution) != (cells, msg.road_resolution):
-            self.road = RoadBlocks(cells, msg.road_resolution)
-        self._last_center = None       # a (re)started map server: ask again for the tiles around us
+        self.tiles.on_map_info(msg)
         self.map_frame = msg.header.frame_id or self.map_frame
         self.get_logger().info(f"map info: {msg.num_points} points in {len(msg.tiles)} tiles")
 
@@ -325,7 +294,7 @@ class Renderer(ManagedNode):
             pose = conv.msg_to_pose(msg.pose.pose)
         except ValueError as e:
             return self._reject("inputs", f"initial pose dropped: {e}")
-        self._request_tiles(pose.t)
+        self.tiles.request(pose.t)
 
     def on_refined_render(self, msg: PoseWithCovarianceStamped) -> None:
         """A refined pose's label map (the segmenter's prior), at the refined label map's size, as it is."""
@@ -347,18 +316,18 @@ class Renderer(ManagedNode):
     def _render(self, stamp: int, pose: Pose, group: str, use_road_prior: bool) -> None:
         t0 = time.perf_counter()
         stats = self.stats[group]
-        self._run_for_gl()
-        self._request_tiles(pose.t)
+        self.run_for_gl()
+        self.tiles.request(pose.t)
         input_pose = pose
         moved = False
         if use_road_prior:
-            pose, moved = rectify_pose(pose, self.road)
+            pose, moved = rectify_pose(pose, self.tiles.road)
         camera = self.cameras[group]
         result = self.gl.render(pose, camera, with_depth=self.with_depth, lod_pixels=self.lod_pixels)
         result.moved_to_road = moved
         xy = pose.t[:2]
         outside = self.bounds is None or bool(np.any(xy < self.bounds[0]) or np.any(xy > self.bounds[1]))
-        missing = self._tiles_missing(pose)
+        missing = self.tiles.missing(pose, self.camera)
         out = self._to_msg(result, input_pose, conv.Time(sec=stamp // 10**9, nanosec=stamp % 10**9), outside, camera)
         out.tiles_missing = missing
         self.pubs[group].publish(out)
@@ -379,119 +348,18 @@ class Renderer(ManagedNode):
             msg.depth = conv.image_to_msg(result.depth, "32FC1", hdr)
         return msg
 
-    def _tiles_missing(self, pose: Pose) -> bool:
-        """True when a map tile in view that this renderer should hold by now is not uploaded (or no map info
-        came yet): one within tile_radius - 2 refetch_distance, which a request at least one refetch_distance
-        of driving ago covered (the request in flight may not have been answered)."""
-        if self._map_tiles is None:
-            return True
-        ids, boxes, corners = self._map_tiles
-        gap = np.maximum(np.maximum(boxes[:, :2] - pose.t[:2], pose.t[:2] - boxes[:, 2:]), 0.0)
-        near = [t for t, d in zip(ids, np.hypot(gap[:, 0], gap[:, 1]), strict=True)
-                if d <= self.radius - 2 * self.refetch and t not in self.gl.tiles]
-        return bool(near) and bool(visible_tiles({t: corners[t] for t in near}, self.camera, pose))
-
     def _reject(self, group: str, why: str) -> None:
         self.stats[group].drop(self.get_logger(), why)
 
-    # --- tiles -----------------------------------------------------------------------
-
-    def _request_tiles(self, t: np.ndarray) -> None:
-        """Ask for the tiles around t when far enough from the last ask; never waits."""
-        if self._pending is not None:
-            if time.monotonic() - self._pending[1] < REQUEST_TIMEOUT_S:
-                return
-            self.stats["tiles"].error("tile request timed out (map_server gone?)")
-            self._pending = None
-        near = self._last_center is not None and np.linalg.norm(t[:2] - self._last_center) < self.refetch
-        if not near:
-            self._ask_for_tiles(t[:2].copy())
-
-    def _ask_for_tiles(self, center: np.ndarray) -> None:
-        if not self.tile_client.service_is_ready():
-            return
-        req = GetTiles.Request(radius=self.radius, cached_ids=sorted(self._tile_ids), max_points=self.answer_points)
-        req.center.x, req.center.y = float(center[0]), float(center[1])
-        future = self.tile_client.call_async(req)
-        future.add_done_callback(lambda f: self._on_tiles(f, center))
-        self._pending = (future, time.monotonic())
-
-    def _on_tiles(self, future, center: np.ndarray) -> None:
-        self._pending = None
-        res = future.result()
-        if res is None or not res.success:
-            return self._reject("tiles", f"tile request failed: {res.message if res else 'no answer'}")
-        for tid in res.ids_to_remove:
-            self._tile_ids.discard(tid)
-            self.gl.drop_tile(tid)
-            if self.road is not None:
-                self.road.drop(tile_index(tid))
-        self._tile_ids.update(t.id for t in res.new_tiles)
-        self._uploads_pending += len(res.new_tiles)
-        self._in_worker(self._prepare_tiles, list(res.new_tiles))
-        self._last_center = center
-        self.stats["tiles"].count("dropped_tiles", len(res.ids_to_remove))
-        if res.tiles_left:
-            self._ask_for_tiles(center)
-        else:
-            self._first_answer_complete = True
-
-    def _prepare_tiles(self, tiles: list) -> None:
-        """Worker: each tile queued for upload as soon as it is ready, in the answer's (nearest first) order."""
-        road = self.road
-        for tile in tiles:
-            try:
-                xyz, labels = conv.msg_to_cloud(tile.cloud)
-                block = None if road is None else conv.msg_to_road_block(tile, road.block_cells)
-                tile_index(tile.id)          # a malformed id refused here, not later on the GL thread
-            except ValueError as e:
-                self._post_to_gl(lambda tid=tile.id, e=e: self._drop_bad_tile(tid, e))
-                continue
-            prepared = self.gl.prepare_tile(xyz, labels) if len(labels) else None
-            self._post_to_gl(lambda tid=tile.id, tile=prepared, block=block: self._upload(tid, tile, block))
-
-    def _upload(self, tid: str, tile, road_block) -> None:
-        self._uploads_pending -= 1
-        if tid in self._tile_ids:      # not dropped while it was being prepared
-            if road_block is not None and self.road is not None:
-                self.road.add(tile_index(tid), road_block)
-            self.gl.upload_tile(tid, tile)        # about 2 ms
-            self.stats["tiles"].count("received")
-            self.stats["tiles"].values["held"] = len(self.gl.tiles)
-
-    def _drop_bad_tile(self, tid: str, error: ValueError) -> None:
-        self._uploads_pending -= 1
-        self._tile_ids.discard(tid)
-        self._reject("tiles", f"tile {tid} dropped: {error}")
-
-    def _in_worker(self, fn, *args) -> None:
-        def done(job):
-            if not job.cancelled() and job.exception() is not None:   # a bug, not bad input: say so loudly
-                self.get_logger().error(f"{fn.__name__} failed: {job.exception()!r}")
-        self._worker.submit(fn, *args).add_done_callback(done)
-
-    def _post_to_gl(self, fn) -> None:
-        """Worker: hand fn to the GL thread, which runs it as soon as it is free."""
-        self._for_gl.put(fn)
-        self._gl_wake.trigger()
-
-    def _run_for_gl(self) -> None:
-        """GL thread: apply what the worker has finished; say once when the first tiles are all in."""
-        while True:
-            try:
-                self._for_gl.get_nowait()()
-            except queue.Empty:
-                break
-        if (not self.ready and self._map_tiles is not None and self._first_answer_complete
-                and self._pending is None and self._uploads_pending == 0):
-            self.ready = True
-            self.stats["tiles"].values["ready"] = True
+    def run_for_gl(self) -> None:
+        """GL thread: the tiles the worker has prepared go in; said once when the first tiles are all in."""
+        if self.tiles.run_for_gl():
             self.ready_pub.publish(Bool(data=True))
             self.get_logger().info(f"ready: {len(self.gl.tiles)} tiles loaded around the first pose")
 
     def release(self) -> None:
-        if hasattr(self, "_worker"):
-            self._worker.shutdown(wait=False, cancel_futures=True)
+        if hasattr(self, "tiles"):
+            self.tiles.release()
 
 
 NODE = Renderer   # for `dels3d stack --single-process`

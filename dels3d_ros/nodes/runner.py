@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import rclpy
@@ -113,36 +114,47 @@ def spin_guarded(executor: Executor, node: Node) -> None:
             report_internal_error(node, e)
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Spin the node the factory builds (or call its run() when it has one, e.g. a player);
-    returns the process exit code (2 when it cannot start)."""
+@contextlib.contextmanager
+def ros_process(args: list[str] | None = None) -> Iterator[list[Node]]:
+    """rclpy for this process: the nodes put in the yielded list are destroyed and rclpy shut down at the end,
+    and a stop (Ctrl-C, SIGTERM, a shutdown while a node is built or spun) ends it quietly. The one shutdown
+    path of a node executable and of `dels3d stack --single-process`."""
     use_project_profile()
     end_with_parent()
     rclpy.init(args=args)
-    node = None
-    code = 0
+    nodes: list[Node] = []
     try:
-        node = factory()
-        if getattr(node, "autostart", False):      # a lifecycle node without a manager
-            node.bring_up()
+        yield nodes
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C or SIGTERM while a node was being built or spun: rclpy's handler invalidated the context under
+        # it (RCLError "context is invalid"); that is a stop, not a crash
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Spin the node the factory builds (or call its run() when it has one, e.g. a player);
+    returns the process exit code (2 when it cannot start)."""
+    code = 0
+    with ros_process(args) as nodes:
+        try:
+            nodes.append(factory())
+            if getattr(nodes[0], "autostart", False):      # a lifecycle node without a manager
+                nodes[0].bring_up()
+        except StartupError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        node = nodes[0]
         if hasattr(node, "run"):
             code = node.run()
         else:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             spin_guarded(executor, node)
-    except StartupError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # Ctrl-C or SIGTERM while the node was being built: rclpy's handler invalidated the context under
-        # it (RCLError "context is invalid"); that is a stop, not a crash
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
     return code
