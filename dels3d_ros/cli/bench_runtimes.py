@@ -354,6 +354,65 @@ def _agreement(case: str, ref: list[list[np.ndarray]], out: list[list[np.ndarray
     return row
 
 
+def _prepared(case: str, path: Path, args: argparse.Namespace, frames, tmp: Path, unavailable: list) -> tuple:
+    """((runners, inputs, agreement with eager), the model's JSON) of one model on every runtime that runs it;
+    the others appended to unavailable with the reason."""
+    module, inputs, names, out_names, size = _load(case, path, args.threads, frames)
+    progress(f"bench runtimes: {case} ({path.name}, input {size[0]}x{size[1]}), {', '.join(args.runtimes)} ...")
+    runners, failed, export = _runners(case, module, inputs, names, out_names, args.runtimes, args.threads, tmp)
+    ref = [runners["eager"][0](xs) for xs in inputs] if "eager" in runners else None
+    agreement = {}
+    for rt, (run, setup) in list(runners.items()):
+        t = time.perf_counter()
+        try:                                           # the first calls: torch.compile compiles here
+            out = [run(xs) for xs in inputs]
+        except Exception as e:
+            failed[rt] = _reason(e)
+            del runners[rt]
+            continue
+        setup["first_calls_s"] = round(time.perf_counter() - t, 3)
+        if ref is not None:
+            agreement[rt] = _agreement(case, ref, out)
+    for rt, reason in failed.items():
+        unavailable.append({"model": case, "runtime": rt, "reason": reason})
+        progress(f"  {case} on {rt}: unavailable: {reason}")
+    info = {"weights": str(path), "input_size": list(size),
+            "inputs": {n: [list(x.shape), str(x.dtype).removeprefix("torch.")] for n, x in zip(names, inputs[0],
+                                                                                               strict=True)},
+            "outputs": list(out_names), "onnx": export}
+    return (runners, inputs, agreement), info
+
+
+def _timed(models: dict, warmup: int, repeats: int, threads: int) -> dict:
+    """Seconds a call, per (model, runtime): the runtimes interleaved call by call, their order rotated."""
+    total = warmup + repeats
+    progress(f"bench runtimes: {total} repetitions ({warmup} warm-up), {threads} thread(s) ...")
+    times = {(case, rt): [] for case, (runners, _, _) in models.items() for rt in runners}
+    for i in range(total):
+        for case, (runners, inputs, _) in models.items():
+            xs = inputs[i % len(inputs)]
+            order = list(runners)
+            for rt in order[i % len(order):] + order[: i % len(order)]:
+                t = time.perf_counter()
+                runners[rt][0](xs)
+                if i >= warmup:
+                    times[case, rt].append(time.perf_counter() - t)
+    return times
+
+
+def _rows(models: dict, times: dict) -> list[dict]:
+    rows = []
+    for case, (runners, _, agreement) in models.items():
+        eager = case_stats("eager", times[case, "eager"])["median_ms"] if "eager" in runners else None
+        for rt, (_, setup) in runners.items():
+            row = {**case_stats(f"{case}/{rt}", times[case, rt]), "model": case, "runtime": rt}
+            row["ratio_to_eager"] = round(row["median_ms"] / eager, 3) if eager else None
+            row["agreement"] = agreement.get(rt)
+            row["setup"] = setup
+            rows.append(row)
+    return rows
+
+
 def cmd_bench_runtimes(args: argparse.Namespace) -> int:
     import torch
 
@@ -366,63 +425,18 @@ def cmd_bench_runtimes(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     load = [os.getloadavg()[0]]                 # other work on the machine shows here
     frames, input_info = _frames(args.dataset, (304, 256))
-    models, rows, unavailable, model_info = {}, [], [], {}
+    models, unavailable, model_info = {}, [], {}
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-runtimes-") as tmp:
         for case in args.models:
             path = weights / f"{MODELS[case]}.safetensors"
             try:
-                module, inputs, names, out_names, size = _load(case, path, args.threads, frames)
+                models[case], model_info[case] = _prepared(case, path, args, frames, Path(tmp), unavailable)
             except (WeightsError, RuntimeError) as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
-            progress(f"bench runtimes: {case} ({path.name}, input {size[0]}x{size[1]}), "
-                     f"{', '.join(args.runtimes)} ...")
-            runners, failed, export = _runners(case, module, inputs, names, out_names, args.runtimes,
-                                               args.threads, Path(tmp))
-            ref = None
-            if "eager" in runners:
-                ref = [runners["eager"][0](xs) for xs in inputs]
-            agreement = {}
-            for rt, (run, setup) in list(runners.items()):
-                t = time.perf_counter()
-                try:                                           # the first calls: torch.compile compiles here
-                    out = [run(xs) for xs in inputs]
-                except Exception as e:
-                    failed[rt] = _reason(e)
-                    del runners[rt]
-                    continue
-                setup["first_calls_s"] = round(time.perf_counter() - t, 3)
-                if ref is not None:
-                    agreement[rt] = _agreement(case, ref, out)
-            for rt, reason in failed.items():
-                unavailable.append({"model": case, "runtime": rt, "reason": reason})
-                progress(f"  {case} on {rt}: unavailable: {reason}")
-            models[case] = (runners, inputs, agreement)
-            model_info[case] = {"weights": str(path), "input_size": list(size),
-                                "inputs": {n: [list(x.shape), str(x.dtype).removeprefix("torch.")]
-                                           for n, x in zip(names, inputs[0], strict=True)},
-                                "outputs": list(out_names), "onnx": export}
-        total = args.warmup + args.repeats
-        progress(f"bench runtimes: {total} repetitions ({args.warmup} warm-up), {args.threads} thread(s) ...")
-        times = {(case, rt): [] for case, (runners, _, _) in models.items() for rt in runners}
-        for i in range(total):
-            for case, (runners, inputs, _) in models.items():
-                xs = inputs[i % len(inputs)]
-                order = list(runners)
-                for rt in order[i % len(order):] + order[: i % len(order)]:
-                    t = time.perf_counter()
-                    runners[rt][0](xs)
-                    if i >= args.warmup:
-                        times[case, rt].append(time.perf_counter() - t)
+        times = _timed(models, args.warmup, args.repeats, args.threads)
     load.append(os.getloadavg()[0])
-    for case, (runners, _, agreement) in models.items():
-        eager = case_stats("eager", times[case, "eager"])["median_ms"] if "eager" in runners else None
-        for rt, (_, setup) in runners.items():
-            row = {**case_stats(f"{case}/{rt}", times[case, rt]), "model": case, "runtime": rt}
-            row["ratio_to_eager"] = round(row["median_ms"] / eager, 3) if eager else None
-            row["agreement"] = agreement.get(rt)
-            row["setup"] = setup
-            rows.append(row)
+    rows = _rows(models, times)
     versions = {pkg: _version(pkg) for pkg in VERSIONED}
     out = {"bench": "runtimes", "results": rows, "unavailable": unavailable,
            "all_agree": all(r["agreement"] is None or r["agreement"]["agrees"] for r in rows),
