@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..core.models import POSE_CNN_ARCHITECTURES
 from ..core.provenance import file_digest, git_commit
+from ..core.recipes import POSE_CNN_VARIANTS
 from .options import add_device_argument
 
 
@@ -138,10 +139,6 @@ def add_parser(sub) -> None:
 
 
 # variant -> (weights file stem, the sample options that make it)
-POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
-                     "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False}),
-                     "posenet": ("posenet", {})}
-
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "posenet", "pose_gru",
                   "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
@@ -159,165 +156,32 @@ BAD_START_SHARE = 0.25       # with --odometry, windows whose first measurement 
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
-    from functools import partial
-
-    import numpy as np
-    import torch
-    from scipy.spatial.transform import Rotation
-
-    from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import (
-        CameraJitter,
-        PhotometricAugment,
-        PoseBatchSource,
-        PoseSampleConfig,
-        SampleMix,
-        cache_name,
-        collate,
-        open_pose_samples,
-        pose_batch_at,
-        turn_weighted,
-    )
-    from ..core.devices import model_device, on_device
-    from ..core.losses import absolute_pose_loss, pose_cnn_loss, projection_loss
-    from ..core.models import pose_cnn_architecture
-    from ..core.models.pose_cnn import PoseCNNConfig
-    from ..core.models.rigid import IDENTITY_QUATERNION, apply_correction
-    from ..core.prefetch import Prefetched
-    from ..core.train import TrainConfig, is_main_process, train
-    from ..core.weights import WeightsError, load_weights, save_weights
+    from ..core.datasets.format import DatasetError
+    from ..core.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
+    from ..core.train import TrainConfig, is_main_process
+    from ..core.weights import WeightsError, save_weights
     from .render_cmd import parse_size
 
     try:
-        for d in args.dataset:
-            Dataset.load(d)
-        if args.variant == "posenet" and len(args.dataset) > 1:
-            raise ValueError("posenet regresses the pose in one map: give it one dataset")
-        if args.variant == "posenet" and args.architecture != "regression":
-            raise ValueError("posenet has no label map to correlate with: --architecture regression")
-        size = parse_size(args.size)
-        yaw, pitch, roll = args.camera_jitter
-        jitter = CameraJitter(yaw, pitch, roll, args.camera_jitter_share) if any(args.camera_jitter) else None
-        if min(args.camera_jitter) < 0 or not 0 <= args.turn_fraction < 1 or not 0 <= args.camera_jitter_share <= 1:
-            raise ValueError(f"--camera-jitter must be >= 0, --camera-jitter-share in [0, 1] and --turn-fraction in "
-                             f"[0, 1), got {args.camera_jitter}, {args.camera_jitter_share} and {args.turn_fraction}")
-        config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                             threads=args.threads, device=args.device)
-        if args.batch_size < 1:
-            raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+        recipe = PoseCNNRecipe(
+            tuple(args.dataset), args.out, args.variant, args.architecture, parse_size(args.size),
+            tuple(args.camera_jitter), args.camera_jitter_share, args.turn_fraction, args.batch_size, args.workers,
+            args.init, TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
+                                   threads=args.threads, device=args.device),
+            not args.quiet, " ".join(["dels3d", *sys.argv[1:]]))
+        recipe.check()
+        trained = train_pose_cnn(recipe)
+    except WeightsError as e:          # (a ValueError)
+        print(f"error: --init: {e}", file=sys.stderr)
+        return 2
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    t0 = time.monotonic()
-    prefetch = None
-    stem, options = POSE_CNN_VARIANTS[args.variant]
-    stem += "_correlation" if args.architecture == "correlation" else ""
-    samples_config = PoseSampleConfig(size=size, **options)
-    out = args.out or Path("data/train") / stem
-    out.mkdir(parents=True, exist_ok=True)
-    caches = [out / cache_name("frames", d, f"_{size[0]}x{size[1]}") for d in args.dataset]
-    try:        # torchrun's other processes compute the same frames; rank 0 writes them (and the workers read them)
-        opened = [open_pose_samples(d, c, samples_config, jitter, args.seed, save=is_main_process() or args.workers)
-                  for d, c in zip(args.dataset, caches, strict=True)]
-    except DatasetError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    samples = SampleMix([part for part, _ in opened])
-    try:
-        frames = samples.parts[0].frames
-        val_ids = np.arange(0, len(samples), 10)
-        train_ids = np.setdiff1d(np.arange(len(samples)), val_ids)
-        turning = np.concatenate([t for _, t in opened])
-        probabilities = turn_weighted(turning[train_ids], args.turn_fraction) if args.turn_fraction else None
-        # fixed noise for validation, so its figure compares between checkpoints
-        val_batches = [collate([samples.draw(int(i), np.random.default_rng([args.seed, 1, int(i)]), augment=False)
-                                for i in val_ids[k:k + args.batch_size]])
-                       for k in range(0, len(val_ids), args.batch_size)]
-
-        if args.workers:
-            p = None if probabilities is None else tuple(probabilities.tolist())
-            prefetch = Prefetched(PoseBatchSource(tuple(args.dataset), tuple(caches), samples_config,
-                                                  tuple(train_ids.tolist()), args.batch_size, args.seed, p, jitter),
-                                  config.steps, args.workers)
-            batch_at = prefetch
-        else:
-            batch_at = partial(pose_batch_at, samples, train_ids, args.batch_size, args.seed,
-                               probabilities=probabilities)
-
-        def loss_of(model, batch, loss=pose_cnn_loss) -> torch.Tensor:
-            r, t = apply_correction(batch["coarse_r"], batch["coarse_t"], model(batch["image"], batch["labels"]))
-            return loss(batch["points"], batch["weights"], r, t, batch["truth_r"], batch["truth_t"], batch["k"])
-
-        def validate(model) -> float:
-            return float(np.mean([loss_of(model, on_device(b, model_device(model))).item() for b in val_batches]))
-
-        def validation_projection_px(model) -> float:
-            with torch.no_grad():
-                return float(np.mean([loss_of(model.eval(), b, projection_loss).item() for b in val_batches]))
-
-        config_cls, model_cls = pose_cnn_architecture(args.architecture)
-        model_config = PoseCNNConfig(with_labels=False) if args.variant == "posenet" else config_cls()
-        extra = {}
-        if args.variant == "posenet":
-            # PoseNet regresses the pose in the map: positions relative to the train drives' centre
-            positions = frames.poses[train_ids, :3, 3]
-            center = positions.mean(0)
-            extra["frame"] = {"center": [round(float(v), 4) for v in center], "scale_m": 1.0}
-            augment = PhotometricAugment()
-
-            def posenet_batch(ids, rng) -> dict:
-                images = [augment(frames.images[i], rng) if rng is not None else frames.images[i] / 255.0
-                          for i in ids]
-                quats = Rotation.from_matrix(frames.poses[ids, :3, :3]).as_quat()
-                return {"image": torch.tensor(np.stack(images), dtype=torch.float32).permute(0, 3, 1, 2),
-                        "q": torch.tensor(quats, dtype=torch.float32),
-                        "t": torch.tensor(frames.poses[ids, :3, 3] - center, dtype=torch.float32)}
-            val_batches = [posenet_batch(val_ids[k:k + args.batch_size], None)
-                           for k in range(0, len(val_ids), args.batch_size)]
-
-            def batch_at(step: int) -> dict:
-                rng = np.random.default_rng([args.seed, 0, step])
-                return posenet_batch(rng.choice(train_ids, args.batch_size), rng)
-
-            def loss_of(model, batch) -> torch.Tensor:
-                out = model(batch["image"])
-                return absolute_pose_loss(out[:, :4] + out.new_tensor(IDENTITY_QUATERNION), out[:, 4:],
-                                          batch["q"], batch["t"])
-
-        torch.manual_seed(args.seed)       # the initial weights too: every process and rerun starts alike
-        model = model_cls(model_config)
-        if args.init:
-            try:
-                load_weights(model, args.init)
-            except WeightsError as e:
-                print(f"error: --init: {e}", file=sys.stderr)
-                return 2
-        result, best = train(model, batch_at, loss_of, validate, config, out / "checkpoint.pt",
-                             show_progress=not args.quiet)
-        model.load_state_dict(best)
-        figures = {"validation_loss": round(result.best_validation, 4)}
-        if args.variant != "posenet":
-            figures["validation_projection_loss_px"] = round(validation_projection_px(model), 4)
-    finally:
-        if prefetch is not None:
-            prefetch.close()
-        samples.release()
-    sidecar = {"model": "pose_cnn", "variant": args.variant, "architecture": args.architecture,
-               "config": vars(model_config), **extra,
-               "input_size": list(size), "samples": vars(samples_config),
-               "camera_jitter_deg": args.camera_jitter, "camera_jitter_share": args.camera_jitter_share,
-               "turn_fraction": args.turn_fraction,
-               **({"init": f"{args.init} ({file_digest(args.init)})"} if args.init else {}),
-               "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": git_commit(),
-               "steps": result.step, "best_step": result.best_step, **figures,
-               "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
-               "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     if not is_main_process():          # torchrun's other processes: rank 0 writes
         return 0
-    save_weights(out / f"{stem}.safetensors", best, sidecar)
-    print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
-                      "best_step": result.best_step, **figures}))
+    save_weights(trained.path, trained.state, trained.sidecar)
+    print(json.dumps({"train": trained.stem, "out": str(trained.path), "steps": trained.result.step,
+                      "best_step": trained.result.best_step, **trained.figures}))
     return 0
 
 

@@ -1,0 +1,7 @@
+"""The training recipes, one module per model: a recipe dataclass in, the weights and their sidecar out (the CLI
+only parses and writes). Light at import: the CLI reads the variants here for its --help."""
+
+# the pose CNN's variants -> (the weights' stem, its samples' options)
+POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
+                     "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False}),
+                     "posenet": ("posenet", {})}
