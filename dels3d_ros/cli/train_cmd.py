@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from ..core.models import POSE_CNN_ARCHITECTURES
-from ..core.provenance import file_digest, git_commit
-from ..core.recipes import POSE_CNN_VARIANTS
+from ..core.provenance import git_commit
+from ..core.recipes import POSE_CNN_VARIANTS, POSE_GRU_VARIANTS
 from .options import add_device_argument
 
 
@@ -139,7 +138,6 @@ def add_parser(sub) -> None:
 
 
 # variant -> (weights file stem, the sample options that make it)
-POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
 SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "posenet", "pose_gru",
                   "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt", "segnet_pose_cnn",
                   "segnet_pose_rnn", "lraspp", "pose_gru_align", "pose_gru_align_no_odometry")
@@ -148,11 +146,7 @@ SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "p
 PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt",
                    "segnet_pose_cnn", "segnet_pose_rnn", "pose_gru_align", "pose_gru_align_no_odometry")
 MAX_SHIPPED_BYTES = 10 * 2**20
-VALIDATION_SIMULATIONS = 2
 CALIBRATED_CHAINS = {"pose_gru": "cnn_rnn_it2", "pose_gru_align": "cnn_align_rnn"}   # GRU -> the eval row it ends
-MAX_STRIDE = 4          # pose GRU windows take every 1st to 4th frame
-ODOMETRY_FREE_SHARE = 0.25   # of the pose GRU's training windows, with --odometry
-BAD_START_SHARE = 0.25       # with --odometry, windows whose first measurement is GPS/IMU-grade (_bad_starts)
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
@@ -186,165 +180,28 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
 
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-
-    from ..core.datasets.format import Dataset, DatasetError
-    from ..core.datasets.training import PoseSequences, cache_name
-    from ..core.devices import model_device, on_device
-    from ..core.inference import PoseCorrector
-    from ..core.losses import pose_sequence_loss
-    from ..core.models.pose_gru import PoseGRU, PoseGRUConfig
-    from ..core.train import TrainConfig, is_main_process, train
+    from ..core.datasets.format import DatasetError
+    from ..core.recipes.pose_gru import PoseGRURecipe, train_pose_gru
+    from ..core.train import TrainConfig, is_main_process
     from ..core.weights import save_weights
 
     try:
-        datasets = [Dataset.load(d) for d in args.dataset]
-        config = TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                             threads=args.threads, device=args.device)
-        if args.batch_size < 1 or args.length < 2 or args.simulations < 1 or args.iterations < 1:
-            raise ValueError("--batch-size, --simulations and --iterations must be >= 1 and --length >= 2")
-        for path, ds in zip(args.dataset, datasets, strict=True):
-            rounds = [ds.rounds[n] for n in ds.split("train")]
-            if not rounds or min(len(r.poses) for r in rounds) < args.length:
-                raise ValueError(f"{path}: no train drive, or --length {args.length} is longer than the shortest")
-        corrector = PoseCorrector(args.pose_cnn, args.threads) if args.variant in ("cnn", "align") else None
+        recipe = PoseGRURecipe(
+            tuple(args.dataset), args.out, args.variant, args.pose_cnn, args.iterations, args.odometry,
+            args.without_odometry, args.sequence_cache, args.simulations, args.batch_size, args.length,
+            args.rotation_weight, TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every,
+                                              seed=args.seed, threads=args.threads, device=args.device),
+            not args.quiet, " ".join(["dels3d", *sys.argv[1:]]))
+        trained = train_pose_gru(recipe)
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    t0 = time.monotonic()
-    stem = POSE_GRU_VARIANTS[args.variant]
-    out = args.out or Path("data/train") / stem
-    out.mkdir(parents=True, exist_ok=True)
-    if args.sequence_cache:
-        args.sequence_cache.mkdir(parents=True, exist_ok=True)
-    source = f"pose_cnn {file_digest(args.pose_cnn)} x{args.iterations}" if corrector else "gps_imu"
-    if args.variant == "align":
-        segnet = args.pose_cnn.parent / "segnet.safetensors"
-        if not segnet.is_file():
-            print(f"error: variant align segments with {segnet} (beside --pose-cnn), which is not there",
-                  file=sys.stderr)
-            return 2
-        source = f"alignment track from pose_cnn {file_digest(args.pose_cnn)} x2, segnet {file_digest(segnet)}"
-    total = args.simulations + VALIDATION_SIMULATIONS
-    parts, val_ids = [], []
-    for path, ds in zip(args.dataset, datasets, strict=True):
-        part = _measured_drives(ds, (args.sequence_cache or out) / cache_name("sequences", path), source, total,
-                                corrector, args)
-        start = sum(len(p) for p in parts)
-        # each town's last simulations validate
-        val_ids += range(start + len(part) - VALIDATION_SIMULATIONS * len(ds.split("train")), start + len(part))
-        parts.append(part)
-    seqs = PoseSequences.concat(parts)
-    val_ids = np.array(val_ids)
-    train_ids = np.setdiff1d(np.arange(len(seqs)), val_ids)
-    lengths = np.diff(seqs.offsets)
-
-    def stack(windows: list[dict]) -> dict:
-        return {k: torch.stack([w[k] for w in windows]) for k in windows[0]}
-
-    def batch_at(step: int) -> dict:
-        # every few frames of a drive, too: a vehicle up to MAX_STRIDE times as fast, or as many times fewer
-        # frames per second, than the train drives
-        rng = np.random.default_rng([args.seed, 0, step])
-        ids = rng.choice(train_ids, args.batch_size)
-        stride = int(rng.integers(1, MAX_STRIDE + 1))
-        length = min(args.length, int(lengths[ids].min() - 1) // stride + 1)
-        batch = stack([seqs.window(int(k), int(rng.integers(0, lengths[k] - (length - 1) * stride)), length, stride)
-                       for k in ids])
-        if args.odometry:
-            batch["odometry"][rng.random(len(ids)) < ODOMETRY_FREE_SHARE, :, 6] = 0.0
-            _bad_starts(batch, rng.random(len(ids)) < BAD_START_SHARE, rng)
-        return batch
-
-    val_batch = stack([seqs.window(int(k), 0, int(lengths[val_ids].min())) for k in val_ids])
-
-    def losses(model, batch):
-        r, t, log_var, _ = model(batch["meas_r"], batch["meas_t"], batch["dt"], odometry=batch["odometry"])
-        return pose_sequence_loss(r, t, log_var, batch["truth_r"], batch["truth_t"],
-                                  metres_per_radian=args.rotation_weight)
-
-    torch.manual_seed(args.seed)           # the initial weights too: every process and rerun starts alike
-    model_config = PoseGRUConfig(odometry=args.odometry)
-    model = PoseGRU(model_config)
-    result, best = train(model, batch_at, lambda m, b: losses(m, b)[0],
-                         lambda m: losses(m, on_device(val_batch, model_device(m)))[1].item(),
-                         config, out / "checkpoint.pt", show_progress=not args.quiet)
-    sidecar = {"model": "pose_gru", "variant": args.variant, "config": vars(model_config),
-               **({"without_odometry": args.without_odometry} if args.odometry and args.without_odometry else {}),
-               "measured_by": source, "rotation_weight_m_per_rad": args.rotation_weight,
-               "command": " ".join(["dels3d", *sys.argv[1:]]),
-               "dataset": ", ".join(map(str, args.dataset)), "seed": args.seed, "commit": git_commit(),
-               "steps": result.step, "best_step": result.best_step,
-               "validation_pose_loss": round(result.best_validation, 4),
-               "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
-               "validation_drives": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
     if not is_main_process():          # torchrun's other processes: rank 0 writes
         return 0
-    save_weights(out / f"{stem}.safetensors", best, sidecar)
-    print(json.dumps({"train": stem, "out": str(out / f"{stem}.safetensors"), "steps": result.step,
-                      "best_step": result.best_step, "validation_pose_loss": round(result.best_validation, 4)}))
+    save_weights(trained.path, trained.state, trained.sidecar)
+    print(json.dumps({"train": trained.stem, "out": str(trained.path), "steps": trained.result.step,
+                      "best_step": trained.result.best_step, **trained.figures}))
     return 0
-
-
-def _bad_starts(batch: dict, which, rng) -> None:
-    """The first measurement of the windows `which` replaced by a GPS/IMU-grade one (the truth with the paper's
-    noise): a drive may start on a frame the pose CNN gets wrong, and the odometry would carry that start on
-    unless the GRU has learnt to let the measurements after it pull it back."""
-    import numpy as np
-    import torch
-    from scipy.spatial.transform import Rotation
-
-    from ..core.geometry import Pose
-    from ..core.noise import GpsImuNoise
-
-    for i in np.flatnonzero(which):
-        truth = Pose.from_rotation(Rotation.from_matrix(batch["truth_r"][i, 0].double().numpy()),
-                                   batch["truth_t"][i, 0].double().numpy())
-        bad = GpsImuNoise().perturb(truth, rng)
-        batch["meas_r"][i, 0] = torch.from_numpy(bad.rotation.as_matrix())
-        batch["meas_t"][i, 0] = torch.from_numpy(bad.t)
-
-
-def _measured_drives(ds, cache: Path, source: str, total: int, corrector, args: argparse.Namespace):
-    """A dataset's train drives measured under `total` noise simulations (cached in `cache`; remade when
-    another source or count made it), by the pose CNN when `corrector`, else the noisy GPS/IMU poses as they are."""
-    from tqdm import tqdm
-
-    from ..core.datasets.training import PoseSequences
-    from ..core.inference import RenderAndCorrect
-    from ..core.map_store import load_map, road_prior
-    from ..core.render import renderer_for_map
-    from ..core.train import is_main_process
-
-    rounds = [ds.rounds[n] for n in ds.split("train")]
-    if cache.is_file():
-        seqs = PoseSequences.load(cache)
-        if seqs.source == source and len(seqs) == total * len(rounds):
-            return seqs
-        print(f"{cache}: made by {seqs.source!r}, {len(seqs)} drives: simulating again", file=sys.stderr)
-    estimate = (lambda r, noisy: noisy)
-    renderer = None
-    if args.variant == "align":
-        from ..core.evaluation import PoseMethods
-
-        methods = PoseMethods(ds, load_map(ds.map_path), args.pose_cnn.parent, args.threads)
-        renderer = methods            # released below, as a renderer
-        estimate = (lambda r, noisy: [p for p, _ in methods("cnn_align_track")(r, noisy)])
-    elif corrector:
-        smap = load_map(ds.map_path)
-        renderer = renderer_for_map(smap)
-        estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), args.iterations)
-    try:
-        with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
-                  disable=None if not args.quiet else True) as bar:
-            seqs = PoseSequences.simulate(rounds, estimate, total, args.seed, source, progress=bar.update)
-    finally:
-        if renderer:
-            renderer.release()
-    if is_main_process():     # torchrun's others computed the same: one writer
-        seqs.save(cache)
-    return seqs
 
 
 def cmd_train_calibrate(args: argparse.Namespace) -> int:

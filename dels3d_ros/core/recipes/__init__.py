@@ -5,3 +5,5 @@ only parses and writes). Light at import: the CLI reads the variants here for it
 POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "no-semantic": ("pose_cnn_no_semantic", {"road_prior": False, "class_weights": False}),
                      "posenet": ("posenet", {})}
+# the pose GRU's variants (what measures its drives) -> the weights' stem
+POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
