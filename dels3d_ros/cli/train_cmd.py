@@ -8,14 +8,18 @@ import sys
 from pathlib import Path
 
 from ..core.models import POSE_CNN_ARCHITECTURES
-from ..core.provenance import git_commit
-from ..core.recipes import POSE_CNN_VARIANTS, POSE_GRU_VARIANTS
+from ..core.recipes import CALIBRATED_CHAINS, POSE_CNN_VARIANTS, POSE_GRU_VARIANTS, SEGNET_PRIORS
 from .options import add_device_argument
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train a network on a dataset's train rounds")
     tsub = p.add_subparsers(dest="train_command", required=True, metavar="MODEL")
+    for add in (_add_pose_cnn, _add_pose_gru, _add_segnet, _add_lraspp, _add_calibrate, _add_ship):
+        add(tsub)
+
+
+def _add_pose_cnn(tsub) -> None:
     c = tsub.add_parser("pose-cnn", help="the pose CNN with the geometric projection loss",
                         description="Train the pose CNN on the train rounds (every 10th frame held out for "
                                     "validation): GPS/IMU noise drawn fresh for every sample, the label map rendered "
@@ -34,16 +38,9 @@ def add_parser(sub) -> None:
                         "label features compared through cost volumes at 1/8 and 1/4, as CMRNet (default "
                         "%(default)s)")
     c.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
-    c.add_argument("--steps", type=int, default=5000)
-    c.add_argument("--batch-size", type=int, default=8)
     c.add_argument("--size", default="152x128",
                    help="network input WxH (default %(default)s: 304x256 misses the 20 ms budget on 2 cores "
                         "and trains 4x fewer samples per hour)")
-    c.add_argument("--lr", type=float, default=1e-3)
-    c.add_argument("--validate-every", type=int, default=250)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
-    add_device_argument(c)
     c.add_argument("--init", type=Path, default=None,
                    help="start from these weights (of the same architecture) instead of a fresh init, e.g. to "
                         "go on training the shipped ones with new sampling; a checkpoint in OUT still wins")
@@ -56,12 +53,14 @@ def add_parser(sub) -> None:
     c.add_argument("--turn-fraction", type=float, default=0.0,
                    help="share of samples drawn from turning frames (true yaw rate over 10 deg/s, about 10 %% of a "
                         "drive), e.g. 0.25 (default 0: every frame alike)")
-    c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--workers", type=int, default=0,
                    help="processes rendering the training samples ahead of the training loop, each with its own "
                         "EGL context (the same batches as without; default 0: rendered in this process)")
+    add_training_arguments(c, steps=5000, batch_size=8)
     c.set_defaults(func=cmd_train_pose_cnn)
 
+
+def _add_pose_gru(tsub) -> None:
     g = tsub.add_parser("pose-gru", help="the pose GRU over sequences of pose CNN (or GPS/IMU) poses",
                         description="Train the pose GRU on whole train drives measured under fresh GPS/IMU noise: "
                                     "by the trained pose CNN (variant cnn; its poses are simulated once and "
@@ -90,23 +89,64 @@ def add_parser(sub) -> None:
                    help="folder the measured drives are cached in (default OUT): GRUs trained on the same drives, "
                         "with and without odometry, can share one")
     g.add_argument("--simulations", type=int, default=12, help="noise simulations of the train drives")
-    g.add_argument("--steps", type=int, default=1500)
-    g.add_argument("--batch-size", type=int, default=16)
     g.add_argument("--length", type=int, default=100, help="frames per training window (the paper's 100)")
-    g.add_argument("--lr", type=float, default=1e-3)
     g.add_argument("--rotation-weight", type=float, default=40.0,
                    help="metres one radian of rotation error costs in the loss (default %(default)s)")
-    g.add_argument("--validate-every", type=int, default=250)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
-    add_device_argument(g)
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_training_arguments(g, steps=1500, batch_size=16)
     g.set_defaults(func=cmd_train_pose_gru)
 
-    from .train_seg_cmd import add_parsers as add_segmentation_parsers
 
-    add_segmentation_parsers(tsub)
+def _add_segnet(tsub) -> None:
+    s = tsub.add_parser("segnet", help="the segment CNN, from the image alone or with a rendered label prior",
+                        description="Train the segment CNN on random crops of the train frames (every 10th frame "
+                                    "held out for validation, whole). --prior none: the image alone; gt, pose-cnn, "
+                                    "pose-rnn: with the label map rendered at the true pose, or at the poses the "
+                                    "trained localization (its weights from --weights) finds under fresh GPS/IMU "
+                                    "noise, fine-tuned from the --init weights as the paper does. Frames and "
+                                    "priors are rendered once and cached in OUT; resumes from OUT/checkpoint.pt.")
+    _segmentation_arguments(s)
+    add_training_arguments(s, steps=3000, batch_size=8)
+    s.add_argument("--prior", choices=list(SEGNET_PRIORS), default="none")
+    s.add_argument("--init", type=Path, default=Path("data/train/segnet/segnet.safetensors"),
+                   help="with a prior: the image-only weights to start from (default %(default)s)")
+    s.add_argument("--weights", type=Path, default=None,
+                   help="pose-cnn / pose-rnn: folder of the localization weights (default: the package's)")
+    s.add_argument("--simulations", type=int, default=2,
+                   help="pose-cnn / pose-rnn: noise simulations of the train drives, a prior each "
+                        "(default %(default)s)")
+    s.set_defaults(func=cmd_train_seg, model="segnet")
 
+
+def _add_lraspp(tsub) -> None:
+    lr = tsub.add_parser("lraspp", help="the LR-ASPP MobileNetV3-Large baseline, from the image alone",
+                         description="Train the LR-ASPP MobileNetV3-Large baseline from scratch on the same crops "
+                                     "and budget as the segment CNN (its image-only steps plus a fine-tune's).")
+    _segmentation_arguments(lr)
+    add_training_arguments(lr, steps=4500, batch_size=8)
+    lr.set_defaults(func=cmd_train_seg, model="lraspp", prior="none", init=None, weights=None, simulations=0)
+
+
+def _segmentation_arguments(p) -> None:
+    p.add_argument("dataset", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
+    p.add_argument("--size", default="304x256",
+                   help="network input WxH (default %(default)s: the refined label map's size, half the camera's)")
+    p.add_argument("--crop", default="152x128", help="training crops WxH (default %(default)s)")
+
+
+def add_training_arguments(p, steps: int, batch_size: int) -> None:
+    """The options every network's training takes: its budget, the optimiser's rate, seeding, where it runs."""
+    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--batch-size", type=int, default=batch_size)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--validate-every", type=int, default=250)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
+    add_device_argument(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_calibrate(tsub) -> None:
     cal = tsub.add_parser("calibrate", help="scale the pose GRU's variances to what towns it never saw say",
                           description="Run the chain (two pose CNN passes, then the GRU, as the nodes do) on the test "
                                       "rounds of towns held out from training, under the paper's noise, and scale "
@@ -124,6 +164,8 @@ def add_parser(sub) -> None:
     cal.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     cal.set_defaults(func=cmd_train_calibrate)
 
+
+def _add_ship(tsub) -> None:
     sh = tsub.add_parser("ship", help="copy trained weights into the package, float16, with their sidecars",
                          description="Copy each model's best weights from FROM/<model>/<model>.safetensors into TO "
                                      "(the folder the nodes and `dels3d eval` load by default), stored as float16 "
@@ -146,55 +188,65 @@ SHIPPED_MODELS = ("pose_cnn", "pose_cnn_correlation", "pose_cnn_no_semantic", "p
 PACKAGED_MODELS = ("pose_cnn", "pose_gru", "pose_gru_no_odometry", "pose_gru_no_cnn", "segnet", "segnet_gt",
                    "segnet_pose_cnn", "segnet_pose_rnn", "pose_gru_align", "pose_gru_align_no_odometry")
 MAX_SHIPPED_BYTES = 10 * 2**20
-CALIBRATED_CHAINS = {"pose_gru": "cnn_rnn_it2", "pose_gru_align": "cnn_align_rnn"}   # GRU -> the eval row it ends
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
-    from ..core.datasets.format import DatasetError
     from ..core.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
-    from ..core.train import TrainConfig, is_main_process
-    from ..core.weights import WeightsError, save_weights
     from .render_cmd import parse_size
 
-    try:
-        recipe = PoseCNNRecipe(
+    def recipe():
+        return PoseCNNRecipe(
             tuple(args.dataset), args.out, args.variant, args.architecture, parse_size(args.size),
             tuple(args.camera_jitter), args.camera_jitter_share, args.turn_fraction, args.batch_size, args.workers,
-            args.init, TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
-                                   threads=args.threads, device=args.device),
-            not args.quiet, " ".join(["dels3d", *sys.argv[1:]]))
-        recipe.check()
-        trained = train_pose_cnn(recipe)
-    except WeightsError as e:          # (a ValueError)
-        print(f"error: --init: {e}", file=sys.stderr)
-        return 2
-    except (DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if not is_main_process():          # torchrun's other processes: rank 0 writes
-        return 0
-    save_weights(trained.path, trained.state, trained.sidecar)
-    print(json.dumps({"train": trained.stem, "out": str(trained.path), "steps": trained.result.step,
-                      "best_step": trained.result.best_step, **trained.figures}))
-    return 0
+            args.init, _train_config(args), not args.quiet, _command_line())
+    return _train_and_write(lambda: train_pose_cnn(recipe()), "--init")
 
 
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
-    from ..core.datasets.format import DatasetError
     from ..core.recipes.pose_gru import PoseGRURecipe, train_pose_gru
-    from ..core.train import TrainConfig, is_main_process
-    from ..core.weights import save_weights
 
-    try:
-        recipe = PoseGRURecipe(
+    def recipe():
+        return PoseGRURecipe(
             tuple(args.dataset), args.out, args.variant, args.pose_cnn, args.iterations, args.odometry,
             args.without_odometry, args.sequence_cache, args.simulations, args.batch_size, args.length,
-            args.rotation_weight, TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every,
-                                              seed=args.seed, threads=args.threads, device=args.device),
-            not args.quiet, " ".join(["dels3d", *sys.argv[1:]]))
-        trained = train_pose_gru(recipe)
-    except (DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+            args.rotation_weight, _train_config(args), not args.quiet, _command_line())
+    return _train_and_write(lambda: train_pose_gru(recipe()))
+
+
+def cmd_train_seg(args: argparse.Namespace) -> int:
+    from ..core.recipes.segnet import SegCNNRecipe, train_segnet
+    from .render_cmd import parse_size
+
+    def recipe():
+        return SegCNNRecipe(args.dataset, args.out, args.model, args.prior, args.init, args.weights,
+                            args.simulations, parse_size(args.size), parse_size(args.crop), args.batch_size,
+                            _train_config(args), not args.quiet, _command_line())
+    return _train_and_write(lambda: train_segnet(recipe()))
+
+
+def _train_config(args: argparse.Namespace):
+    from ..core.train import TrainConfig
+
+    return TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
+                       threads=args.threads, device=args.device)
+
+
+def _command_line() -> str:
+    return " ".join(["dels3d", *sys.argv[1:]])
+
+
+def _train_and_write(trained_by, weights_option: str | None = None) -> int:
+    """Run a recipe; write its weights and sidecar (rank 0 of torchrun's) and print its figures as JSON. 2 with the
+    reason for an input that does not fit (a WeightsError put down to `weights_option`)."""
+    from ..core.datasets.format import DatasetError
+    from ..core.train import is_main_process
+    from ..core.weights import WeightsError, save_weights
+
+    try:
+        trained = trained_by()
+    except (DatasetError, ValueError) as e:          # WeightsError too, a ValueError
+        named = f"{weights_option}: " if weights_option and isinstance(e, WeightsError) else ""
+        print(f"error: {named}{e}", file=sys.stderr)
         return 2
     if not is_main_process():          # torchrun's other processes: rank 0 writes
         return 0
@@ -205,49 +257,20 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
 
 def cmd_train_calibrate(args: argparse.Namespace) -> int:
-    import numpy as np
+    from ..core.datasets.format import DatasetError
+    from ..core.recipes.calibrate import CalibrationRecipe, calibrate_variances
 
-    from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import PoseMethods, evaluate_poses
-    from ..core.map_store import load_map
-    from ..core.weights import WeightsError
-
-    side_path = args.weights / f"{args.gru}.json"
+    recipe = CalibrationRecipe(tuple(args.dataset), args.weights, args.gru, args.simulations, args.seed,
+                               args.threads, _command_line())
     try:
-        side = json.loads(side_path.read_text())
-        datasets = [Dataset.load(d) for d in args.dataset]
-        if args.simulations < 1:
-            raise ValueError(f"--simulations must be >= 1, got {args.simulations}")
-    except (OSError, json.JSONDecodeError, DatasetError, ValueError) as e:
+        side = calibrate_variances(recipe, json.loads(recipe.sidecar_path.read_text()))
+    except (OSError, json.JSONDecodeError, DatasetError, ValueError) as e:   # WeightsError too, a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
-    nees_t, nees_r = [], []
-    try:
-        for path, ds in zip(args.dataset, datasets, strict=True):
-            methods = PoseMethods(ds, load_map(ds.map_path), args.weights, args.threads)
-            try:
-                row = evaluate_poses([ds.rounds[n] for n in ds.split("test")], methods(CALIBRATED_CHAINS[args.gru]),
-                                     args.simulations, args.seed)
-            finally:
-                methods.release()
-            nees_t.append(row["nees_translation"])
-            nees_r.append(row["nees_rotation"])
-            print(f"{path}: NEES {row['nees_translation']:.2f} / {row['nees_rotation']:.2f} with the variances as they "
-                  "are", file=sys.stderr)
-    except WeightsError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    old = side.get("variance_scale", {})
-    scale = {"translation": round(float(old.get("translation", 1.0)) * float(np.mean(nees_t)) / 3, 4),
-             "rotation": round(float(old.get("rotation", 1.0)) * float(np.mean(nees_r)) / 3, 4),
-             "calibrated_on": [str(d) for d in args.dataset], "nees_before": [round(float(np.mean(nees_t)), 3),
-                                                                               round(float(np.mean(nees_r)), 3)],
-             "command": " ".join(["dels3d", *sys.argv[1:]]), "commit": git_commit()}
-    side["variance_scale"] = scale
-    tmp = side_path.with_suffix(".json.partial")
+    tmp = recipe.sidecar_path.with_suffix(".json.partial")
     tmp.write_text(json.dumps(side, indent=2))
-    tmp.replace(side_path)
-    print(json.dumps({"calibrate": str(side_path), **scale}))
+    tmp.replace(recipe.sidecar_path)
+    print(json.dumps({"calibrate": str(recipe.sidecar_path), **side["variance_scale"]}))
     return 0
 
 

@@ -50,6 +50,18 @@ class TrainResult:
     history: list[tuple[int, float, float]] = field(default_factory=list)   # (step, train loss, validation)
 
 
+@dataclass
+class TrainedModel:
+    """What a recipe (core/recipes) returns: the best weights, their sidecar and the figures to print."""
+
+    stem: str
+    path: Path                    # where its weights go (written by the caller: rank 0 only)
+    state: dict
+    sidecar: dict
+    figures: dict
+    result: TrainResult
+
+
 @dataclass(frozen=True)
 class Ranks:
     """This process's place among torchrun's (rank 0 of 1 without it)."""

@@ -7,3 +7,7 @@ POSE_CNN_VARIANTS = {"semantic": ("pose_cnn", {}),
                      "posenet": ("posenet", {})}
 # the pose GRU's variants (what measures its drives) -> the weights' stem
 POSE_GRU_VARIANTS = {"cnn": "pose_gru", "no-cnn": "pose_gru_no_cnn", "align": "pose_gru_align"}
+# the segment CNN's priors (--prior) -> the weights' stem
+SEGNET_PRIORS = {"none": "segnet", "gt": "segnet_gt", "pose-cnn": "segnet_pose_cnn", "pose-rnn": "segnet_pose_rnn"}
+# the GRUs whose variances `train calibrate` scales -> the evaluation row (core/evaluation) whose chain ends in it
+CALIBRATED_CHAINS = {"pose_gru": "cnn_rnn_it2", "pose_gru_align": "cnn_align_rnn"}

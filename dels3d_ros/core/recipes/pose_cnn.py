@@ -34,7 +34,7 @@ from ..models.pose_cnn import PoseCNNConfig
 from ..models.rigid import IDENTITY_QUATERNION, apply_correction
 from ..prefetch import Prefetched
 from ..provenance import file_digest, git_commit
-from ..train import TrainConfig, TrainResult, is_main_process, train
+from ..train import TrainConfig, TrainedModel, TrainResult, is_main_process, train
 from ..weights import load_weights
 from . import POSE_CNN_VARIANTS
 
@@ -78,19 +78,10 @@ class PoseCNNRecipe:
         return POSE_CNN_VARIANTS[self.variant][0] + ("_correlation" if self.architecture == "correlation" else "")
 
 
-@dataclass
-class TrainedModel:
-    stem: str
-    path: Path                    # where its weights go (written by the caller: rank 0 only)
-    state: dict
-    sidecar: dict
-    figures: dict
-    result: TrainResult
-
-
 def train_pose_cnn(recipe: PoseCNNRecipe) -> TrainedModel:
     """The best weights on the validation split (every 10th frame) and their sidecar; DatasetError for a dataset
     that cannot be sampled, WeightsError for an --init that does not fit."""
+    recipe.check()
     t0 = time.monotonic()
     samples_config = PoseSampleConfig(size=recipe.size, **POSE_CNN_VARIANTS[recipe.variant][1])
     out = recipe.out or Path("data/train") / recipe.stem

@@ -26,9 +26,8 @@ from ..models.pose_gru import PoseGRU, PoseGRUConfig
 from ..noise import GpsImuNoise
 from ..provenance import file_digest, git_commit
 from ..render import renderer_for_map
-from ..train import TrainConfig, is_main_process, train
+from ..train import TrainConfig, TrainedModel, is_main_process, train
 from . import POSE_GRU_VARIANTS
-from .pose_cnn import TrainedModel
 
 VALIDATION_SIMULATIONS = 2   # each town's last simulations validate
 MAX_STRIDE = 4               # windows take every 1st to 4th frame
