@@ -13,8 +13,16 @@ from .options import add_device_argument, checked_device
 
 
 def add_parser(sub) -> None:
+    from . import eval_heading, eval_outage, eval_restarts
+
     p = sub.add_parser("eval", help="evaluate on a dataset's test rounds")
     esub = p.add_subparsers(dest="eval_command", required=True, metavar="WHAT")
+    for add in (_add_render, _add_pose, _add_seg, _add_pose_files, eval_outage.add_parser, eval_restarts.add_parser,
+                eval_heading.add_parser):
+        add(esub)
+
+
+def _add_render(esub) -> None:
     r = esub.add_parser("render", help="label maps rendered at the ground-truth pose vs the ground-truth labels",
                         description="Render the dataset's map at the ground-truth poses of its test rounds and "
                                     "compare with the ground-truth labels over the pixels of static classes a map "
@@ -33,6 +41,8 @@ def add_parser(sub) -> None:
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_eval_render)
 
+
+def _add_pose(esub) -> None:
     po = esub.add_parser("pose", help="median pose errors of a pose source on the test rounds, over simulations",
                          description="The paper's protocol (Sec. 5): simulated GPS/IMU noise around the ground truth "
                                      "of every test frame, median translation error and median rotation angle per "
@@ -69,6 +79,8 @@ def add_parser(sub) -> None:
     add_car_arguments(po)
     po.set_defaults(func=cmd_eval_pose)
 
+
+def _add_seg(esub) -> None:
     se = esub.add_parser("seg", help="segmentation scores of a segmenter on the test rounds (Table 2)",
                          description="The paper's Table 2 on the test rounds: mIoU, pixel accuracy, mean class "
                                      "accuracy and per-class IoU over the labelled pixels, at the segmenter's input "
@@ -91,6 +103,8 @@ def add_parser(sub) -> None:
     se.add_argument("--json", action="store_true")
     se.set_defaults(func=cmd_eval_seg)
 
+
+def _add_pose_files(esub) -> None:
     pf = esub.add_parser("pose-files", help="score ApolloScape self-localization result files (eval_pose.py)",
                          description="Score pose result files in the ApolloScape self-localization layout "
                                      "(<dir>/<scene>/.../Record*/Camera 5.txt, lines '<image> roll,pitch,yaw,x,y,z') "
@@ -102,11 +116,6 @@ def add_parser(sub) -> None:
     pf.add_argument("--res-file", type=Path, help="also write '<scene> xyz,rot' lines here, as res.txt")
     pf.add_argument("--json", action="store_true")
     pf.set_defaults(func=cmd_eval_pose_files)
-
-    from . import eval_heading, eval_outage, eval_restarts
-    eval_outage.add_parser(esub)
-    eval_restarts.add_parser(esub)
-    eval_heading.add_parser(esub)
 
 
 def cmd_eval_pose_files(args: argparse.Namespace) -> int:
@@ -171,14 +180,7 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import (
-        ALIGN_METHODS,
-        ALIGN_RESULTS_OF,
-        PoseMethods,
-        RenderAccuracy,
-        alignment_summary,
-        evaluate_poses,
-    )
+    from ..core.evaluation import PoseMethods, RenderAccuracy
     from ..core.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
     from ..core.weights import WeightsError
@@ -206,28 +208,12 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
                           image_view=None if view.identity else view.image, device=device,
                           odometry=not args.no_odometry)
     table = "all" in args.method or len(args.method) > 1
-    wanted = list(POSE_METHODS) if "all" in args.method else list(dict.fromkeys(args.method))
     render = None if args.no_render else RenderAccuracy(ds, names, smap, size, args.render_every)
-    rows = []
     try:
-        for method in wanted:
-            missing = [w for w in methods.weight_files(method) if not w.is_file()]
-            if missing and "all" in args.method:
-                print(f"{method}: skipped, no weights {missing[0]} (make them with `make train`)", file=sys.stderr)
-                continue
-            try:
-                summary = evaluate_poses(rounds, methods(method), args.simulations, args.seed, render=render,
-                                         view=view)
-            except WeightsError as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 2
-            row = {"method": method, **{k: round(v, 4) for k, v in summary.items()}}
-            if method in ALIGN_METHODS:
-                source = ALIGN_RESULTS_OF.get(method, method)
-                row["alignment"] = alignment_summary(methods.alignments.get(source, []))
-            rows.append(row)
-            if not args.json:
-                print(_pose_row_line(row), flush=True)
+        rows = _pose_rows(args, methods, rounds, render, view)
+    except WeightsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     finally:
         methods.release()
         if render is not None:
@@ -252,6 +238,26 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
             result.update(accel_sigma=kalman.accel_sigma, angular_accel_sigma=kalman.angular_accel_sigma)
     print(json.dumps(result))
     return 0
+
+
+def _pose_rows(args: argparse.Namespace, methods, rounds: list, render, view) -> list[dict]:
+    """One row per --method (those without weights skipped and named under 'all'), printed as they come."""
+    from ..core.evaluation import ALIGN_METHODS, ALIGN_RESULTS_OF, alignment_summary, evaluate_poses
+
+    rows = []
+    for method in list(POSE_METHODS) if "all" in args.method else list(dict.fromkeys(args.method)):
+        missing = [w for w in methods.weight_files(method) if not w.is_file()]
+        if missing and "all" in args.method:
+            print(f"{method}: skipped, no weights {missing[0]} (make them with `make train`)", file=sys.stderr)
+            continue
+        summary = evaluate_poses(rounds, methods(method), args.simulations, args.seed, render=render, view=view)
+        row = {"method": method, **{k: round(v, 4) for k, v in summary.items()}}
+        if method in ALIGN_METHODS:
+            row["alignment"] = alignment_summary(methods.alignments.get(ALIGN_RESULTS_OF.get(method, method), []))
+        rows.append(row)
+        if not args.json:
+            print(_pose_row_line(row), flush=True)
+    return rows
 
 
 def _pose_row_line(row: dict) -> str:
