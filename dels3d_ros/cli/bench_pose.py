@@ -9,8 +9,9 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
+from ..core.camera import COARSE_LABEL_MAP_SIZE
 from .bench_common import case_stats, machine_info, progress
-from .options import add_device_argument
+from .options import add_device_argument, parse_size, size_text
 
 
 def add_parser(bsub) -> None:
@@ -30,7 +31,8 @@ def add_parser(bsub) -> None:
     add_device_argument(b)
     b.add_argument("--iterations", type=int, default=2,
                    help="pose CNN passes in the correction case (default %(default)s, the params file's)")
-    b.add_argument("--render-size", default="152x128", help="the renderer node's coarse output (default %(default)s)")
+    b.add_argument("--render-size", default=size_text(COARSE_LABEL_MAP_SIZE),
+                   help="the renderer node's coarse output (default %(default)s)")
     b.add_argument("--frames", type=int, default=100)
     b.add_argument("--warmup", type=int, default=10)
     b.add_argument("--align", action="store_true", help="also time the alignment (pose_cnn's align)")
@@ -49,7 +51,6 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
     from ..core.road_prior import rectify_pose
     from ..core.semantic_map import SemanticMap
     from ..core.weights import SHIPPED_WEIGHTS
-    from .render_cmd import parse_size
 
     weights = args.weights or SHIPPED_WEIGHTS
     try:

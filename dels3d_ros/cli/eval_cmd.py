@@ -7,9 +7,10 @@ import json
 import sys
 from pathlib import Path
 
+from ..core.camera import REFINED_LABEL_MAP_SIZE
 from ..core.evaluation import POSE_METHODS, SEG_METHODS
 from .bag_cmd import add_car_arguments, car_recording
-from .options import add_device_argument, checked_device
+from .options import add_device_argument, checked_device, parse_size, size_text
 
 
 def add_parser(sub) -> None:
@@ -67,7 +68,7 @@ def _add_pose(esub) -> None:
                     help="kalman: white acceleration noise, m/s^2 (default: the filter's, tuned on SynthTown)")
     po.add_argument("--angular-accel-sigma", type=float,
                     help="kalman: white angular acceleration noise, rad/s^2 (default: the filter's)")
-    po.add_argument("--render-size", default="304x256",
+    po.add_argument("--render-size", default=size_text(REFINED_LABEL_MAP_SIZE),
                     help="size of the label maps rendered at each row's poses (default %(default)s, the renderer's)")
     po.add_argument("--render-every", type=int, default=1, help="render every N-th frame (default %(default)s)")
     po.add_argument("--no-render", action="store_true", help="skip the render pixel-accuracy column")
@@ -142,7 +143,6 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
     from ..core.evaluation import RenderAccuracy
     from ..core.map_store import load_map
-    from .render_cmd import parse_size
 
     try:
         ds = Dataset.load(args.dataset)
@@ -184,7 +184,6 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
     from ..core.weights import WeightsError
-    from .render_cmd import parse_size
 
     if args.simulations < 1:
         print("error: --simulations must be >= 1", file=sys.stderr)
@@ -338,7 +337,7 @@ def cmd_eval_seg(args: argparse.Namespace) -> int:
             except WeightsError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
-            size = segmenter.input_size if segmenter else (304, 256)
+            size = segmenter.input_size if segmenter else REFINED_LABEL_MAP_SIZE
             if evaluation is None or evaluation.size != size:
                 evaluation = SegEvaluation(ds, ds.split(args.split), methods, size, args.every)
             summary = evaluation.run(method, segmenter.segment if segmenter else None, args.simulations, args.seed)

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .options import parse_size
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("render", help="render a label map (and depth) from a map at a pose",
@@ -22,16 +24,6 @@ def add_parser(sub) -> None:
     p.add_argument("--depth", action="store_true", help="also write OUT_depth.png (uint16 millimetres)")
     p.add_argument("--out", type=Path, default=Path("label.png"))
     p.set_defaults(func=cmd_render)
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if w <= 0 or h <= 0:
-            raise ValueError
-        return w, h
-    except ValueError:
-        raise ValueError(f"--size must look like 608x512, got {text!r}") from None
 
 
 def cmd_render(args: argparse.Namespace) -> int:

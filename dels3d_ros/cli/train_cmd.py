@@ -7,9 +7,10 @@ import json
 import sys
 from pathlib import Path
 
+from ..core.camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
 from ..core.models import POSE_CNN_ARCHITECTURES
 from ..core.recipes import CALIBRATED_CHAINS, POSE_CNN_VARIANTS, POSE_GRU_VARIANTS, SEGNET_PRIORS
-from .options import add_device_argument
+from .options import add_device_argument, parse_size, size_text
 
 
 def add_parser(sub) -> None:
@@ -38,7 +39,7 @@ def _add_pose_cnn(tsub) -> None:
                         "label features compared through cost volumes at 1/8 and 1/4, as CMRNet (default "
                         "%(default)s)")
     c.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
-    c.add_argument("--size", default="152x128",
+    c.add_argument("--size", default=size_text(COARSE_LABEL_MAP_SIZE),
                    help="network input WxH (default %(default)s: 304x256 misses the 20 ms budget on 2 cores "
                         "and trains 4x fewer samples per hour)")
     c.add_argument("--init", type=Path, default=None,
@@ -129,9 +130,9 @@ def _add_lraspp(tsub) -> None:
 def _segmentation_arguments(p) -> None:
     p.add_argument("dataset", type=Path)
     p.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
-    p.add_argument("--size", default="304x256",
+    p.add_argument("--size", default=size_text(REFINED_LABEL_MAP_SIZE),
                    help="network input WxH (default %(default)s: the refined label map's size, half the camera's)")
-    p.add_argument("--crop", default="152x128", help="training crops WxH (default %(default)s)")
+    p.add_argument("--crop", default=size_text(COARSE_LABEL_MAP_SIZE), help="training crops WxH (default %(default)s)")
 
 
 def add_training_arguments(p, steps: int, batch_size: int) -> None:
@@ -192,7 +193,6 @@ MAX_SHIPPED_BYTES = 10 * 2**20
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     from ..core.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
-    from .render_cmd import parse_size
 
     def recipe():
         return PoseCNNRecipe(
@@ -215,7 +215,6 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
 def cmd_train_seg(args: argparse.Namespace) -> int:
     from ..core.recipes.segnet import SegCNNRecipe, train_segnet
-    from .render_cmd import parse_size
 
     def recipe():
         return SegCNNRecipe(args.dataset, args.out, args.model, args.prior, args.init, args.weights,

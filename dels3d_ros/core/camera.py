@@ -10,6 +10,10 @@ from .geometry import Pose
 
 MAX_SIZE = 16384                    # pixels per side
 FOV_RANGE_DEG = (1.0, 170.0)        # what a pinhole camera's intrinsics may imply, per axis
+# the label maps the renderer draws, width x height: the coarse one is the pose CNN's input (304 x 256 misses its
+# 20 ms budget on 2 cores), the refined one the segment CNN's prior at its input size, half SynthTown's camera
+COARSE_LABEL_MAP_SIZE = (152, 128)
+REFINED_LABEL_MAP_SIZE = (304, 256)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .camera import REFINED_LABEL_MAP_SIZE
 from .datasets.format import RoundInfo
 from .geometry import Pose
 from .labels import DEFAULT_TABLE, ClassTable
@@ -90,7 +91,7 @@ class RenderAccuracy:
     column), with the renderer node's defaults: every `every`-th labelled frame of each round; ground truth is
     read and resized once. `eval render` and `eval pose` both score through it."""
 
-    def __init__(self, dataset, rounds: list[str], smap, size: tuple[int, int] = (304, 256), every: int = 1,
+    def __init__(self, dataset, rounds: list[str], smap, size: tuple[int, int] = REFINED_LABEL_MAP_SIZE, every: int = 1,
                  lod_pixels: float | None = 8.0, splat_range: tuple[float, float] | None = None) -> None:
         import cv2
 
@@ -421,8 +422,8 @@ class SegEvaluation:
     labelled pixels, at the segmenter's size. Rows with a prior from noisy poses run `simulations` noise
     draws (simulation k seeded seed + k, as `eval pose`) and report mean +- S.D."""
 
-    def __init__(self, dataset, rounds: Sequence[str], pose_methods: PoseMethods, size: tuple[int, int] = (304, 256),
-                 every: int = 1, lod_pixels: float = 8.0) -> None:
+    def __init__(self, dataset, rounds: Sequence[str], pose_methods: PoseMethods,
+                 size: tuple[int, int] = REFINED_LABEL_MAP_SIZE, every: int = 1, lod_pixels: float = 8.0) -> None:
         import cv2
 
         self.dataset, self.pose_methods, self.size, self.lod_pixels = dataset, pose_methods, size, lod_pixels

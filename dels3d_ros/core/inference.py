@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import torch
 
+from .camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
 from .devices import inference_precision, resolve_device
 from .geometry import Pose
 from .models import pose_cnn_architecture
@@ -74,7 +75,7 @@ class PoseCorrector:
         except ValueError as e:
             raise WeightsError(f"{path}: sidecar: {e}") from None
         self.model, self.sidecar = load_model(path, *architecture, self.device)
-        self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))       # width, height
+        self.input_size = tuple(self.sidecar.get("input_size", COARSE_LABEL_MAP_SIZE))       # width, height
         set_threads(threads)
 
     def preprocess(self, images: Sequence[np.ndarray], labels: Sequence[np.ndarray]):
@@ -349,7 +350,7 @@ class PoseRegressor:
             self.scale = float(self.sidecar["frame"]["scale_m"])
         except (TypeError, ValueError, KeyError) as e:
             raise WeightsError(f"{path}: sidecar without the map frame PoseNet regresses in: {e!r}") from None
-        self.input_size = tuple(self.sidecar.get("input_size", (152, 128)))
+        self.input_size = tuple(self.sidecar.get("input_size", COARSE_LABEL_MAP_SIZE))
         set_threads(threads)
 
     def predict(self, images: Sequence[np.ndarray]) -> list[Pose]:
@@ -379,7 +380,7 @@ class Segmenter:
                                f"({', '.join(SEGMENTATION_MODELS)})")
         self.model, self.sidecar = load_model(path, *SEGMENTATION_MODELS[kind], self.device)
         self.model = self.model.to(memory_format=torch.channels_last)     # faster convolutions on CPU, both models
-        self.input_size = tuple(self.sidecar.get("input_size", (304, 256)))          # width, height
+        self.input_size = tuple(self.sidecar.get("input_size", REFINED_LABEL_MAP_SIZE))          # width, height
         self.uses_prior = bool(getattr(self.model.config, "with_prior", False))
         set_threads(threads)
 

@@ -22,7 +22,7 @@ from sensor_msgs.msg import Image
 
 from ..core.align_track import AlignmentTrack, configs_for
 from ..core.inference import PoseCorrector, ResidualCovariance, Segmenter
-from ..core.map_store import TILE_RADIUS, TileWindow, open_map
+from ..core.map_store import TileWindow, open_map
 from ..core.odometry import Odometry
 from ..core.pairing import ExactStampPairer
 from ..core.render import map_splat_table, open_renderer
@@ -40,18 +40,18 @@ from .diagnostics import Diagnostics
 from .freshness import FRESHNESS_PARAMS, Freshness
 from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
+from .qos import DEEP
 from .runner import Param, StartupError, declare_params, run_node
+from .shared_params import DEVICE, THREADS, TILES_AROUND
 
 PARAMS = (
     Param("weights", "", "pose CNN weights (.safetensors); empty: the ones the package ships"),
-    Param("threads", 1, "torch threads for the network", (1, 64)),
-    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
-                            "cuda:N; a device that is not there stops the node at configure"),
+    THREADS,
+    DEVICE,
     Param("iterations", 1, "pose CNN passes: each one after the first renders the map again at the last "
                            "pass's pose (needs map_path)", (1, 5)),
     Param("map_path", "", "map folder for the renders of passes after the first; empty: none"),
-    Param("tile_radius", TILE_RADIUS, "tiles of map_path within this distance (m) of the pose are held for those "
-                                "renders, read from disk as the vehicle moves", (10.0, 10000.0)),
+    TILES_AROUND,                  # of map_path, for the passes after the first
     Param("pairing_capacity", 30, "frames waiting for their image or label map before the oldest is dropped",
           (1, 1000)),
     Param("align", False, "register the image's segmentation to the map after the CNN and publish that pose "
@@ -105,7 +105,7 @@ class PoseCNNNode(ManagedNode):
             self.odometry, self.last_stamp_s = Odometry(), None
             self.odometry_input = OdometryInput(p, MountingSource(self, p, lambda why: self.stats.drop(
                 self.get_logger(), why)))
-            self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
+            self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, DEEP)
         self.pairer = ExactStampPairer(("image", "render"), int(p["pairing_capacity"]))
         self.covariance = ResidualCovariance.for_passes(self.iterations)
         self.diag = Diagnostics(self)
@@ -113,7 +113,7 @@ class PoseCNNNode(ManagedNode):
         self.fresh = Freshness(p, self.stats)
         self.aspect = CameraAspectGuard(self, p, self.corrector.input_size, path, "dels3d train pose-cnn DATASET",
                                         self.stats)
-        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", 100)
+        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/cnn", DEEP)
         # the renderer picks the frames (the newest when it falls behind) and this node follows: its label maps
         # newest first, the images queued (each waits in the pairer for its label map)
         self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),

@@ -25,20 +25,19 @@ from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
 from .odometry_input import VEHICLE_PARAMS, MountingSource, OdometryInput
-from .qos import LATCHED
+from .qos import DEEP, LATCHED
 from .runner import Param, StartupError, declare_params, run_node
+from .shared_params import DEVICE, GNSS_TIMEOUT, THREADS
 from .tf_frames import TF_PARAMS, TfPublisher
 
 PARAMS = (
     Param("weights", "", "pose GRU weights (.safetensors); empty: the ones the package ships"),
-    Param("threads", 1, "torch threads for the network", (1, 64)),
-    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
-                            "cuda:N; a device that is not there stops the node at configure"),
+    THREADS,
+    DEVICE,
     Param("max_gap_s", 1.0, "a longer silence between poses restarts the GRU (s)", (0.01, 3600.0)),
     Param("max_jump_m", 15.0, "a pose this far (m) from the last estimate restarts the GRU", (0.1, 1e6)),
     Param("map_frame", "map", "the frame of the poses taken and published (the map's); others are dropped"),
-    Param("gnss_timeout_s", 0.5, "camera time (s) since the last GPS/IMU pose after which the pose is tracked "
-          "from the map alone (the renderer's gnss_timeout_s) and its covariance grows with the outage", (0.0, 3600.0)),
+    GNSS_TIMEOUT,
     Param("outage_drift_m_per_s", 0.0, "translation drift rate of map-only tracking (m/s): the covariance gets "
           "(rate x outage time)^2 per axis; `dels3d eval outage --calibrate` measures it", (0.0, 100.0)),
     Param("outage_drift_deg_per_s", 0.0, "rotation drift rate of map-only tracking (deg/s), as above",
@@ -87,11 +86,11 @@ class PoseGRUNode(ManagedNode):
         self.diag = Diagnostics(self)
         self.stats = self.diag.group("pose_gru")
         # the vehicle's pose for planners (base_link, REP-105), the camera's for the renderer's refined label map
-        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", 100)
-        self.camera_pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", 100)
+        self.pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined", DEEP)
+        self.camera_pub = self.create_publisher(PoseWithCovarianceStamped, "/dels3d/pose/refined_camera", DEEP)
         self.mount = MountingSource(self, p, self._drop)
         self.tf = TfPublisher(self, p, self.mount, str(p["map_frame"]), self._drop) if p["publish_tf"] else None
-        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, 100)
+        self.create_subscription(PoseWithCovarianceStamped, "/dels3d/pose/cnn", self.on_pose, DEEP)
         self.map_frame = str(p["map_frame"])
         # the GPS/IMU pose's age, for the covariance through an outage
         self.gnss = CoarsePoseSource(OutagePolicy(float(p["gnss_timeout_s"])))
@@ -99,7 +98,7 @@ class PoseGRUNode(ManagedNode):
         self.odometry_input = OdometryInput(p, self.mount)
         self.create_subscription(PoseWithCovarianceStamped, "/gnss_imu/pose",
                                  lambda m: self.gnss.on_gnss(stamp_ns(m.header.stamp) * 1e-9), 100)
-        self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, 100)
+        self.create_subscription(TwistWithCovarianceStamped, "/vehicle/twist", self.on_twist, DEEP)
         self.path = deque(maxlen=int(p["path_length"])) if p["path_length"] else None
         self.path_pub = self.create_publisher(Path, "/dels3d/path/refined", LATCHED) if self.path is not None else None
         self.last_stamp = None      # the last CNN pose's, for a set_pose stamped 0

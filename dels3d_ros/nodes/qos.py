@@ -5,6 +5,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .runner import Param
 
+# The pose and odometry streams' queues, both ends: no message may be lost while another callback runs (a 13 MB
+# tile answer arriving); frame inputs have their own depth, nodes/freshness.py
+DEEP = 100
 # Latched data (the map): late subscribers still get the last message.
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -37,7 +40,7 @@ CAMERA_RELIABILITY = Param("camera_reliability", "best_effort",
                            "reliable (a reliable publisher such as bag_replay: nothing lost at the start)")
 
 
-def camera_qos(reliability: str, depth: int = 100) -> QoSProfile:
+def camera_qos(reliability: str, depth: int = DEEP) -> QoSProfile:
     """The camera subscriptions' QoS for a camera_reliability value; ValueError names a bad one."""
     policies = {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}
     if reliability not in policies:

@@ -31,14 +31,14 @@ from .diagnostics import Diagnostics
 from .freshness import FRESHNESS_PARAMS, Freshness
 from .managed import ManagedNode
 from .runner import Param, StartupError, declare_params, run_node
+from .shared_params import DEVICE, THREADS
 
 PARAMS = (
     Param("weights", "", "segment CNN with the label prior (.safetensors); empty: the package's segnet_pose_rnn"),
     Param("fallback_weights", "", "image-only segment CNN for frames without a label map; empty: the package's "
                                   "segnet"),
-    Param("threads", 1, "torch threads for the networks", (1, 64)),
-    Param("device", "auto", "where the network runs: auto (CUDA when torch sees it, else the CPU), cpu, cuda, "
-                            "cuda:N; a device that is not there stops the node at configure"),
+    THREADS,
+    DEVICE,
     Param("prior_timeout_s", 0.5, "how long an image waits for its label map before it is segmented alone, s",
           (0.0, 10.0)),
     Param("overlay_alpha", 0.5, "weight of the class colours over the image on /dels3d/segmentation/color",

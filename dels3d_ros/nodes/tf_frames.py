@@ -13,7 +13,7 @@ from ..core.pose_track import PoseTrack, TrackLimits
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .odometry_input import MountingSource
-from .qos import LATCHED
+from .qos import DEEP, LATCHED
 from .runner import Param
 
 TF_PARAMS = (
@@ -31,8 +31,8 @@ class TfPublisher:
         self.map_frame, self.base_frame, self.odom_frame = map_frame, params["base_frame"], params["odom_frame"]
         self.odom = PoseTrack(TrackLimits(max_gap_s=1.0, max_extrapolation_s=0.2))    # odom -> base_link
         self.mode = ""
-        node.create_subscription(TFMessage, "/tf", self.on_tf, 100)
-        self.pub = node.create_publisher(TFMessage, "/tf", 100)
+        node.create_subscription(TFMessage, "/tf", self.on_tf, DEEP)
+        self.pub = node.create_publisher(TFMessage, "/tf", DEEP)
         if mount.from_parameter:      # else robot_state_publisher (or nobody: SynthTown's identity) has it
             self.static_pub = node.create_publisher(TFMessage, "/tf_static", LATCHED)
             self.static_pub.publish(TFMessage(transforms=[conv.transform_msg(

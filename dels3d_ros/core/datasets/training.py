@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from ..camera import PinholeCamera
+from ..camera import COARSE_LABEL_MAP_SIZE, PinholeCamera
 from ..geometry import Pose
 from ..losses import loss_points
 from ..noise import GpsImuNoise
@@ -28,7 +28,7 @@ from .format import Dataset, DatasetError
 
 @dataclass(frozen=True)
 class PoseSampleConfig:
-    size: tuple[int, int] = (304, 256)    # network input, width x height (the renderer node's default)
+    size: tuple[int, int] = COARSE_LABEL_MAP_SIZE   # network input, width x height (the renderer node's)
     points: int = 1024                    # loss points per frame
     lod_pixels: float = 8.0               # as the renderer node
     road_prior: bool = True               # render from the noisy pose moved onto the road, as the node does

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from ..camera import COARSE_LABEL_MAP_SIZE
 from ..datasets.format import Dataset
 from ..datasets.training import (
     CameraJitter,
@@ -45,7 +46,7 @@ class PoseCNNRecipe:
     out: Path | None = None                            # None: data/train/<stem>
     variant: str = "semantic"
     architecture: str = "regression"
-    size: tuple[int, int] = (152, 128)
+    size: tuple[int, int] = COARSE_LABEL_MAP_SIZE
     camera_jitter: tuple[float, float, float] = (0.0, 0.0, 0.0)   # yaw, pitch, roll, degrees
     camera_jitter_share: float = 1.0
     turn_fraction: float = 0.0

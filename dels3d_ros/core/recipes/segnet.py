@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
 from ..datasets.format import Dataset
 from ..datasets.segmentation import SegFrames
 from ..datasets.training import PhotometricAugment, collate
@@ -45,8 +46,8 @@ class SegCNNRecipe:
     init: Path | None = Path("data/train/segnet/segnet.safetensors")   # with a prior: the image-only weights
     weights: Path | None = None               # pose-cnn / pose-rnn: the localization's folder (None: the package's)
     simulations: int = 2                      # pose-cnn / pose-rnn: noise simulations, a prior each
-    size: tuple[int, int] = (304, 256)        # the refined label map's size, half the camera's
-    crop: tuple[int, int] = (152, 128)
+    size: tuple[int, int] = REFINED_LABEL_MAP_SIZE
+    crop: tuple[int, int] = COARSE_LABEL_MAP_SIZE
     batch_size: int = 8
     train: TrainConfig = field(default_factory=TrainConfig)
     show_progress: bool = True
