@@ -13,7 +13,7 @@ pose_gru:
     outage_drift_m_per_s: 0.32
     outage_drift_deg_per_s: 0.065
     # with odometry (/vehicle/twist) an outage is tracked by the GRU when its weights take odometry (the shipped
-    # ones), else by a Kalman filter of the dead reckoning and the pose CNN's poses (core/outage.DeadReckoningFilter);
+    # ones), else by a Kalman filter of the dead reckoning and the pose CNN's poses (core/localization/outage.DeadReckoningFilter);
     # the drift above is then used only where odometry is missing
     base_frame: base_link               # the vehicle's frame: /dels3d/pose/refined is its pose in map
     camera_frame: camera_optical        # /tf_static: base_link -> camera_optical
@@ -21,7 +21,7 @@ pose_gru:
     publish_tf: true                    # /tf: map -> odom (odom -> base_link on /tf) or map -> base_link
     odom_frame: odom
     odometry_speed_error: 0.01          # the odometry's speed-scale error (fraction) and gyro bias (deg/s per
-    odometry_gyro_error_deg_per_s: 0.05 # axis) the filter assumes: the drive bags' (core/odometry.OdometryNoise)
+    odometry_gyro_error_deg_per_s: 0.05 # axis) the filter assumes: the drive bags' (core/localization/odometry.OdometryNoise)
     # the filter's (a GRU without odometry): the pose CNN's covariance x this before fusing; while tracking, its
     # errors follow the scene and are correlated from frame to frame; from offline runs of the outage on the
     # train drives (round_00, round_01)

@@ -1,5 +1,5 @@
 # params/stack.yaml's graph with the alignment (issue 36): pose_cnn registers each image's segmentation to the
-# map after its passes and publishes that pose (core/align_track.py), and pose_gru smooths with the GRU trained on
+# map after its passes and publishes that pose (core/localization/align_track.py), and pose_gru smooths with the GRU trained on
 # such poses (`dels3d train pose-gru --variant align`). `make demo` runs this graph.
 restart: false
 nodes:

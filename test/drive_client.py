@@ -9,7 +9,7 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 
-from dels3d_ros.core.drive_report import latency_ms
+from dels3d_ros.core.evaluation.drive_report import latency_ms
 from dels3d_ros.nodes.dds import use_project_profile
 from dels3d_ros.nodes.drive_player import DrivePlayer, load_frames
 

@@ -1,4 +1,4 @@
-"""The alignment (core/alignment.py, core/align_track.py) on the real renderer and SynthTown tiny's map."""
+"""The alignment (core/localization/alignment.py, align_track.py) on the real renderer and SynthTown tiny's map."""
 
 from dataclasses import replace
 
@@ -6,8 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from dels3d_ros.core.align_track import AlignmentTrack, TrackPolicy, configs_for
-from dels3d_ros.core.alignment import (
+from dels3d_ros.core.camera import PinholeCamera
+from dels3d_ros.core.datasets.format import Dataset
+from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
+from dels3d_ros.core.localization.align_track import AlignmentTrack, TrackPolicy, configs_for
+from dels3d_ros.core.localization.alignment import (
     Aligner,
     AlignmentConfig,
     BoundaryField,
@@ -20,11 +23,8 @@ from dels3d_ros.core.alignment import (
     nearest_downsample_offset,
     retract,
 )
-from dels3d_ros.core.camera import PinholeCamera
-from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
-from dels3d_ros.core.render import map_splat_table, renderer_for_map
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
+from dels3d_ros.core.render.renderer import map_splat_table, renderer_for_map
 
 
 @pytest.fixture(scope="module")

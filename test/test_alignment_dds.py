@@ -8,7 +8,7 @@ from node_process import NodeProcess, spin_until
 from test_pose_nodes_dds import diagnostics, driven, noisy_test_round
 
 from dels3d_ros.core.geometry import rotation_error, translation_error
-from dels3d_ros.core.odometry import OdometryNoise
+from dels3d_ros.core.localization.odometry import OdometryNoise
 from dels3d_ros.nodes import conversions as conv
 
 pytestmark = pytest.mark.graph

@@ -88,7 +88,7 @@ def test_gnss_imu_pose_carries_the_paper_noise_and_its_covariance(tiny_dataset, 
 
 
 def test_the_odometry_dead_reckons_the_ground_truth_within_its_noise_and_not_exactly(tiny_dataset, bag):
-    from dels3d_ros.core.odometry import Odometry
+    from dels3d_ros.core.localization.odometry import Odometry
 
     r = Dataset.load(tiny_dataset).rounds["round_02"]
     msgs = read_rosbags(bag)["/vehicle/twist"]

@@ -12,9 +12,9 @@ from dels3d_ros.core.datasets.bag_import import BagTopics, import_bag
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
 from dels3d_ros.core.datasets.importers import ImportOptions
 from dels3d_ros.core.distortion import Lens
-from dels3d_ros.core.mounting import Mounting
+from dels3d_ros.core.localization.mounting import Mounting
+from dels3d_ros.core.map.semantic_map import SemanticMap
 from dels3d_ros.core.noise import GpsImuNoise
-from dels3d_ros.core.semantic_map import SemanticMap
 
 pytestmark = pytest.mark.tools
 

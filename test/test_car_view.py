@@ -11,11 +11,11 @@ from dels3d_ros.core.datasets.bag_export import CarRecording, GnssClock, export_
 from dels3d_ros.core.datasets.car_view import CarView
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.distortion import Lens, remap
-from dels3d_ros.core.drive_report import pose_of
-from dels3d_ros.core.evaluation import evaluate_poses
-from dels3d_ros.core.mounting import Mounting
+from dels3d_ros.core.evaluation.drive_report import pose_of
+from dels3d_ros.core.evaluation.protocol import evaluate_poses
+from dels3d_ros.core.localization.mounting import Mounting
+from dels3d_ros.core.localization.pose_track import TrackLimits, resample
 from dels3d_ros.core.noise import GpsImuNoise
-from dels3d_ros.core.pose_track import TrackLimits, resample
 from dels3d_ros.core.stamps import stamp_ns
 
 # the camera 1.6 m ahead of base_link and 1.4 m above it, facing forward, pitched 3 deg down (bag_cmd.CAR's)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dels3d_ros.core.dask_run import dask_map
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
 from dels3d_ros.core.synth.city import CityConfig, build_city_map
 from dels3d_ros.core.synth.lidar import ScannerConfig
 from dels3d_ros.core.synth.world import TownLayout

@@ -1,13 +1,13 @@
-"""Each camera frame's coarse pose (core/coarse_pose), the renderer's choice and the offline path's: the GPS/IMU
+"""Each camera frame's coarse pose (localization/coarse_pose), the renderer's choice and the offline path's: the GPS/IMU
 on its own clock read at the frame, the gate, the prediction, in stamp order, on a caller's clock."""
 
 import numpy as np
 
-from dels3d_ros.core.coarse_pose import CoarsePolicy, CoarsePoseClock
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.gnss_gate import GnssGatePolicy
-from dels3d_ros.core.outage import OutagePolicy
-from dels3d_ros.core.pose_track import TrackLimits
+from dels3d_ros.core.localization.coarse_pose import CoarsePolicy, CoarsePoseClock
+from dels3d_ros.core.localization.gnss_gate import GnssGatePolicy
+from dels3d_ros.core.localization.outage import OutagePolicy
+from dels3d_ros.core.localization.pose_track import TrackLimits
 
 MS = 1_000_000
 GNSS_COV = np.diag([6.25] * 3 + [np.radians(5.0) ** 2] * 3)

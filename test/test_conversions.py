@@ -4,7 +4,7 @@ from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from dels3d_ros.core.camera import PinholeCamera
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.semantic_map import Tile
+from dels3d_ros.core.map.semantic_map import Tile
 from dels3d_ros.nodes import conversions as conv
 
 HDR = conv.header(frame_id="map")

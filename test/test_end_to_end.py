@@ -21,7 +21,7 @@ from node_process import NodeProcess, alive, run_cli, wait_until
 from rosbags.rosbag2 import Reader
 
 from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.drive_report import RECORDED_TOPICS, DriveRecording
+from dels3d_ros.core.evaluation.drive_report import RECORDED_TOPICS, DriveRecording
 from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes.recorder import interface_msg_dirs
 from dels3d_ros.nodes.viewer import DEFAULT_TOPICS

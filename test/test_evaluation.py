@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.evaluation import RenderAccuracy, RenderScores, evaluate_poses
+from dels3d_ros.core.evaluation.protocol import RenderAccuracy, RenderScores, evaluate_poses
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
 
 pytestmark = pytest.mark.tools
 

@@ -5,9 +5,9 @@ import sys
 import numpy as np
 import pytest
 
-from dels3d_ros.core.fusion import ConsistencyFilter, temporal_consistency
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.semantic_map import SemanticMap, write_ply
+from dels3d_ros.core.map.fusion import ConsistencyFilter, temporal_consistency
+from dels3d_ros.core.map.semantic_map import SemanticMap, write_ply
 
 pytestmark = pytest.mark.tools
 
@@ -81,7 +81,7 @@ def test_map_build_command_fuses_ply_rounds_into_a_map(tmp_path):
 
 
 def test_eq1_tile_by_tile_on_dask_workers_is_the_single_process_build_bit_for_bit(tmp_path):
-    from dels3d_ros.core.fusion_tiles import partition
+    from dels3d_ros.core.map.fusion_tiles import partition
 
     rng = np.random.default_rng(4)
     scans = []

@@ -19,8 +19,8 @@ from tf2_msgs.msg import TFMessage
 from dels3d_ros.core.bags import BagSource
 from dels3d_ros.core.datasets.bag_export import CarRecording, GnssClock, export_round
 from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.drive_report import pose_of
-from dels3d_ros.core.mounting import Mounting
+from dels3d_ros.core.evaluation.drive_report import pose_of
+from dels3d_ros.core.localization.mounting import Mounting
 from dels3d_ros.core.stamps import stamp_ns
 from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv

@@ -1,7 +1,7 @@
 import numpy as np
 
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.gnss_gate import GnssGate, GnssGatePolicy, squared_mahalanobis
+from dels3d_ros.core.localization.gnss_gate import GnssGate, GnssGatePolicy, squared_mahalanobis
 
 GNSS_COV = np.diag([6.25] * 3 + [np.radians(5.0) ** 2] * 3)      # SynthTown's GPS/IMU noise: 2.5 m, 5 deg
 TRACK_COV = np.diag([0.25] * 3 + [np.radians(1.0) ** 2] * 3)

@@ -22,10 +22,10 @@ from dels3d_ros.core.datasets.layouts import (
     write_kitti360_layout,
     write_zpark_layout,
 )
-from dels3d_ros.core.datasets.segmentation import SegFrames
 from dels3d_ros.core.geometry import Pose
 from dels3d_ros.core.labels import APOLLOSCAPE_TO_NAME, DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
+from dels3d_ros.core.training.seg_frames import SegFrames
 
 pytestmark = pytest.mark.tools
 

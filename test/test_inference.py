@@ -4,7 +4,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from dels3d_ros.core.geometry import Pose  # noqa: E402
-from dels3d_ros.core.inference import PoseCorrector, covariance_in_map  # noqa: E402
+from dels3d_ros.core.localization.inference import PoseCorrector, covariance_in_map  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN, CorrelationPoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
@@ -85,7 +85,7 @@ def test_covariances_turn_with_the_pose_into_the_map_axes():
 def test_the_cnn_covariance_from_its_residuals_matches_independent_errors_and_restarts_on_a_gap():
     from scipy.spatial.transform import Rotation
 
-    from dels3d_ros.core.inference import CORRELATED_ERROR_INFLATION, ResidualCovariance
+    from dels3d_ros.core.localization.inference import CORRELATED_ERROR_INFLATION, ResidualCovariance
 
     rng = np.random.default_rng(5)
     est = ResidualCovariance(window=400)

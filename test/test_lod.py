@@ -3,9 +3,9 @@
 import numpy as np
 
 from dels3d_ros.core.datasets.format import Dataset
-from dels3d_ros.core.lod import LOD_CELL, cell_keys, lod_cells, lod_order
-from dels3d_ros.core.render import LabelRenderer
-from dels3d_ros.core.semantic_map import SemanticMap, split_into_tiles
+from dels3d_ros.core.map.lod import LOD_CELL, cell_keys, lod_cells, lod_order
+from dels3d_ros.core.map.semantic_map import SemanticMap, split_into_tiles
+from dels3d_ros.core.render.renderer import LabelRenderer
 
 
 def test_tiles_are_stored_in_lod_order_with_the_same_points(tiny_dataset):

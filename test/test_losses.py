@@ -6,8 +6,8 @@ torch = pytest.importorskip("torch")
 from dels3d_ros.core.camera import PinholeCamera  # noqa: E402
 from dels3d_ros.core.geometry import Pose  # noqa: E402
 from dels3d_ros.core.labels import DEFAULT_TABLE  # noqa: E402
-from dels3d_ros.core.losses import alignment_loss, loss_points, pose_cnn_loss, projection_loss  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction, quaternion_to_matrix  # noqa: E402
+from dels3d_ros.core.training.losses import alignment_loss, loss_points, pose_cnn_loss, projection_loss  # noqa: E402
 
 CAM = PinholeCamera(250.0, 250.0, 151.5, 127.5, 304, 256)
 K = torch.tensor(CAM.matrix, dtype=torch.float64)

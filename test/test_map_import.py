@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dels3d_ros.core.labels import DEFAULT_TABLE, LabelMapping
-from dels3d_ros.core.map_writer import MapWriterConfig, StreamingMapWriter, map_from_files
-from dels3d_ros.core.semantic_map import MapFormatError, SemanticMap, voxel_downsample
+from dels3d_ros.core.map.map_writer import MapWriterConfig, StreamingMapWriter, map_from_files
+from dels3d_ros.core.map.semantic_map import MapFormatError, SemanticMap, voxel_downsample
 from dels3d_ros.core.synth.simple_world import SimpleWorld
 
 pytestmark = pytest.mark.tools

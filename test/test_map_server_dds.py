@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from node_process import NodeProcess
 from rclpy.executors import SingleThreadedExecutor
 
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
 from dels3d_ros.launch.processes import node_executable, ros_env, stop
 from dels3d_ros.nodes.map_client import MapClient
 

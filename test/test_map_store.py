@@ -10,9 +10,9 @@ import pytest
 
 from dels3d_ros.core.camera import PinholeCamera
 from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.map_store import TileWindow, open_map, viewer_cloud
-from dels3d_ros.core.render import ReferenceRenderer, map_splat_table
-from dels3d_ros.core.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
+from dels3d_ros.core.map.map_store import TileWindow, open_map, viewer_cloud
+from dels3d_ros.core.map.semantic_map import MapFormatError, SemanticMap, differential_tiles, voxel_downsample
+from dels3d_ros.core.render.renderer import ReferenceRenderer, map_splat_table
 
 pytestmark = pytest.mark.tools
 
@@ -75,8 +75,8 @@ def test_bench_memory_reports_each_map_holding_nodes_resident_memory(small_map):
 
 
 def test_a_map_too_large_to_hold_is_rendered_and_road_rectified_around_each_pose_as_the_whole_one(small_map):
-    from dels3d_ros.core.map_store import RoadWindow, load_map, road_prior
-    from dels3d_ros.core.render import renderer_for_map
+    from dels3d_ros.core.map.map_store import RoadWindow, load_map, road_prior
+    from dels3d_ros.core.render.renderer import renderer_for_map
 
     whole, lazy = load_map(small_map), load_map(small_map, whole_points=0)
     assert not whole.entries and lazy.entries and lazy.tiles.reads == 0

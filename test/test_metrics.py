@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from dels3d_ros.core.geometry import Pose
-from dels3d_ros.core.metrics import (
+from dels3d_ros.core.evaluation.metrics import (
     confusion,
     mean_and_sd,
     pose_errors,
@@ -10,6 +9,7 @@ from dels3d_ros.core.metrics import (
     turn_errors,
     yaw_rates_deg_s,
 )
+from dels3d_ros.core.geometry import Pose
 
 
 def test_segmentation_scores_from_a_known_confusion():

@@ -6,8 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dels3d_ros.core.geometry import Pose, rotation_error
-from dels3d_ros.core.odometry import Odometry, OdometryNoise, body_twist, dead_reckon
-from dels3d_ros.core.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutageTracker
+from dels3d_ros.core.localization.odometry import Odometry, OdometryNoise, body_twist, dead_reckon
+from dels3d_ros.core.localization.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutageTracker
 
 
 def arc(n: int = 20, dt: float = 0.2) -> tuple[list[float], list[Pose]]:
@@ -106,7 +106,7 @@ def test_a_gru_that_takes_odometry_answers_through_an_outage_and_its_covariance_
 
 
 def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():
-    from dels3d_ros.core.mounting import Mounting
+    from dels3d_ros.core.localization.mounting import Mounting
 
     # the camera 1.5 m ahead, 0.3 m left, 1.6 m up on base_link (x forward, z up), looking forward (optical axes)
     optical = Rotation.from_matrix([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -136,7 +136,7 @@ def test_a_base_link_twist_moved_to_the_camera_is_the_camera_s_own_motion():
 
 
 def test_a_camera_pose_s_covariance_moved_to_base_link_is_what_its_samples_give():
-    from dels3d_ros.core.mounting import Mounting
+    from dels3d_ros.core.localization.mounting import Mounting
 
     optical = Rotation.from_matrix([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     mounting = Mounting.from_list([1.6, 0.0, 1.4, *optical.as_quat()])

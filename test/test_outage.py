@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dels3d_ros.core.geometry import Pose, rotation_error
-from dels3d_ros.core.outage import CoarsePoseSource, OutagePolicy
+from dels3d_ros.core.localization.outage import CoarsePoseSource, OutagePolicy
 
 
 def test_the_gnss_pose_is_stale_only_after_the_timeout_and_never_before_the_first():
@@ -33,7 +33,7 @@ def test_the_prediction_continues_the_refined_motion_at_constant_velocity():
 
 
 def test_the_outage_drift_adds_rate_times_age_squared_and_its_fit_brings_the_mean_nees_to_three():
-    from dels3d_ros.core.outage import OutageDrift, fit_drift_rate
+    from dels3d_ros.core.localization.outage import OutageDrift, fit_drift_rate
 
     inflated = OutageDrift(0.3, 0.01).inflate(np.eye(6) * 0.01, 2.0)
     assert np.allclose(inflated, np.diag([0.01 + 0.36] * 3 + [0.01 + 0.0004] * 3))

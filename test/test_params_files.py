@@ -36,8 +36,8 @@ def test_the_alignment_stack_turns_pose_cnns_alignment_on_and_gives_pose_gru_wei
 
 def test_the_defaults_several_nodes_share_are_one_in_the_code_and_in_the_params_files():
     from dels3d_ros.core.camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
-    from dels3d_ros.core.map_store import TILE_RADIUS
-    from dels3d_ros.core.outage import OutagePolicy
+    from dels3d_ros.core.localization.outage import OutagePolicy
+    from dels3d_ros.core.map.map_store import TILE_RADIUS
 
     shared = {"tile_radius": (("renderer", "pose_cnn"), TILE_RADIUS),     # pose_cnn's passes see the renderer's map
               "gnss_timeout_s": (("renderer", "pose_gru"), OutagePolicy().timeout_s),   # one outage, one start

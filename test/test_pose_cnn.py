@@ -6,12 +6,12 @@ torch = pytest.importorskip("torch")
 
 from dels3d_ros.core.datasets.format import Dataset  # noqa: E402
 from dels3d_ros.core.geometry import Pose  # noqa: E402
-from dels3d_ros.core.losses import loss_points, projection_loss  # noqa: E402
+from dels3d_ros.core.map.semantic_map import SemanticMap  # noqa: E402
 from dels3d_ros.core.models.pose_cnn import PoseCNN, PoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN, CorrelationPoseCNNConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import apply_correction  # noqa: E402
-from dels3d_ros.core.render import renderer_for_map  # noqa: E402
-from dels3d_ros.core.semantic_map import SemanticMap  # noqa: E402
+from dels3d_ros.core.render.renderer import renderer_for_map  # noqa: E402
+from dels3d_ros.core.training.losses import loss_points, projection_loss  # noqa: E402
 
 
 def test_the_default_network_reads_like_the_paper_and_starts_at_the_coarse_pose():

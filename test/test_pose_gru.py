@@ -4,12 +4,12 @@ from scipy.spatial.transform import Rotation
 
 torch = pytest.importorskip("torch")
 
+from dels3d_ros.core.evaluation.metrics import nees  # noqa: E402
 from dels3d_ros.core.geometry import Pose  # noqa: E402
-from dels3d_ros.core.inference import PoseSmoother, StreamPolicy  # noqa: E402
-from dels3d_ros.core.losses import pose_sequence_loss  # noqa: E402
-from dels3d_ros.core.metrics import nees  # noqa: E402
+from dels3d_ros.core.localization.inference import PoseSmoother, StreamPolicy  # noqa: E402
 from dels3d_ros.core.models.pose_gru import PoseGRU, PoseGRUConfig  # noqa: E402
 from dels3d_ros.core.models.rigid import so3_exp, so3_log  # noqa: E402
+from dels3d_ros.core.training.losses import pose_sequence_loss  # noqa: E402
 from dels3d_ros.core.weights import WeightsError, save_weights  # noqa: E402
 
 
@@ -122,7 +122,7 @@ def test_nees_is_three_for_errors_drawn_from_the_covariance():
 
 
 def test_with_odometry_an_untrained_gru_dead_reckons_and_streaming_a_buffer_equals_the_whole_sequence(tmp_path):
-    from dels3d_ros.core.odometry import Odometry, body_twist
+    from dels3d_ros.core.localization.odometry import Odometry, body_twist
 
     stamps, truth, measured = drive(rng=np.random.default_rng(3), sigma=0.5)
     config = PoseGRUConfig(odometry=True)
@@ -153,7 +153,7 @@ def test_with_odometry_an_untrained_gru_dead_reckons_and_streaming_a_buffer_equa
 
 
 def test_frames_without_odometry_get_the_pose_of_the_gru_made_without_it(tmp_path):
-    from dels3d_ros.core.odometry import Odometry, body_twist
+    from dels3d_ros.core.localization.odometry import Odometry, body_twist
 
     stamps, truth, measured = drive(n=30, rng=np.random.default_rng(4), sigma=0.5)
     torch.manual_seed(0)

@@ -67,7 +67,7 @@ def test_with_a_camera_mounting_the_refined_pose_is_base_link_s_on_its_topic_and
     from tf2_msgs.msg import TFMessage
 
     from dels3d_ros.core.geometry import Pose
-    from dels3d_ros.core.mounting import Mounting
+    from dels3d_ros.core.localization.mounting import Mounting
     from dels3d_ros.nodes.qos import LATCHED
     transform_msg, transform_pose = conv.transform_msg, conv.transform_pose
 

@@ -15,8 +15,8 @@ from std_msgs.msg import Bool
 
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
+from dels3d_ros.core.localization.odometry import OdometryNoise
 from dels3d_ros.core.noise import GpsImuNoise
-from dels3d_ros.core.odometry import OdometryNoise
 from dels3d_ros.launch.processes import stop
 from dels3d_ros.nodes import conversions as conv
 from dels3d_ros.nodes.qos import LATCHED

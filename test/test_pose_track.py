@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dels3d_ros.core.geometry import Pose, rotation_error, translation_error
-from dels3d_ros.core.pose_track import NS, PoseTrack, TrackLimits, resample
+from dels3d_ros.core.localization.pose_track import NS, PoseTrack, TrackLimits, resample
 
 SIGMA = np.diag([1.0, 1.0, 1.0, 0.01, 0.01, 0.01])
 

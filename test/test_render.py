@@ -5,9 +5,9 @@ from dels3d_ros.core.camera import PinholeCamera
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.geometry import Pose
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.render import LabelRenderer, map_splat_table, render_reference, splat_table
-from dels3d_ros.core.road_prior import RoadGrid, rectify_pose
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.road_prior import RoadGrid, rectify_pose
+from dels3d_ros.core.map.semantic_map import SemanticMap
+from dels3d_ros.core.render.renderer import LabelRenderer, map_splat_table, render_reference, splat_table
 
 pytestmark = pytest.mark.tools
 
@@ -127,8 +127,8 @@ def test_render_and_eval_commands_write_what_they_say(tiny_dataset, tmp_path):
 
 
 def test_without_egl_the_reference_renderer_stands_in_with_a_warning(monkeypatch, caplog, tiny_dataset):
-    from dels3d_ros.core import render
-    from dels3d_ros.core.gl import GLUnavailable
+    from dels3d_ros.core.render import renderer as render
+    from dels3d_ros.core.render.gl import GLUnavailable
 
     def no_egl():
         raise GLUnavailable("no EGL here")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.road_prior import RoadGrid
+from dels3d_ros.core.map.road_prior import RoadGrid
 
 ROAD = DEFAULT_TABLE.by_name("car-lane").id
 BUILDING = DEFAULT_TABLE.by_name("building").id
@@ -103,7 +103,7 @@ def streets(seed: int, n: int = 2000) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_a_block_closed_over_its_neighbours_cells_is_the_whole_grids_block(seed):
-    from dels3d_ros.core.road_prior import closed_block
+    from dels3d_ros.core.map.road_prior import closed_block
 
     cells = streets(seed)
     whole = RoadGrid.from_cells(cells, 0.05).blocks(64)
@@ -113,7 +113,7 @@ def test_a_block_closed_over_its_neighbours_cells_is_the_whole_grids_block(seed)
 
 
 def test_the_road_of_the_blocks_held_moves_a_pose_as_the_whole_grid_does():
-    from dels3d_ros.core.road_prior import RoadBlocks
+    from dels3d_ros.core.map.road_prior import RoadBlocks
 
     grid = RoadGrid.from_cells(streets(4), 0.05)
     held = RoadBlocks(64, 0.05)
@@ -131,7 +131,7 @@ def test_the_road_of_the_blocks_held_moves_a_pose_as_the_whole_grid_does():
 def test_an_older_maps_road_raster_is_cut_into_tiles_by_map_upgrade(tmp_path):
     import yaml
 
-    from dels3d_ros.core.semantic_map import SemanticMap, upgrade_road_prior
+    from dels3d_ros.core.map.semantic_map import SemanticMap, upgrade_road_prior
 
     rng = np.random.default_rng(5)
     xy = np.concatenate([np.c_[rng.uniform(0, 90, 20000), rng.uniform(10, 14, 20000)],

@@ -5,9 +5,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from dels3d_ros.core.datasets.format import Dataset  # noqa: E402
-from dels3d_ros.core.losses import segmentation_loss  # noqa: E402
 from dels3d_ros.core.models.lraspp import LRASPP, LRASPPConfig  # noqa: E402
 from dels3d_ros.core.models.segnet import SegCNN, SegCNNConfig, class_fractions  # noqa: E402
+from dels3d_ros.core.training.losses import segmentation_loss  # noqa: E402
 from dels3d_ros.core.weights import WeightsError, init_from_narrower, save_weights  # noqa: E402
 
 
@@ -125,7 +125,7 @@ def test_lraspp_has_torchvisions_block_table_and_parameter_count():
 
 
 def test_folding_the_batch_norms_keeps_every_network_s_outputs():
-    from dels3d_ros.core.inference import fold_batch_norms
+    from dels3d_ros.core.localization.inference import fold_batch_norms
     from dels3d_ros.core.models.pose_cnn import PoseCNN
 
     torch.manual_seed(0)

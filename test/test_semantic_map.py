@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.semantic_map import (
+from dels3d_ros.core.map.semantic_map import (
     MapFormatError,
     SemanticMap,
     differential_tiles,

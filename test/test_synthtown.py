@@ -8,7 +8,7 @@ import yaml
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError, read_poses
 from dels3d_ros.core.labels import DEFAULT_TABLE
-from dels3d_ros.core.semantic_map import SemanticMap
+from dels3d_ros.core.map.semantic_map import SemanticMap
 from dels3d_ros.core.synth.drive import lane_centerline, perimeter_route
 from dels3d_ros.core.synth.lidar import ScannerConfig, body_blocks, profile_directions, scan_round
 from dels3d_ros.core.synth.mesh import FACADE, GLASS, Mesh, box, quad

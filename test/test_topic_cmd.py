@@ -32,7 +32,7 @@ def test_topic_list_shows_the_map_topics_with_types_and_counts(server):
 
 
 def test_topic_echo_prints_a_latched_message_with_long_arrays_shortened(server, tiny_dataset):
-    from dels3d_ros.core.semantic_map import SemanticMap
+    from dels3d_ros.core.map.semantic_map import SemanticMap
 
     res = run("echo", "/dels3d/map/info", "--max-items", "2")
     assert res.returncode == 0, res.stderr

@@ -2,7 +2,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from dels3d_ros.core.train import TrainConfig, train  # noqa: E402
+from dels3d_ros.core.training.loop import TrainConfig, train  # noqa: E402
 
 W_TRUE = torch.tensor([[1.0], [-2.0], [0.5], [3.0]])
 

@@ -41,7 +41,7 @@ def test_train_pose_cnn_writes_weights_with_a_sidecar_and_resumes(tiny_dataset, 
 
 
 def test_the_correlation_pose_cnn_trains_into_weights_the_corrector_builds_it_from(tiny_dataset, tmp_path):
-    from dels3d_ros.core.inference import PoseCorrector
+    from dels3d_ros.core.localization.inference import PoseCorrector
     from dels3d_ros.core.models.pose_cnn_correlation import CorrelationPoseCNN
 
     res = train(tiny_dataset, tmp_path / "corr", 2, "--architecture", "correlation")

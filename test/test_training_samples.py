@@ -4,10 +4,10 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from dels3d_ros.core.datasets.format import Dataset, DatasetError  # noqa: E402
-from dels3d_ros.core.datasets.training import PoseFrames, PoseSampleConfig, PoseSamples  # noqa: E402
-from dels3d_ros.core.losses import projection_loss  # noqa: E402
-from dels3d_ros.core.render import renderer_for_map  # noqa: E402
-from dels3d_ros.core.semantic_map import SemanticMap  # noqa: E402
+from dels3d_ros.core.map.semantic_map import SemanticMap  # noqa: E402
+from dels3d_ros.core.render.renderer import renderer_for_map  # noqa: E402
+from dels3d_ros.core.training.losses import projection_loss  # noqa: E402
+from dels3d_ros.core.training.samples import PoseFrames, PoseSampleConfig, PoseSamples  # noqa: E402
 
 
 def test_samples_carry_fresh_noise_and_what_the_projection_loss_needs(tiny_dataset, tmp_path):
@@ -41,8 +41,8 @@ def test_samples_carry_fresh_noise_and_what_the_projection_loss_needs(tiny_datas
 
 
 def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_dataset, tmp_path):
-    from dels3d_ros.core.datasets.training import CameraJitter, PoseBatchSource
-    from dels3d_ros.core.prefetch import Prefetched
+    from dels3d_ros.core.training.prefetch import Prefetched
+    from dels3d_ros.core.training.samples import CameraJitter, PoseBatchSource
 
     ds = Dataset.load(tiny_dataset)
     renderer = renderer_for_map(SemanticMap.load(ds.map_path))
@@ -70,8 +70,8 @@ def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_da
 
 
 def test_a_jittered_camera_sees_its_image_warped_the_way_the_map_renders_it(tiny_dataset):
-    from dels3d_ros.core.datasets.training import CameraJitter
     from dels3d_ros.core.geometry import Pose
+    from dels3d_ros.core.training.samples import CameraJitter
 
     ds = Dataset.load(tiny_dataset)
     renderer = renderer_for_map(SemanticMap.load(ds.map_path))
@@ -99,7 +99,7 @@ def test_a_jittered_camera_sees_its_image_warped_the_way_the_map_renders_it(tiny
 
 
 def test_turning_frames_are_drawn_at_the_share_asked_for():
-    from dels3d_ros.core.datasets.training import turn_weighted
+    from dels3d_ros.core.training.samples import turn_weighted
 
     turning = np.zeros(100, bool)
     turning[:10] = True
@@ -115,9 +115,9 @@ def test_turning_frames_are_drawn_at_the_share_asked_for():
 def test_gru_windows_carry_the_odometry_composed_over_the_frames_they_skip():
     from types import SimpleNamespace
 
-    from dels3d_ros.core.datasets.training import PoseSequences
     from dels3d_ros.core.geometry import Pose
-    from dels3d_ros.core.odometry import OdometryNoise
+    from dels3d_ros.core.localization.odometry import OdometryNoise
+    from dels3d_ros.core.training.samples import PoseSequences
 
     poses = [Pose.from_euler(-np.pi / 2, 0.0, 0.05 * k, [3.0 * k, 0.2 * k * k, 1.5]) for k in range(12)]
     drive = SimpleNamespace(poses=poses, stamps_ns=[k * 100_000_000 for k in range(12)])

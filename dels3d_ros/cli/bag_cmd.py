@@ -58,7 +58,7 @@ def car_recording(args: argparse.Namespace):
     """The CarRecording the arguments ask for; SystemExit naming a bad --camera-mount."""
     from ..core.datasets.bag_export import CarRecording, GnssClock
     from ..core.distortion import Lens
-    from ..core.mounting import IDENTITY, Mounting
+    from ..core.localization.mounting import IDENTITY, Mounting
 
     if args.car:
         for key, value in CAR.items():

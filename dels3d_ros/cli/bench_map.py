@@ -40,8 +40,8 @@ def cmd_bench_map(args: argparse.Namespace) -> int:
         print_result({**bench_serving(args.dataset, args.frames, args.rate, args.bags), **machine_info()},
                      args.json)
         return 0
-    from ..core.road_prior import RoadGrid
-    from ..core.semantic_map import SemanticMap, differential_tiles, split_into_tiles
+    from ..core.map.road_prior import RoadGrid
+    from ..core.map.semantic_map import SemanticMap, differential_tiles, split_into_tiles
     from ..core.synth.simple_world import SimpleWorld
 
     progress(f"bench map: sampling {args.points} points over {args.extent:g} m ...")

@@ -58,7 +58,7 @@ def node_rss_mb(name: str, params: dict, ready: str, settle_s: float, timeout_s:
 
 
 def cmd_bench_memory(args: argparse.Namespace) -> int:
-    from ..core.map_store import open_map
+    from ..core.map.map_store import open_map
 
     smap = open_map(args.map)
     result = {"bench": "memory", "map": str(args.map), "map_points": smap.num_points, "map_tiles": len(smap.tiles)}

@@ -45,11 +45,11 @@ def cmd_bench_pose(args: argparse.Namespace) -> int:
     import torch
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.inference import PoseCorrector, PoseSmoother
+    from ..core.localization.inference import PoseCorrector, PoseSmoother
+    from ..core.map.road_prior import rectify_pose
+    from ..core.map.semantic_map import SemanticMap
     from ..core.noise import GpsImuNoise
-    from ..core.render import renderer_for_map
-    from ..core.road_prior import rectify_pose
-    from ..core.semantic_map import SemanticMap
+    from ..core.render.renderer import renderer_for_map
     from ..core.weights import SHIPPED_WEIGHTS
 
     weights = args.weights or SHIPPED_WEIGHTS
@@ -113,11 +113,11 @@ def _alignment_cases(ds, r, ks, images, coarse, stamps, cnn, render, renderer, s
     """The segment CNN and the alignment (the tracker, odometry drawn around the truth) per frame, as pose_cnn."""
     import numpy as np
 
-    from ..core.align_track import AlignmentTrack, configs_for
     from ..core.geometry import Pose
-    from ..core.inference import ResidualCovariance, Segmenter
-    from ..core.odometry import OdometryNoise, odometry_motions
-    from ..core.render import map_splat_table
+    from ..core.localization.align_track import AlignmentTrack, configs_for
+    from ..core.localization.inference import ResidualCovariance, Segmenter
+    from ..core.localization.odometry import OdometryNoise, odometry_motions
+    from ..core.render.renderer import map_splat_table
 
     segmenter = Segmenter(weights / "segnet.safetensors", args.threads, args.device)
 

@@ -42,8 +42,8 @@ def add_parser(bsub) -> None:
 
 def cmd_bench_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.render import LabelRenderer, map_splat_table, render_reference
-    from ..core.semantic_map import SemanticMap
+    from ..core.map.semantic_map import SemanticMap
+    from ..core.render.renderer import LabelRenderer, map_splat_table, render_reference
 
     try:
         dataset = Dataset.load(args.map.parent)
@@ -102,8 +102,8 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
 
 def cmd_bench_render_scale(args: argparse.Namespace) -> int:
     from ..core.geometry import Pose
-    from ..core.render import LabelRenderer, splat_table
-    from ..core.semantic_map import split_into_tiles
+    from ..core.map.semantic_map import split_into_tiles
+    from ..core.render.renderer import LabelRenderer, splat_table
     from ..core.synth.simple_world import SimpleWorld
     from ..core.synth.synthtown import CAMERA
 

@@ -168,7 +168,7 @@ def _load(case: str, path: Path, threads: int, frames):
     import cv2
     import torch
 
-    from ..core.inference import PoseCorrector, Segmenter
+    from ..core.localization.inference import PoseCorrector, Segmenter
 
     if case == "pose_cnn":
         pc = PoseCorrector(path, threads, "cpu")

@@ -37,7 +37,7 @@ def add_parser(bsub) -> None:
 
 def _segmenter(path: Path, stem: str, threads: int, device: str):
     """The Segmenter from path, or one around an untrained network of the same architecture."""
-    from ..core.inference import Segmenter
+    from ..core.localization.inference import Segmenter
     from ..core.models.lraspp import LRASPP
     from ..core.models.segnet import SegCNN, SegCNNConfig
     from ..core.weights import save_weights
@@ -58,8 +58,8 @@ def cmd_bench_seg(args: argparse.Namespace) -> int:
     import torch
 
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.render import renderer_for_map
-    from ..core.semantic_map import SemanticMap
+    from ..core.map.semantic_map import SemanticMap
+    from ..core.render.renderer import renderer_for_map
     from ..core.weights import SHIPPED_WEIGHTS
 
     weights = args.weights or SHIPPED_WEIGHTS

@@ -22,7 +22,7 @@ def serve_and_render(dataset: Path, frames: int, rate: float, bags: Path, timeou
     from dels3d_msgs.msg import LabelMap
     from rclpy.serialization import deserialize_message
 
-    from ..core.map_store import open_map
+    from ..core.map.map_store import open_map
     from ..launch.processes import start_node, stop_all
     from ..nodes.drive_player import DrivePlayer, load_frames
     from .bench_stack import NodeMeter

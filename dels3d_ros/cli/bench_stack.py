@@ -53,7 +53,7 @@ def add_parser(bsub) -> None:
 
 def latencies(sent: dict[int, int], received: dict[int, int]) -> dict:
     """Frames without an output, and drive_report.latency_ms of the rest (times in ns)."""
-    from ..core.drive_report import latency_ms
+    from ..core.evaluation.drive_report import latency_ms
 
     return {"drops": sum(s not in received for s in sent), **latency_ms(sent, received)}
 

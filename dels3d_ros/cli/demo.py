@@ -92,7 +92,7 @@ def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=No
     """The stack file's graph reading `dataset`'s map, taking the images reliably (a replay or a drive player
     publishes them, reliable; JPEG ones when the CarRecording `car` has them; the mounting comes on the drive's
     /tf_static), plus a recorder of the demo's topics when asked."""
-    from ..core.drive_report import RECORDED_TOPICS
+    from ..core.evaluation.drive_report import RECORDED_TOPICS
     from ..launch.stack import NodeSpec, StackConfig
 
     config = StackConfig.load(params)
@@ -119,7 +119,7 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
     before), wait until the recorder has each of the frames' outputs (or none came for settle_s), stop. True if
     it played."""
     from ..core.bags import BagSource
-    from ..core.drive_report import RECORDED_TOPICS
+    from ..core.evaluation.drive_report import RECORDED_TOPICS
     from ..launch.stack import ProcessStack
     from ..nodes.recorder import wait_for_recorded
 
@@ -173,7 +173,7 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
 
 def image_only_segmentation(image_of, stamps: list[int]) -> dict:
     """The shipped image-only segment CNN (the segmenter's fallback) on each frame: class ids by stamp."""
-    from ..core.inference import Segmenter
+    from ..core.localization.inference import Segmenter
     from ..core.weights import SHIPPED_WEIGHTS
 
     model = Segmenter(SHIPPED_WEIGHTS / "segnet.safetensors")
@@ -181,9 +181,9 @@ def image_only_segmentation(image_of, stamps: list[int]) -> dict:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from ..core.drive_report import DriveRecording, drive_figures, segmentation_figures
-    from ..core.report_html import write_report
-    from ..core.semantic_map import SemanticMap
+    from ..core.evaluation.drive_report import DriveRecording, drive_figures, segmentation_figures
+    from ..core.evaluation.report_html import write_report
+    from ..core.map.semantic_map import SemanticMap
     from ..nodes.recorder import interface_msg_dirs
 
     car = car_recording(args)

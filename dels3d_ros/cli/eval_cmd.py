@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ..core.camera import REFINED_LABEL_MAP_SIZE
-from ..core.evaluation import POSE_METHODS, SEG_METHODS
+from ..core.evaluation.protocol import POSE_METHODS, SEG_METHODS
 from .bag_cmd import add_car_arguments, car_recording
 from .options import add_device_argument, checked_device, parse_size, size_text
 
@@ -141,8 +141,8 @@ def cmd_eval_pose_files(args: argparse.Namespace) -> int:
 
 def cmd_eval_render(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import RenderAccuracy
-    from ..core.map_store import load_map
+    from ..core.evaluation.protocol import RenderAccuracy
+    from ..core.map.map_store import load_map
 
     try:
         ds = Dataset.load(args.dataset)
@@ -180,8 +180,8 @@ def cmd_eval_render(args: argparse.Namespace) -> int:
 def cmd_eval_pose(args: argparse.Namespace) -> int:
     from ..core.datasets.car_view import CarView
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import PoseMethods, RenderAccuracy
-    from ..core.map_store import load_map
+    from ..core.evaluation.protocol import PoseMethods, RenderAccuracy
+    from ..core.map.map_store import load_map
     from ..core.models.kalman import ConstantVelocityKalman
     from ..core.weights import WeightsError
 
@@ -241,7 +241,7 @@ def cmd_eval_pose(args: argparse.Namespace) -> int:
 
 def _pose_rows(args: argparse.Namespace, methods, rounds: list, render, view) -> list[dict]:
     """One row per --method (those without weights skipped and named under 'all'), printed as they come."""
-    from ..core.evaluation import ALIGN_METHODS, ALIGN_RESULTS_OF, alignment_summary, evaluate_poses
+    from ..core.evaluation.protocol import ALIGN_METHODS, ALIGN_RESULTS_OF, alignment_summary, evaluate_poses
 
     rows = []
     for method in list(POSE_METHODS) if "all" in args.method else list(dict.fromkeys(args.method)):
@@ -299,9 +299,9 @@ def _pose_table(rows: list[dict], common: dict) -> str:
 
 def cmd_eval_seg(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.evaluation import SEG_PRIOR_POSES, SEG_WEIGHT_FILES, PoseMethods, SegEvaluation
-    from ..core.inference import Segmenter
-    from ..core.map_store import load_map
+    from ..core.evaluation.protocol import SEG_PRIOR_POSES, SEG_WEIGHT_FILES, PoseMethods, SegEvaluation
+    from ..core.localization.inference import Segmenter
+    from ..core.map.map_store import load_map
     from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 
     if args.simulations < 1:

@@ -27,10 +27,10 @@ def add_parser(esub) -> None:
 
 def cmd_eval_heading(args: argparse.Namespace) -> int:
     from ..core.datasets.format import Dataset, DatasetError
-    from ..core.heading_response import heading_response
-    from ..core.inference import PoseCorrector, RenderAndCorrect
-    from ..core.map_store import load_map
-    from ..core.render import renderer_for_map
+    from ..core.evaluation.heading_response import heading_response
+    from ..core.localization.inference import PoseCorrector, RenderAndCorrect
+    from ..core.map.map_store import load_map
+    from ..core.render.renderer import renderer_for_map
     from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 
     try:

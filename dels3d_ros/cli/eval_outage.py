@@ -17,7 +17,7 @@ import numpy as np
 from .demo import add_drive_arguments
 
 if TYPE_CHECKING:
-    from ..core.coarse_pose import CoarsePolicy
+    from ..core.localization.coarse_pose import CoarsePolicy
 
 
 def add_parser(esub) -> None:
@@ -74,7 +74,7 @@ def play_with_outage(frames: list[dict], window_ns: tuple[int, int], rate: float
 def dead_reckoning(frames: list[dict], during: list[int], start, odometry_input) -> list | None:
     """The outage's frames dead-reckoned over the drive's odometry alone from `start` (stamp, the last refined
     pose message before the outage): what the map and the camera add is measured against this."""
-    from ..core.odometry import Odometry
+    from ..core.localization.odometry import Odometry
     from ..nodes import conversions as conv
 
     odometry = Odometry()
@@ -109,8 +109,8 @@ def write_trace(path: Path, stamps: list[int], window: tuple[int, int], refined:
 
 
 def print_calibration(during: list[int], refined: dict, truth: dict, lead_ns: int, args) -> int:
-    """The drift rates (core/outage.fit_drift_rate) of the outage's refined poses, as pose_gru parameters."""
-    from ..core.outage import fit_drift_rate
+    """The drift rates (localization/outage.fit_drift_rate) of the outage's refined poses, as pose_gru parameters."""
+    from ..core.localization.outage import fit_drift_rate
     from ..nodes import conversions as conv
 
     have = [s for s in during if s in refined]
@@ -153,10 +153,10 @@ def frame_inputs(frame: dict, odometry, skip: tuple[str, ...] = ()) -> tuple:
 
 def coarse_policy(config) -> CoarsePolicy:
     """The renderer's coarse-pose choice as the stack file configures it (its declared defaults elsewhere)."""
-    from ..core.coarse_pose import CoarsePolicy
-    from ..core.gnss_gate import GnssGatePolicy
-    from ..core.outage import OutagePolicy
-    from ..core.pose_track import TrackLimits
+    from ..core.localization.coarse_pose import CoarsePolicy
+    from ..core.localization.gnss_gate import GnssGatePolicy
+    from ..core.localization.outage import OutagePolicy
+    from ..core.localization.pose_track import TrackLimits
     from ..launch.stack import merged_params
 
     p, d = merged_params(next(n for n in config.nodes if n.name == "renderer")), CoarsePolicy()
@@ -191,14 +191,14 @@ def replay_over_dds(frames: list[dict], window: tuple[int, int], withheld: tuple
 
 def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, int], withheld: tuple[str, ...],
                    config, gru: dict, odometry) -> dict:
-    """The same, with the graph's pose path as one loop in this process (core/pose_path.py): no DDS, no timing;
+    """The same, with the graph's pose path as one loop in this process (localization/pose_path.py): no DDS, no timing;
     gru: pose_gru's parameters (complete)."""
     from tqdm import tqdm
 
-    from ..core.inference import PoseCorrector, PoseSmoother, StreamPolicy
-    from ..core.pose_path import GraphPosePath
-    from ..core.render import renderer_for_map
-    from ..core.semantic_map import SemanticMap
+    from ..core.localization.inference import PoseCorrector, PoseSmoother, StreamPolicy
+    from ..core.localization.pose_path import GraphPosePath
+    from ..core.map.semantic_map import SemanticMap
+    from ..core.render.renderer import renderer_for_map
     from ..core.weights import SHIPPED_WEIGHTS
     from ..launch.stack import merged_params
     from ..nodes import conversions as conv
@@ -232,7 +232,7 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
 
 def cmd_eval_outage(args: argparse.Namespace) -> int:
 
-    from ..core.metrics import nees, pose_errors
+    from ..core.evaluation.metrics import nees, pose_errors
     from ..launch.stack import merged_params
     from ..nodes import conversions as conv
     from ..nodes.drive_player import load_frames

@@ -128,7 +128,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
     from ..core.datasets.bag_import import BagTopics, import_bag
     from ..core.datasets.format import DatasetError
     from ..core.datasets.importers import ImportOptions
-    from ..core.semantic_map import MapFormatError
+    from ..core.map.semantic_map import MapFormatError
 
     topics = BagTopics(args.image_topic, args.camera_info_topic, args.pose_topic, args.labels_topic, args.base_frame)
     try:

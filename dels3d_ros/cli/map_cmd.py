@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.map_store import open_map
-from ..core.semantic_map import MapFormatError, SemanticMap, upgrade_road_prior
+from ..core.map.map_store import open_map
+from ..core.map.semantic_map import MapFormatError, SemanticMap, upgrade_road_prior
 from ..core.synth.simple_world import SimpleWorld
 
 DEFAULT_TEST_MAP = Path("data/test-map")
@@ -107,9 +107,9 @@ def cmd_simple(args: argparse.Namespace) -> int:
 def cmd_build(args: argparse.Namespace) -> int:
     import json
 
-    from ..core.fusion import ConsistencyFilter, temporal_consistency
     from ..core.labels import DEFAULT_TABLE
-    from ..core.semantic_map import check_points, read_ply, voxel_downsample
+    from ..core.map.fusion import ConsistencyFilter, temporal_consistency
+    from ..core.map.semantic_map import check_points, read_ply, voxel_downsample
 
     try:
         filt = ConsistencyFilter(args.delta, args.eps_d, args.same_class)
@@ -120,7 +120,7 @@ def cmd_build(args: argparse.Namespace) -> int:
             scans.append((xyz, labels))
         t_eq1 = time.perf_counter()
         if args.scheduler:
-            from ..core.fusion_tiles import dask_compute, temporal_consistency_tiled
+            from ..core.map.fusion_tiles import dask_compute, temporal_consistency_tiled
 
             if args.scheduler != "local" and not args.scheduler.startswith("tcp://"):
                 raise ValueError(f"--scheduler {args.scheduler!r}: expected 'local' or tcp://HOST:PORT")
@@ -169,7 +169,7 @@ def load_class_map(spec: str | None):
 def cmd_import(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from ..core.map_writer import MapWriterConfig, map_from_files
+    from ..core.map.map_writer import MapWriterConfig, map_from_files
 
     if args.out.exists() and not args.force:
         print(f"error: {args.out}: exists (--force replaces it)", file=sys.stderr)

@@ -32,9 +32,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     from ..core.camera import PinholeCamera
     from ..core.geometry import Pose
     from ..core.labels import DEFAULT_TABLE
-    from ..core.render import renderer_for_map
-    from ..core.road_prior import rectify_pose
-    from ..core.semantic_map import MapFormatError, SemanticMap
+    from ..core.map.road_prior import rectify_pose
+    from ..core.map.semantic_map import MapFormatError, SemanticMap
+    from ..core.render.renderer import renderer_for_map
     from ..core.synth.synthtown import CAMERA
 
     try:

@@ -1,4 +1,4 @@
-"""`dels3d train ...`: the networks, trained with the one loop (core/train.py) on a dataset's train rounds."""
+"""`dels3d train ...`: the networks, trained with the one loop (core/training/loop.py) on a dataset's train rounds."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..core.camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
 from ..core.models import POSE_CNN_ARCHITECTURES
-from ..core.recipes import CALIBRATED_CHAINS, POSE_CNN_VARIANTS, POSE_GRU_VARIANTS, SEGNET_PRIORS
+from ..core.training.recipes import CALIBRATED_CHAINS, POSE_CNN_VARIANTS, POSE_GRU_VARIANTS, SEGNET_PRIORS
 from .options import add_device_argument, parse_size, size_text
 
 
@@ -192,7 +192,7 @@ MAX_SHIPPED_BYTES = 10 * 2**20
 
 
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
-    from ..core.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
+    from ..core.training.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
 
     def recipe():
         return PoseCNNRecipe(
@@ -203,7 +203,7 @@ def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
 
 
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
-    from ..core.recipes.pose_gru import PoseGRURecipe, train_pose_gru
+    from ..core.training.recipes.pose_gru import PoseGRURecipe, train_pose_gru
 
     def recipe():
         return PoseGRURecipe(
@@ -214,7 +214,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
 
 def cmd_train_seg(args: argparse.Namespace) -> int:
-    from ..core.recipes.segnet import SegCNNRecipe, train_segnet
+    from ..core.training.recipes.segnet import SegCNNRecipe, train_segnet
 
     def recipe():
         return SegCNNRecipe(args.dataset, args.out, args.model, args.prior, args.init, args.weights,
@@ -224,7 +224,7 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
 
 
 def _train_config(args: argparse.Namespace):
-    from ..core.train import TrainConfig
+    from ..core.training.loop import TrainConfig
 
     return TrainConfig(steps=args.steps, lr=args.lr, validate_every=args.validate_every, seed=args.seed,
                        threads=args.threads, device=args.device)
@@ -238,7 +238,7 @@ def _train_and_write(trained_by, weights_option: str | None = None) -> int:
     """Run a recipe; write its weights and sidecar (rank 0 of torchrun's) and print its figures as JSON. 2 with the
     reason for an input that does not fit (a WeightsError put down to `weights_option`)."""
     from ..core.datasets.format import DatasetError
-    from ..core.train import is_main_process
+    from ..core.training.loop import is_main_process
     from ..core.weights import WeightsError, save_weights
 
     try:
@@ -257,7 +257,7 @@ def _train_and_write(trained_by, weights_option: str | None = None) -> int:
 
 def cmd_train_calibrate(args: argparse.Namespace) -> int:
     from ..core.datasets.format import DatasetError
-    from ..core.recipes.calibrate import CalibrationRecipe, calibrate_variances
+    from ..core.training.recipes.calibrate import CalibrationRecipe, calibrate_variances
 
     recipe = CalibrationRecipe(tuple(args.dataset), args.weights, args.gru, args.simulations, args.seed,
                                args.threads, _command_line())

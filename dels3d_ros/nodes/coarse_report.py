@@ -1,4 +1,4 @@
-"""The renderer's coarse-pose parameters, and what core/coarse_pose decides for each camera frame said in
+"""The renderer's coarse-pose parameters, and what core/localization/coarse_pose decides for each camera frame said in
 /diagnostics and logged once per burst: the GPS/IMU clock's reads, outages, the gate's refusals and
 relocalizations, the camera mounting's source."""
 
@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from ..core.coarse_pose import CoarsePolicy, CoarsePoseClock, CoarseVerdict
-from ..core.gnss_gate import CHI2_6DOF_999, GnssGatePolicy
-from ..core.outage import OutagePolicy
-from ..core.pose_track import TrackLimits
+from ..core.localization.coarse_pose import CoarsePolicy, CoarsePoseClock, CoarseVerdict
+from ..core.localization.gnss_gate import CHI2_6DOF_999, GnssGatePolicy
+from ..core.localization.outage import OutagePolicy
+from ..core.localization.pose_track import TrackLimits
 from .runner import Param
 from .shared_params import GNSS_TIMEOUT
 

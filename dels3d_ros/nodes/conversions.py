@@ -16,8 +16,8 @@ from std_msgs.msg import Header
 from ..core.camera import PinholeCamera
 from ..core.distortion import Lens
 from ..core.geometry import Pose
-from ..core.road_prior import pack_block, unpack_block
-from ..core.semantic_map import SemanticMap, Tile
+from ..core.map.road_prior import pack_block, unpack_block
+from ..core.map.semantic_map import SemanticMap, Tile
 
 # PointField datatype -> numpy base type (sensor_msgs/PointField constants 1..8).
 MAX_MAP_COORDINATE_M = 1e7    # beyond any map frame (Earth's radius is 6.4e6 m): a corrupt pose, not a place

@@ -11,8 +11,8 @@ from dels3d_msgs.msg import MapInfo
 from dels3d_msgs.srv import GetTiles
 from sensor_msgs.msg import PointCloud2
 
-from ..core.map_store import CACHE_POINTS, ViewerCloud, drop_tile, open_map
-from ..core.semantic_map import MapFormatError, differential_tiles, nearest_tiles_first
+from ..core.map.map_store import CACHE_POINTS, ViewerCloud, drop_tile, open_map
+from ..core.map.semantic_map import MapFormatError, differential_tiles, nearest_tiles_first
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode

@@ -8,7 +8,7 @@ import numpy as np
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from tf2_msgs.msg import TFMessage
 
-from ..core.mounting import IDENTITY, Mounting
+from ..core.localization.mounting import IDENTITY, Mounting
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .qos import LATCHED

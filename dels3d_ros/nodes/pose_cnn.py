@@ -1,9 +1,9 @@
 """pose_cnn: the camera image and the label map rendered at the coarse pose, paired by exact stamp, into
 the pose CNN; the corrected pose goes out on /dels3d/pose/cnn with the image's stamp. Its covariance is
 the spread of the recent corrections' disagreement with a constant-velocity track of the CNN's own poses
-(core/inference.ResidualCovariance), not a constant.
+(core/localization/inference.ResidualCovariance), not a constant.
 
-With `align` the pose is then registered to the map (core/align_track.AlignmentTrack): the image segmented by
+With `align` the pose is then registered to the map (localization/align_track.AlignmentTrack): the image segmented by
 the segment CNN without a prior, its class boundaries aligned to the map's projection from the last aligned pose
 carried to this frame, or searched from the CNN's pose; the aligned pose and the covariance of its solve go out
 instead, and where neither solve is accepted the search's start with the CNN's covariance, counted in
@@ -20,12 +20,12 @@ from dels3d_msgs.msg import LabelMap
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistWithCovarianceStamped
 from sensor_msgs.msg import Image
 
-from ..core.align_track import AlignmentTrack, configs_for
-from ..core.inference import PoseCorrector, ResidualCovariance, Segmenter
-from ..core.map_store import TileWindow, open_map
-from ..core.odometry import Odometry
+from ..core.localization.align_track import AlignmentTrack, configs_for
+from ..core.localization.inference import PoseCorrector, ResidualCovariance, Segmenter
+from ..core.localization.odometry import Odometry
+from ..core.map.map_store import TileWindow, open_map
 from ..core.pairing import ExactStampPairer
-from ..core.render import map_splat_table, open_renderer
+from ..core.render.renderer import map_splat_table, open_renderer
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv

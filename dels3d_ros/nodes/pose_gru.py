@@ -2,7 +2,7 @@
 frame (reset on a gap in time, a stamp going back, or a jump); the refined pose, with the covariance the
 GRU predicts for it, goes out on /dels3d/pose/refined with the image's stamp: what a planner subscribes to.
 While GPS/IMU is stale, the pose CNN's poses are fused with the odometry's dead reckoning instead
-(core/outage.OutageTracker; without odometry, the GRU's poses with a covariance grown by the outage)."""
+(core/localization/outage.OutageTracker; without odometry, the GRU's poses with a covariance grown by the outage)."""
 
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistWithC
 from nav_msgs.msg import Path
 
 from ..core.geometry import Pose
-from ..core.inference import PoseSmoother, StreamPolicy
-from ..core.odometry import OdometryNoise
-from ..core.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutagePolicy, OutageTracker
+from ..core.localization.inference import PoseSmoother, StreamPolicy
+from ..core.localization.odometry import OdometryNoise
+from ..core.localization.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutagePolicy, OutageTracker
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError
 from . import conversions as conv

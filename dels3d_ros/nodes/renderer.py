@@ -19,17 +19,17 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Bool
 
 from ..core.camera import COARSE_LABEL_MAP_SIZE, MAX_SIZE, REFINED_LABEL_MAP_SIZE, PinholeCamera
-from ..core.coarse_pose import CoarsePoseClock
 from ..core.geometry import Pose
-from ..core.render import (
+from ..core.localization.coarse_pose import CoarsePoseClock
+from ..core.map.road_prior import rectify_pose
+from ..core.map.semantic_map import splat_range_for_spacing
+from ..core.render.renderer import (
     ReferenceRenderer,
     RenderResult,
     open_renderer,
     splat_table,
     splat_table_in_range,
 )
-from ..core.road_prior import rectify_pose
-from ..core.semantic_map import splat_range_for_spacing
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .coarse_report import COARSE_PARAMS, CoarseReport, coarse_policy
@@ -145,7 +145,7 @@ class Renderer(ManagedNode):
         self.clock.add_frame(stamp_ns(msg.header.stamp), time.monotonic())
         self._cover_frames()
 
-    # --- the coarse pose of each camera frame (core/coarse_pose): its verdicts said and rendered ----------
+    # --- the coarse pose of each camera frame (core/localization/coarse_pose): its verdicts said and rendered
 
     def on_gnss_pose(self, msg: PoseWithCovarianceStamped) -> None:
         if msg.header.frame_id not in (self.map_frame, ""):

@@ -14,8 +14,8 @@ import numpy as np
 from dels3d_msgs.msg import LabelMap
 from sensor_msgs.msg import Image
 
-from ..core.inference import Segmenter
 from ..core.labels import DEFAULT_TABLE
+from ..core.localization.inference import Segmenter
 from ..core.pairing import ExactStampPairer
 from ..core.stamps import stamp_ns
 from ..core.weights import SHIPPED_WEIGHTS, WeightsError

@@ -1,8 +1,8 @@
 """Parameters more than one node declares, each written once so that the nodes' defaults cannot drift apart
 (their values come from the core where the core has one)."""
 
-from ..core.map_store import TILE_RADIUS
-from ..core.outage import OutagePolicy
+from ..core.localization.outage import OutagePolicy
+from ..core.map.map_store import TILE_RADIUS
 from .runner import Param
 
 THREADS = Param("threads", 1, "torch threads for the node's networks", (1, 64))

@@ -9,7 +9,7 @@ import numpy as np
 from tf2_msgs.msg import TFMessage
 
 from ..core.geometry import Pose
-from ..core.pose_track import PoseTrack, TrackLimits
+from ..core.localization.pose_track import PoseTrack, TrackLimits
 from ..core.stamps import stamp_ns
 from . import conversions as conv
 from .odometry_input import MountingSource

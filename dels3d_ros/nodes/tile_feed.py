@@ -15,9 +15,9 @@ from dels3d_msgs.srv import GetTiles
 
 from ..core.camera import PinholeCamera
 from ..core.geometry import Pose
-from ..core.render import box_corners, visible_tiles
-from ..core.road_prior import RoadBlocks
-from ..core.semantic_map import road_block_cells, tile_index
+from ..core.map.road_prior import RoadBlocks
+from ..core.map.semantic_map import road_block_cells, tile_index
+from ..core.render.renderer import box_corners, visible_tiles
 from . import conversions as conv
 from .diagnostics import DiagnosticGroup
 

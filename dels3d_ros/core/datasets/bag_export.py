@@ -16,10 +16,10 @@ from ..bags import BagSink
 from ..camera import PinholeCamera
 from ..distortion import Lens, remap
 from ..geometry import Pose
-from ..mounting import Mounting
+from ..localization.mounting import Mounting
+from ..localization.odometry import OdometryNoise
+from ..localization.pose_track import TrackLimits, resample
 from ..noise import GpsImuNoise
-from ..odometry import OdometryNoise
-from ..pose_track import TrackLimits, resample
 from .format import Dataset, DatasetError
 
 TOPICS = {

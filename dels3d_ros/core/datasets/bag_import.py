@@ -23,9 +23,9 @@ from ..camera import PinholeCamera
 from ..distortion import Lens, remap
 from ..geometry import Pose
 from ..labels import DEFAULT_TABLE, LabelMapping
-from ..mounting import Mounting
-from ..pose_track import PoseTrack, TrackLimits
-from ..semantic_map import map_origin, map_tile_points
+from ..localization.mounting import Mounting
+from ..localization.pose_track import PoseTrack, TrackLimits
+from ..map.semantic_map import map_origin, map_tile_points
 from ..stamps import stamp_ns
 from .format import DatasetError
 from .importers import ImportOptions, NewRound, id_png_reader, write_dataset

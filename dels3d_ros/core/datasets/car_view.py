@@ -13,7 +13,7 @@ import numpy as np
 from ..camera import PinholeCamera
 from ..distortion import remap
 from ..geometry import Pose
-from ..pose_track import TrackLimits, resample
+from ..localization.pose_track import TrackLimits, resample
 from .bag_export import CarRecording, jpeg
 from .format import RoundInfo
 

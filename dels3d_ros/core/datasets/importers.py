@@ -37,9 +37,9 @@ from tqdm import tqdm
 from ..camera import PinholeCamera
 from ..geometry import Pose
 from ..labels import APOLLOSCAPE_TO_NAME, KITTI360_TO_NAME, ZPARK_TO_NAME, LabelMapping, color_keys
-from ..map_writer import MapWriterConfig, StreamingMapWriter
-from ..point_clouds import read_chunks
-from ..semantic_map import MapFormatError, map_origin, map_tile_points
+from ..map.map_writer import MapWriterConfig, StreamingMapWriter
+from ..map.point_clouds import read_chunks
+from ..map.semantic_map import MapFormatError, map_origin, map_tile_points
 from .format import META_KEYS, Dataset, DatasetError, RoundInfo, prepare_round, write_meta
 
 

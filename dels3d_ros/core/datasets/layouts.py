@@ -25,7 +25,7 @@ import numpy as np
 import plyfile
 
 from ..labels import APOLLOSCAPE_TO_NAME, DEFAULT_TABLE, KITTI360_TO_NAME, ZPARK_TO_NAME
-from ..semantic_map import map_origin, map_tile_points
+from ..map.semantic_map import map_origin, map_tile_points
 from .format import Dataset
 
 # the KITTI-360 semantic PLY record (kitti360scripts' '=fffBBBiiBf')

@@ -12,8 +12,8 @@ import numpy as np
 
 from ..camera import PinholeCamera
 from ..geometry import Pose
-from ..gl import create_context, gl_projection
 from ..labels import DEFAULT_TABLE
+from ..render.gl import create_context, gl_projection
 from .mesh import Mesh
 
 SKY = DEFAULT_TABLE.by_name("sky").id

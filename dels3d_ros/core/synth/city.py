@@ -21,15 +21,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import Pose
-from ..map_writer import (
+from ..map.map_writer import (
     MapWriterConfig,
     add_distances,
     move_into_place,
     spill_road_cells,
     write_header,
 )
-from ..road_prior import road_cells
-from ..semantic_map import road_block_cells, split_into_tiles, voxel_downsample, write_tile
+from ..map.road_prior import road_cells
+from ..map.semantic_map import road_block_cells, split_into_tiles, voxel_downsample, write_tile
 from .lidar import ScannerConfig, raycast_scene, scan_profiles, van_directions
 from .mesh import Mesh
 from .world import LANE_OFFSET, TownLayout, static_world

@@ -10,7 +10,7 @@ from ..camera import PinholeCamera
 from ..datasets.format import Dataset
 from ..geometry import Pose
 from ..labels import DEFAULT_TABLE
-from ..semantic_map import SemanticMap
+from ..map.semantic_map import SemanticMap
 
 
 def project_labels(xyz: np.ndarray, labels: np.ndarray, cam: PinholeCamera, pose: Pose,

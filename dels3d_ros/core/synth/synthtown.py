@@ -13,8 +13,8 @@ from tqdm import tqdm
 from ... import __version__
 from ..camera import PinholeCamera
 from ..datasets.format import RoundInfo, prepare_round, write_frame, write_meta
-from ..fusion import ConsistencyFilter, temporal_consistency
-from ..semantic_map import SemanticMap, voxel_downsample, write_ply
+from ..map.fusion import ConsistencyFilter, temporal_consistency
+from ..map.semantic_map import SemanticMap, voxel_downsample, write_ply
 from .camera_render import CameraRenderer, Lighting
 from .drive import DriveStyle, camera_poses, ego_lanes, lane_centerline, perimeter_route, serpentine_route
 from .lidar import ScannerConfig, scan_round
