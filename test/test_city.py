@@ -48,6 +48,7 @@ def test_a_citys_tiles_are_one_survey_however_the_city_is_cut_into_chunks(tmp_pa
     assert same > (1 - 1e-3) * one["points"]
 
 
+@pytest.mark.tools          # worker processes
 def test_a_city_built_on_dask_workers_equals_one_built_in_process_even_when_a_worker_dies(tmp_path):
     build_city_map(TOWN, 3, tmp_path / "here", in_process)
     marker = tmp_path / "killed"

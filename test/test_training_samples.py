@@ -40,6 +40,7 @@ def test_samples_carry_fresh_noise_and_what_the_projection_loss_needs(tiny_datas
         PoseFrames.load(tmp_path / "bad.npz")
 
 
+@pytest.mark.tools          # worker processes
 def test_batches_made_ahead_by_spawned_workers_are_the_batches_made_here(tiny_dataset, tmp_path):
     from dels3d_ros.core.training.prefetch import Prefetched
     from dels3d_ros.core.training.samples import CameraJitter, PoseBatchSource
