@@ -51,9 +51,7 @@ def test_no_import_runs_up_the_layers_nor_into_cli():
     for a, b in _imports():
         if b.startswith("rclpy") or b == "dels3d_ros" or top(a) not in TOP_ORDER or top(b) not in TOP_ORDER:
             continue
-        if top(b) == "cli" and top(a) != "cli":
-            upward.append((a, b))
-        elif TOP_ORDER.index(top(b)) > TOP_ORDER.index(top(a)):
+        if (top(b) == "cli" and top(a) != "cli") or TOP_ORDER.index(top(b)) > TOP_ORDER.index(top(a)):
             upward.append((a, b))
     assert not upward
 
