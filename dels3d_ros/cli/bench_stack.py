@@ -215,7 +215,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     frames = load_frames(bag, args.frames)
     if args.image_size:
         frames = resized(frames, args.image_size)
-    config = stack_for(args.params, args.dataset, car=car)
+    config = stack_for(args.params, args.dataset, car=car, weights=args.weights)
     with tempfile.TemporaryDirectory(prefix="dels3d-bench-") as tmp:
         progress("separate processes ...")
         stack = ProcessStack(config, Path(tmp), echo=False)

@@ -52,10 +52,12 @@ def add_parser(sub) -> None:
 
 
 def add_drive_arguments(p, bags: bool = True) -> None:
-    """--dataset, --params and --bags: the graph and the drive of every command that plays one into it."""
+    """--dataset, --params, --weights and --bags: the graph and the drive of every command that plays one into it."""
     p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"),
                    help="SynthTown dataset folder (generated as preset small when missing; default %(default)s)")
     p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="a weights folder every network loads from (`train chain --out`; default: the stack file's)")
     if bags:
         p.add_argument("--bags", type=Path, default=Path("data/bags"),
                        help="where the drive bag is exported once and reused (default %(default)s)")
@@ -88,14 +90,20 @@ def own_domain() -> None:
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (export it to watch the topics: dels3d topic list)", flush=True)
 
 
-def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=None):
+def stack_for(params: Path, dataset: Path, recording: Path | None = None, car=None, weights: Path | None = None):
     """The stack file's graph reading `dataset`'s map, taking the images reliably (a replay or a drive player
     publishes them, reliable; JPEG ones when the CarRecording `car` has them; the mounting comes on the drive's
-    /tf_static), plus a recorder of the demo's topics when asked."""
+    /tf_static), its networks from the `weights` folder if given (SystemExit naming what it lacks), plus a
+    recorder of the demo's topics when asked."""
     from ..core.evaluation.drive_report import RECORDED_TOPICS
-    from ..launch.stack import NodeSpec, StackConfig
+    from ..launch.stack import NodeSpec, StackConfig, with_weights
 
     config = StackConfig.load(params)
+    if weights is not None:
+        try:
+            config = with_weights(config, weights)
+        except ValueError as e:
+            raise SystemExit(f"error: {e}") from None
     for spec in config.nodes:
         if spec.name in MAP_PATH_NODES:
             spec.parameters["map_path"] = str(Path(dataset) / "map")
@@ -171,12 +179,13 @@ def replay_through_stack(config, bag: Path, frames: int, rate: float, settle_s: 
             stack.stop()
 
 
-def image_only_segmentation(image_of, stamps: list[int]) -> dict:
-    """The shipped image-only segment CNN (the segmenter's fallback) on each frame: class ids by stamp."""
+def image_only_segmentation(image_of, stamps: list[int], weights: Path | None = None) -> dict:
+    """The image-only segment CNN (the segmenter's fallback; from `weights`, else the shipped one) on each frame:
+    class ids by stamp."""
     from ..core.localization.inference import Segmenter
     from ..core.weights import SHIPPED_WEIGHTS
 
-    model = Segmenter(SHIPPED_WEIGHTS / "segnet.safetensors")
+    model = Segmenter(Path(weights or SHIPPED_WEIGHTS) / "segnet.safetensors")
     return {s: model.segment([image_of(s)])[0] for s in stamps}
 
 
@@ -198,8 +207,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     mode = ("in lockstep: each frame once the graph answered the one before (--realtime: at the bag's pace)"
             if lockstep else "at the bag's pace (--realtime)")
     print(f"demo: replaying {mode}", flush=True)
-    if not replay_through_stack(stack_for(args.params, args.dataset, recording, car), bag, len(r.frames), args.rate,
-                                args.settle, lockstep=lockstep):
+    config = stack_for(args.params, args.dataset, recording, car, args.weights)
+    if not replay_through_stack(config, bag, len(r.frames), args.rate, args.settle, lockstep=lockstep):
         return 1
     frame_of = dict(zip(r.stamps_ns, r.frames, strict=True))
     rec = DriveRecording.read(recording, interface_msg_dirs())
@@ -207,7 +216,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     truth_of = lambda s: ds.labels(test_round, frame_of[s])
     figures = {"replay": "lockstep" if lockstep else "real time", **drive_figures(rec, list(r.stamps_ns), truth_of)}
     # the segmenter's image-only model on the same frames: what the prior adds, class by class
-    alone = image_only_segmentation(lambda s: ds.image(test_round, frame_of[s]), list(r.stamps_ns))
+    alone = image_only_segmentation(lambda s: ds.image(test_round, frame_of[s]), list(r.stamps_ns), args.weights)
     without = segmentation_figures(alone, list(r.stamps_ns), truth_of)
     figures.update(segmentation_miou_without_prior=without["miou"],
                    segmentation_per_class_iou_without_prior=without["per_class"])

@@ -246,7 +246,7 @@ def cmd_eval_outage(args: argparse.Namespace) -> int:
     window = (mid - int(args.outage_s * 5e8), mid + int(args.outage_s * 5e8))
     # the drift calibration is of map-only tracking (what pose_gru falls back to without odometry)
     no_odometry = ("/vehicle/twist",) if args.no_odometry or args.calibrate else ()
-    config = stack_for(args.params, args.dataset)
+    config = stack_for(args.params, args.dataset, weights=args.weights)
     for spec in config.nodes:
         if spec.name == "pose_gru" and args.calibrate:
             spec.parameters.update(outage_drift_m_per_s=0.0, outage_drift_deg_per_s=0.0)

@@ -157,7 +157,7 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
     _, _, bag = prepare_drive(args.dataset, args.bags, car=car)
     own_domain()
     frames = load_frames(bag)
-    config = stack_for(args.params, args.dataset, car=car)
+    config = stack_for(args.params, args.dataset, car=car, weights=args.weights)
     config.restart = True
     victims = args.nodes or [s.name for s in config.nodes]
     unknown = set(victims) - {s.name for s in config.nodes}

@@ -104,7 +104,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
     own_domain()
     frames = load_frames(bag)
     with tempfile.TemporaryDirectory(prefix="dels3d-soak-") as tmp:
-        stack = ProcessStack(stack_for(args.params, args.dataset, car=car), Path(tmp), echo=False)
+        stack = ProcessStack(stack_for(args.params, args.dataset, car=car, weights=args.weights), Path(tmp), echo=False)
         try:
             progress(f"soak: {len(frames)} frames in a loop at {args.rate:g} frames/s for {args.minutes:g} min ...")
             run = soak(stack, frames, args.rate, args.minutes * 60.0)

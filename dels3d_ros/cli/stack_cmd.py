@@ -13,7 +13,7 @@ from pathlib import Path
 import yaml
 
 from ..launch.processes import StopTimeouts
-from ..launch.stack import BringUpError, ProcessStack, StackConfig, merged_params_file, node_class
+from ..launch.stack import BringUpError, ProcessStack, StackConfig, merged_params_file, node_class, with_weights
 
 
 def add_parser(sub) -> None:
@@ -22,6 +22,9 @@ def add_parser(sub) -> None:
                                    "prefixed by node name; Ctrl-C stops everything cleanly; a node that dies stops "
                                    "the stack with a non-zero exit (or is restarted, with restart: true).")
     p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="a weights folder (`dels3d train chain --out`) every network loads from, each file named as "
+                        "the stack file names it, or as the package does (default: the stack file's)")
     p.add_argument("--single-process", action="store_true", help="all nodes in this process, multi-threaded")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     p.add_argument("--sigterm-timeout", type=float, default=StopTimeouts.sigterm_s,
@@ -67,6 +70,8 @@ def run_single_process(config: StackConfig, folder: Path, duration: float) -> in
 def cmd_stack(args: argparse.Namespace) -> int:
     try:
         config = StackConfig.load(args.params)
+        if args.weights is not None:
+            config = with_weights(config, args.weights)
     except (OSError, ValueError, yaml.YAMLError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

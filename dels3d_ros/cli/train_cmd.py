@@ -14,9 +14,12 @@ from .options import add_device_argument, parse_size, size_text
 
 
 def add_parser(sub) -> None:
+    from . import train_chain
+
     p = sub.add_parser("train", help="train a network on a dataset's train rounds")
     tsub = p.add_subparsers(dest="train_command", required=True, metavar="MODEL")
-    for add in (_add_pose_cnn, _add_pose_gru, _add_segnet, _add_lraspp, _add_calibrate, _add_ship):
+    for add in (_add_pose_cnn, _add_pose_gru, _add_segnet, _add_lraspp, _add_calibrate, _add_ship,
+                train_chain.add_parser):
         add(tsub)
 
 
@@ -86,6 +89,9 @@ def _add_pose_gru(tsub) -> None:
                    help="with --odometry: a GRU weights file (trained without it) that will lie beside these "
                         "weights and answer on frames without odometry; recorded in the sidecar")
     g.add_argument("--out", type=Path, default=None, help="default data/train/<model>")
+    g.add_argument("--name", default=None,
+                   help="the weights' file name, without .safetensors (default: the variant's, e.g. pose_gru); "
+                        "e.g. pose_gru_no_odometry for the GRU a --without-odometry names")
     g.add_argument("--sequence-cache", type=Path, default=None,
                    help="folder the measured drives are cached in (default OUT): GRUs trained on the same drives, "
                         "with and without odometry, can share one")
@@ -161,6 +167,9 @@ def _add_calibrate(tsub) -> None:
                      help="which GRU: pose_gru over the pose CNN's poses (default), pose_gru_align over the "
                           "alignment's (its chain: cnn_align_rnn, which also needs segnet in WEIGHTS)")
     cal.add_argument("--simulations", type=int, default=10)
+    cal.add_argument("--split", default="test",
+                     help="the rounds of each dataset it runs on (default %(default)s; the rounds must be held out "
+                          "from training: another town's test rounds, or a dataset's own validation rounds)")
     cal.add_argument("--seed", type=int, default=0)
     cal.add_argument("--threads", type=int, default=0, help="torch threads (default: every core)")
     cal.set_defaults(func=cmd_train_calibrate)
@@ -207,7 +216,7 @@ def cmd_train_pose_gru(args: argparse.Namespace) -> int:
 
     def recipe():
         return PoseGRURecipe(
-            tuple(args.dataset), args.out, args.variant, args.pose_cnn, args.iterations, args.odometry,
+            tuple(args.dataset), args.out, args.name, args.variant, args.pose_cnn, args.iterations, args.odometry,
             args.without_odometry, args.sequence_cache, args.simulations, args.batch_size, args.length,
             args.rotation_weight, _train_config(args), not args.quiet, _command_line())
     return _train_and_write(lambda: train_pose_gru(recipe()))
@@ -259,7 +268,7 @@ def cmd_train_calibrate(args: argparse.Namespace) -> int:
     from ..core.datasets.format import DatasetError
     from ..core.training.recipes.calibrate import CalibrationRecipe, calibrate_variances
 
-    recipe = CalibrationRecipe(tuple(args.dataset), args.weights, args.gru, args.simulations, args.seed,
+    recipe = CalibrationRecipe(tuple(args.dataset), args.weights, args.gru, args.simulations, args.split, args.seed,
                                args.threads, _command_line())
     try:
         side = calibrate_variances(recipe, json.loads(recipe.sidecar_path.read_text()))

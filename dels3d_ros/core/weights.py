@@ -102,3 +102,27 @@ def init_from_narrower(model: nn.Module, path: Path) -> list[str]:
 
 # The weights the package ships (made by `make train`), the nodes' and the evaluation's default.
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights"
+
+
+def folder_mismatches(paths: list[Path]) -> list[str]:
+    """What keeps these weights from running together, naming the model and the field: another class table
+    (config num_classes), or another image aspect (input_size) than the first model's."""
+    sides = {}
+    for path in paths:
+        sidecar = Path(path).with_suffix(".json")
+        try:
+            sides[Path(path).stem] = json.loads(sidecar.read_text()) if sidecar.is_file() else {}
+        except json.JSONDecodeError as e:
+            return [f"{sidecar}: {e}"]
+    problems, first = [], {}
+    for stem, side in sides.items():
+        classes = (side.get("config") or {}).get("num_classes")
+        size = side.get("input_size")
+        for field, value in (("num_classes", classes), ("aspect", size and round(size[0] / size[1], 3))):
+            if value is None:
+                continue
+            if field not in first:
+                first[field] = (stem, value)
+            elif first[field][1] != value:
+                problems.append(f"{stem}'s {field} {value}, {first[field][0]}'s {first[field][1]}")
+    return problems

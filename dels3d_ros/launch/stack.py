@@ -9,7 +9,7 @@ import subprocess
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -54,6 +54,35 @@ def merged_params(spec: NodeSpec) -> dict:
     """A node's parameters: its params file's with the stack's overrides on top."""
     doc = yaml.safe_load(spec.params_file.read_text()) if spec.params_file else {}
     return {**(doc or {}).get(spec.name, {}).get("ros__parameters", {}), **spec.parameters}
+
+
+# the weights files each node loads, by parameter -> what a weights folder calls it where the stack names none
+WEIGHT_PARAMS = {"pose_cnn": {"weights": "pose_cnn", "segmenter_weights": "segnet"},
+                 "pose_gru": {"weights": "pose_gru"},
+                 "segmenter": {"weights": "segnet_pose_rnn", "fallback_weights": "segnet"}}
+
+
+def with_weights(config: StackConfig, folder: Path) -> StackConfig:
+    """The stack with every network's weights from `folder`, each file named as the stack names it (or as the
+    package does); ValueError names a file that is not there, or models that do not fit together."""
+    from ..core.weights import folder_mismatches
+
+    nodes, used = [], []
+    for spec in config.nodes:
+        params, over = merged_params(spec), {}
+        for param, stem in WEIGHT_PARAMS.get(spec.name, {}).items():
+            if param == "segmenter_weights" and not params.get("align"):
+                continue              # only the alignment segments in pose_cnn
+            path = folder / (Path(params[param]).name if params.get(param) else f"{stem}.safetensors")
+            if not path.is_file():
+                raise ValueError(f"--weights {folder}: no {path.name} for {spec.name}'s {param}")
+            over[param] = str(path)
+            used.append(path)
+        nodes.append(replace(spec, parameters={**spec.parameters, **over}))
+    problems = folder_mismatches(used)
+    if problems:
+        raise ValueError(f"--weights {folder}: its models do not fit together: {'; '.join(problems)}")
+    return replace(config, nodes=nodes)
 
 
 def merged_params_file(spec: NodeSpec, folder: Path, managed: bool = False) -> Path:

@@ -167,6 +167,8 @@ POSE_METHODS = ("noisy", "road-prior", "kalman", "posenet", "cnn_wo_semantic", "
                 "cnn_w_semantic_it2", "cnn_w_semantic_it3", "cnn_correlation", "cnn_correlation_it2", "rnn_wo_cnn",
                 "cnn_kf", "cnn_rnn", "cnn_rnn_it2", "cnn_rnn_it3", "align", "cnn_align", "cnn_align_track",
                 "cnn_align_rnn")
+
+
 def alignment_summary(results: Sequence[tuple]) -> dict:
     """What the alignment did over (AlignmentResult, mode) pairs: converged share, modes, refusals by reason,
     renders and milliseconds a frame (median) and its parts."""

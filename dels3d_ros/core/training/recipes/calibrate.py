@@ -26,6 +26,7 @@ class CalibrationRecipe:
     weights: Path                         # the folder holding the pose CNN and the GRU
     gru: str = "pose_gru"                 # CALIBRATED_CHAINS
     simulations: int = 10
+    split: str = "test"                   # the rounds of each dataset it runs on
     seed: int = 0
     threads: int = 0
     command: str = ""
@@ -43,12 +44,15 @@ def calibrate_variances(recipe: CalibrationRecipe, sidecar: dict) -> dict:
     if recipe.simulations < 1:
         raise ValueError(f"--simulations must be >= 1, got {recipe.simulations}")
     datasets = [Dataset.load(d) for d in recipe.datasets]
+    for path, ds in zip(recipe.datasets, datasets, strict=True):
+        if not ds.split(recipe.split):
+            raise ValueError(f"{path}: no {recipe.split!r} rounds to calibrate on")
     nees_t, nees_r = [], []
     for path, ds in zip(recipe.datasets, datasets, strict=True):
         methods = PoseMethods(ds, load_map(ds.map_path), recipe.weights, recipe.threads)
         try:
-            row = evaluate_poses([ds.rounds[n] for n in ds.split("test")], methods(CALIBRATED_CHAINS[recipe.gru]),
-                                 recipe.simulations, recipe.seed)
+            row = evaluate_poses([ds.rounds[n] for n in ds.split(recipe.split)],
+                                 methods(CALIBRATED_CHAINS[recipe.gru]), recipe.simulations, recipe.seed)
         finally:
             methods.release()
         nees_t.append(row["nees_translation"])
@@ -59,6 +63,7 @@ def calibrate_variances(recipe: CalibrationRecipe, sidecar: dict) -> dict:
     measured = [float(np.mean(nees_t)), float(np.mean(nees_r))]
     scale = {"translation": round(float(old.get("translation", 1.0)) * measured[0] / TARGET_NEES, 4),
              "rotation": round(float(old.get("rotation", 1.0)) * measured[1] / TARGET_NEES, 4),
-             "calibrated_on": [str(d) for d in recipe.datasets], "nees_before": [round(v, 3) for v in measured],
+             "calibrated_on": [str(d) for d in recipe.datasets], "split": recipe.split,
+             "nees_before": [round(v, 3) for v in measured],
              "command": recipe.command, "commit": git_commit()}
     return {**sidecar, "variance_scale": scale}

@@ -39,6 +39,7 @@ BAD_START_SHARE = 0.25       # with odometry, windows whose first measurement is
 class PoseGRURecipe:
     datasets: tuple[Path, ...]
     out: Path | None = None                   # None: data/train/<stem>
+    name: str | None = None                   # the weights' stem; None: the variant's
     variant: str = "cnn"                      # cnn, no-cnn (the GPS/IMU poses), align (the alignment track)
     pose_cnn: Path = Path("data/train/pose_cnn/pose_cnn.safetensors")
     iterations: int = 2                       # the pose CNN's passes that measure the drives
@@ -86,7 +87,7 @@ def train_pose_gru(recipe: PoseGRURecipe) -> TrainedModel:
     load)."""
     datasets, t0 = recipe.check(), time.monotonic()
     corrector = PoseCorrector(recipe.pose_cnn, recipe.train.threads) if recipe.variant in ("cnn", "align") else None
-    stem = POSE_GRU_VARIANTS[recipe.variant]
+    stem = recipe.name or POSE_GRU_VARIANTS[recipe.variant]
     out = recipe.out or Path("data/train") / stem
     out.mkdir(parents=True, exist_ok=True)
     if recipe.sequence_cache:
