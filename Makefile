@@ -108,40 +108,34 @@ ALL_MODELS := pose_cnn pose_cnn_correlation pose_cnn_no_semantic posenet pose_gr
   segnet_pose_rnn lraspp pose_gru_align pose_gru_align_no_odometry
 train: setup
 	$(DELS3D) synth --preset small --out $(TRAIN_DATA)
-	$(DELS3D) train pose-cnn $(TRAIN_DATA) --steps 12000 --validate-every 500
-	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn --out data/train/pose_gru_no_odometry
-	cd data/train/pose_gru_no_odometry && mv pose_gru.safetensors pose_gru_no_odometry.safetensors && \
-	  mv pose_gru.json pose_gru_no_odometry.json
-	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant cnn --odometry --steps 2000 \
-	  --without-odometry pose_gru_no_odometry.safetensors
+	$(DELS3D) synth --preset small --seed 3 --out data/synthtown-small-seed3
+# what the graph runs: `train chain` into the package, the GRU's variances calibrated on a town neither network
+# trained on (`dels3d train chain ... --dry-run` prints its commands)
+	$(DELS3D) train chain --dataset $(TRAIN_DATA) --out dels3d_ros/weights --work data/train \
+	  --calibrate-on data/synthtown-small-seed3 --no-tables
+# the paper's baselines and the other rows of Table 1 and Table 2
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant no-cnn
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant no-semantic --steps 3000 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --variant posenet --steps 1500 --validate-every 500
 	$(DELS3D) train pose-cnn $(TRAIN_DATA) --architecture correlation --steps 10000 --validate-every 1000
-	$(DELS3D) train ship
-	$(DELS3D) train segnet $(TRAIN_DATA) --prior none --steps 3000
-	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-rnn --steps 1500
 	$(DELS3D) train segnet $(TRAIN_DATA) --prior gt --steps 1500
 	$(DELS3D) train segnet $(TRAIN_DATA) --prior pose-cnn --steps 1500
 	$(DELS3D) train lraspp $(TRAIN_DATA) --steps 4500
-	$(DELS3D) train ship
+	$(DELS3D) train ship --models pose_gru_no_cnn segnet_gt segnet_pose_cnn
 # the GRUs over the alignment's poses (params/stack_align.yaml), measured on the train drives with the pose CNN and
 # segment CNN just shipped; the two share one cache of measured drives
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant align --pose-cnn dels3d_ros/weights/pose_cnn.safetensors \
-	  --simulations 6 --steps 1500 --out data/train/pose_gru_align_no_odometry --sequence-cache data/train/align_sequences
-	cd data/train/pose_gru_align_no_odometry && mv pose_gru_align.safetensors pose_gru_align_no_odometry.safetensors && \
-	  mv pose_gru_align.json pose_gru_align_no_odometry.json
+	  --simulations 6 --steps 1500 --name pose_gru_align_no_odometry --out data/train/pose_gru_align_no_odometry \
+	  --sequence-cache data/train/align_sequences
 	$(DELS3D) train pose-gru $(TRAIN_DATA) --variant align --pose-cnn dels3d_ros/weights/pose_cnn.safetensors \
 	  --simulations 6 --steps 2000 --odometry --without-odometry pose_gru_align_no_odometry.safetensors \
 	  --sequence-cache data/train/align_sequences
 	$(DELS3D) train ship --models pose_gru_align pose_gru_align_no_odometry
+	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights dels3d_ros/weights --gru pose_gru_align \
+	  --simulations 10
+# every model, the 5-7 MB baselines too, in data/weights (`eval pose --weights data/weights`), calibrated alike
 	$(DELS3D) train ship --models $(ALL_MODELS) --to data/weights
-# the GRU's variances, calibrated on a town neither network trained on; both copies carry the factors
-	$(DELS3D) synth --preset small --seed 3 --out data/synthtown-small-seed3
-	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights data/weights --simulations 10
-	cp data/weights/pose_gru.json dels3d_ros/weights/pose_gru.json
-	$(DELS3D) train calibrate data/synthtown-small-seed3 --weights data/weights --gru pose_gru_align --simulations 10
-	cp data/weights/pose_gru_align.json dels3d_ros/weights/pose_gru_align.json
+	cp dels3d_ros/weights/pose_gru.json dels3d_ros/weights/pose_gru_align.json data/weights/
 
 lint: setup
 	$(VENV)/bin/ruff check .
