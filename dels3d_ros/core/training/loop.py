@@ -173,6 +173,21 @@ def _cpu_copy(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
 
 
+def built_and_saved(build: Callable, total: int, desc: str, unit: str, show_progress: bool, release: Callable | None,
+                    path: Path):
+    """build(progress) under a progress bar of `total` units, release() after it whatever happens, the result
+    saved to `path` by rank 0 (torchrun's others computed the same: one writer) and returned."""
+    try:
+        with tqdm(total=total, desc=desc, unit=unit, disable=None if show_progress else True) as bar:
+            made = build(bar.update)
+    finally:
+        if release is not None:
+            release()
+    if is_main_process():
+        made.save(path)
+    return made
+
+
 def is_main_process() -> bool:
     """True but in torchrun's processes of rank > 0 (which train and leave the writing to rank 0)."""
     return int(os.environ.get("RANK", "0")) == 0

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
-from tqdm import tqdm
 
 from ...datasets.format import Dataset
 from ...devices import model_device, on_device
@@ -24,7 +23,7 @@ from ...models.pose_gru import PoseGRU, PoseGRUConfig
 from ...noise import GpsImuNoise
 from ...provenance import file_digest, git_commit
 from ...render.renderer import renderer_for_map
-from ..loop import TrainConfig, TrainedModel, is_main_process, train
+from ..loop import TrainConfig, TrainedModel, built_and_saved, train
 from ..losses import pose_sequence_loss
 from ..samples import PoseSequences, cache_name
 from . import POSE_GRU_VARIANTS
@@ -180,13 +179,7 @@ def measured_drives(ds, cache: Path, recipe: PoseGRURecipe, total: int, correcto
         smap = load_map(ds.map_path)
         renderer = renderer_for_map(smap)
         estimate = RenderAndCorrect(ds, corrector, renderer, road_prior(smap), recipe.iterations)
-    try:
-        with tqdm(total=total * len(rounds), desc=f"measuring drives ({source})", unit="drive",
-                  disable=None if recipe.show_progress else True) as bar:
-            seqs = PoseSequences.simulate(rounds, estimate, total, recipe.train.seed, source, progress=bar.update)
-    finally:
-        if renderer:
-            renderer.release()
-    if is_main_process():     # torchrun's others computed the same: one writer
-        seqs.save(cache)
-    return seqs
+    return built_and_saved(
+        lambda progress: PoseSequences.simulate(rounds, estimate, total, recipe.train.seed, source, progress=progress),
+        total * len(rounds), f"measuring drives ({source})", "drive", recipe.show_progress,
+        renderer.release if renderer else None, cache)

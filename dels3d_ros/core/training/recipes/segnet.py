@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ...camera import COARSE_LABEL_MAP_SIZE, REFINED_LABEL_MAP_SIZE
 from ...datasets.format import Dataset
@@ -25,7 +24,7 @@ from ...noise import GpsImuNoise
 from ...provenance import file_digest, git_commit
 from ...render.renderer import renderer_for_map
 from ...weights import init_from_narrower
-from ..loop import TrainConfig, TrainedModel, is_main_process, train
+from ..loop import TrainConfig, TrainedModel, built_and_saved, train
 from ..losses import segmentation_loss
 from ..samples import PhotometricAugment, collate
 from ..seg_frames import SegFrames
@@ -165,14 +164,8 @@ def seg_frames(recipe: SegCNNRecipe, ds: Dataset, cache: Path) -> SegFrames:
             return [p[0] if isinstance(p, tuple) else p for p in estimate(r, [noise.perturb(q, rng) for q in r.poses])]
         sims = recipe.simulations
     rounds = ds.split("train")
-    try:
-        with tqdm(total=len(rounds), desc=f"frames and priors ({source})", unit="round",
-                  disable=None if recipe.show_progress else True) as bar:
-            frames = SegFrames.build(ds, rounds, recipe.size, source, prior_poses, sims,
-                                     lambda p: renderer.render(p, camera, lod_pixels=8.0).labels, bar.update)
-    finally:
-        if renderer:
-            renderer.release()
-    if is_main_process():     # torchrun's others computed the same: one writer
-        frames.save(cache)
-    return frames
+    return built_and_saved(
+        lambda progress: SegFrames.build(ds, rounds, recipe.size, source, prior_poses, sims,
+                                         lambda p: renderer.render(p, camera, lod_pixels=8.0).labels, progress),
+        len(rounds), f"frames and priors ({source})", "round", recipe.show_progress,
+        renderer.release if renderer else None, cache)
