@@ -4,7 +4,7 @@ town no network trained on (SynthTown tiny) comes out aligned, and /diagnostics 
 import numpy as np
 import pytest
 import rclpy
-from node_process import NodeProcess, spin_until
+from node_process import EVERY_FRAME, NodeProcess, spin_until
 from test_pose_nodes_dds import diagnostics, driven, noisy_test_round
 
 from dels3d_ros.core.geometry import rotation_error, translation_error
@@ -17,10 +17,11 @@ pytestmark = pytest.mark.graph
 @pytest.fixture(scope="module")
 def graph(tiny_dataset):
     rclpy.init()
+    # every frame counted: none skipped for having waited in a loaded suite (nodes/freshness.py)
     procs = [NodeProcess("map_server", {"map_path": str(tiny_dataset / "map")}),
-             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0}),
+             NodeProcess("renderer", {"tile_radius": 60.0, "refetch_distance": 10.0, **EVERY_FRAME}),
              NodeProcess("pose_cnn", {"threads": 1, "camera_reliability": "reliable", "align": True,
-                                      "map_path": str(tiny_dataset / "map"), "tile_radius": 60.0})]
+                                      "map_path": str(tiny_dataset / "map"), "tile_radius": 60.0, **EVERY_FRAME})]
     yield from driven(tiny_dataset, procs)
 
 

@@ -12,6 +12,7 @@ from dels3d_ros.core.datasets.bag_import import BagTopics, import_bag
 from dels3d_ros.core.datasets.format import Dataset, DatasetError
 from dels3d_ros.core.datasets.importers import ImportOptions
 from dels3d_ros.core.distortion import Lens
+from dels3d_ros.core.labels import DEFAULT_TABLE
 from dels3d_ros.core.localization.mounting import Mounting
 from dels3d_ros.core.map.semantic_map import SemanticMap
 from dels3d_ros.core.noise import GpsImuNoise
@@ -80,3 +81,25 @@ def test_bad_recordings_are_named(car_bag, tmp_path):
                           str(tmp_path / "ds")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "a new dataset needs a map (--map)" in res.stderr
     assert not (tmp_path / "ds").exists()
+
+
+def test_without_labels_the_map_rendered_at_each_recorded_pose_labels_the_static_classes_and_leaves_the_rest_void(
+        car_bag, tmp_path):
+    ds, name, bag = car_bag
+    import_bag(bag, tmp_path / "ds", ds.map_path, BagTopics(), ImportOptions(show_progress=False), name="drive",
+               labels_from_map=True)
+    back, r = Dataset.load(tmp_path / "ds"), ds.rounds[name]
+    assert back.labelled("drive") == list(range(len(r.frames)))
+    agree = labelled = sky = sky_labelled = 0
+    for k in range(0, len(r.frames), 5):
+        mine, truth = back.labels("drive", k), ds.labels(name, r.frames[k])
+        static = DEFAULT_TABLE.map_mask(truth)
+        agree += int(np.sum((mine == truth) & static))
+        labelled += int(np.sum(static))
+        sky += int(np.sum(truth == 1))
+        sky_labelled += int(np.sum((mine > 0) & (truth == 1)))    # no map holds the sky: splats' edges only
+    assert agree / labelled > 0.75, agree / labelled
+    assert sky_labelled < 0.01 * sky, (sky_labelled, sky)
+    with pytest.raises(DatasetError, match="not both"):
+        import_bag(bag, tmp_path / "ds2", ds.map_path, BagTopics(labels="/ground_truth/labels"),
+                   ImportOptions(show_progress=False), labels_from_map=True)

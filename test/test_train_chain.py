@@ -32,12 +32,14 @@ def test_the_dry_run_prints_each_command_with_its_time_and_runs_none(tiny_datase
 def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every_frame_on_it(tiny_dataset, tmp_path):
     tiny = Dataset.load(tiny_dataset)
     data = tmp_path / "mycar"
-    for split in ("train", "test"):        # two of the town's drives, recorded as a car records them
+    # two of the town's drives, recorded as a car records them: the one to train on without 2D labels (the map
+    # labels it), the one to test on with the labels a test needs
+    for split, labels in (("train", ["--labels-from-map", "--map", tiny.map_path]),
+                          ("test", ["--labels-topic", "/ground_truth/labels", "--append"])):
         bag = tmp_path / f"{split}-bag"
         run = dels3d("bag", "export", tiny_dataset, "--round", tiny.split(split)[0], "--out", bag, "--car")
         assert run.returncode == 0, run.stderr
-        run = dels3d("import", "bag", bag, "--out", data, "--split", split, "--labels-topic", "/ground_truth/labels",
-                     *(["--map", tiny.map_path] if split == "train" else ["--append"]))
+        run = dels3d("import", "bag", bag, "--out", data, "--split", split, *labels)
         assert run.returncode == 0, run.stderr
 
     weights = tmp_path / "weights"

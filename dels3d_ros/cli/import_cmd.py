@@ -64,6 +64,10 @@ def add_parser(sub) -> None:
     b.add_argument("--pose-topic", default="/gnss_imu/pose",
                    help="PoseWithCovarianceStamped, PoseStamped or Odometry of the vehicle (default %(default)s)")
     b.add_argument("--labels-topic", help="mono8 class ids in the rectified camera (default: none)")
+    b.add_argument("--labels-from-map", action="store_true",
+                   help="label each frame with the map rendered at its recorded pose (for a car without 2D labels: "
+                        "the static classes; movers and the sky, which the map cannot hold, left void, which the "
+                        "segment CNN's loss ignores); as good as the recorded poses are")
     b.add_argument("--base-frame", default="base_link", help="the poses' body frame (default %(default)s)")
     _common(b)
     b.set_defaults(func=cmd_bag)
@@ -133,7 +137,8 @@ def cmd_bag(args: argparse.Namespace) -> int:
     topics = BagTopics(args.image_topic, args.camera_info_topic, args.pose_topic, args.labels_topic, args.base_frame)
     try:
         report = import_bag(args.bag, args.out, args.map, topics,
-                            ImportOptions(split=args.split, append=args.append), args.name)
+                            ImportOptions(split=args.split, append=args.append), args.name,
+                            labels_from_map=args.labels_from_map)
     except (DatasetError, BagError, MapFormatError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

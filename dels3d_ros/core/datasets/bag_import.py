@@ -4,7 +4,9 @@ on its own clock) and moved from the vehicle to the camera by /tf_static's mount
 dataset's intrinsics, and a map to go with them (`dels3d map import`'s, or the dataset's when appending).
 
 Assumed, as REP-105 has it: the poses are of the vehicle frame (their child, `base_frame`) in the map's frame;
-a labels topic (mono8, our class ids) is in the rectified camera, as `dels3d bag export` writes it.
+a labels topic (mono8, our class ids) is in the rectified camera, as `dels3d bag export` writes it. A car has
+none: with labels_from_map each frame's label is the map rendered at its recorded pose (what the map cannot
+hold, movers and the sky, left void), the paper's "GT pose" label map used as a label.
 """
 
 from __future__ import annotations
@@ -53,12 +55,15 @@ class BagImportReport:
 
 def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = BagTopics(),
                opts: ImportOptions | None = None, name: str | None = None,
-               limits: TrackLimits | None = None) -> BagImportReport:
+               limits: TrackLimits | None = None, labels_from_map: bool = False) -> BagImportReport:
     """The recording as round `name` (default: the bag's name) of a new dataset with `map_path`'s map, or
-    appended (opts.append) to the dataset at `out`. limits: how far a pose is read from the stream's stamps."""
+    appended (opts.append) to the dataset at `out`. limits: how far a pose is read from the stream's stamps.
+    labels_from_map: each frame labelled by the map rendered at its pose, where the bag has no labels topic."""
     bag, out, opts, limits = Path(bag), Path(out), opts or ImportOptions(), limits or TrackLimits()
     src = BagSource(bag)
     image_topic = topics.image or _the_image_topic(src)
+    if labels_from_map and topics.labels:
+        raise DatasetError(f"{bag}: labels from the labels topic {topics.labels} or from the map, not both")
     src.check_topics([image_topic, topics.camera_info, topics.pose] + ([topics.labels] if topics.labels else []))
     for topic, types in ((image_topic, IMAGE_TYPES), (topics.pose, POSE_TYPES)):
         if src.topics[topic] not in types:
@@ -72,9 +77,20 @@ def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = 
         raise DatasetError(f"{bag}: a new dataset needs a map (--map)")
     source_map = (out / "map") if opts.append else Path(map_path)
     origin = map_origin(source_map)
+    renderer = None
+    if labels_from_map:
+        from ..map.map_store import load_map
+        from ..render.renderer import renderer_for_map
+
+        renderer = renderer_for_map(load_map(source_map))
     with tempfile.TemporaryDirectory(prefix="dels3d-bag-import-") as tmp:
-        frames, without_pose = _write_frames(src, ts, image_topic, topics.labels, track, mounting, maps, Path(tmp),
-                                             origin)
+        try:
+            frames, without_pose = _write_frames(
+                src, ts, image_topic, topics.labels, track, mounting, maps, Path(tmp), origin,
+                renderer and (lambda pose: renderer.render(pose, camera).labels))
+        finally:
+            if renderer is not None:
+                renderer.release()
         if not frames:
             raise DatasetError(f"{bag}: no image of {image_topic} has a pose on {topics.pose} "
                                f"({without_pose} images outside the pose stream)")
@@ -85,7 +101,8 @@ def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = 
         opts = replace(opts, map_voxel=0.0)          # the map is already thinned: its points are kept as they are
         summary = write_dataset(out, camera, [new], clouds, opts,
                                  {"dataset": "rosbag2", "bag": str(bag), "topics": {"image": image_topic,
-                                  "camera_info": topics.camera_info, "pose": topics.pose, "labels": topics.labels},
+                                  "camera_info": topics.camera_info, "pose": topics.pose,
+                                  "labels": "rendered from the map" if labels_from_map else topics.labels},
                                   "map": str(source_map), "mounting": [float(v) for v in (
                                       *mounting.position, *mounting.rotation.as_quat())]}, origin)
     return BagImportReport(len(frames), without_pose, summary)
@@ -158,10 +175,11 @@ def _rectified_camera(info, raw: PinholeCamera, lens: Lens) -> PinholeCamera:
 
 
 def _write_frames(src: BagSource, ts, image_topic: str, labels_topic: str | None, track: PoseTrack,
-                  mounting: Mounting, maps, tmp: Path, origin: np.ndarray):
+                  mounting: Mounting, maps, tmp: Path, origin: np.ndarray, map_labels=None):
     """Each image with a pose at its stamp, rectified, as a file under tmp (a compressed image's own bytes when
-    nothing is to be undone), with its label and its camera pose in the survey's frame (the map frame's plus
-    `origin`); (frames, images without a pose)."""
+    nothing is to be undone), with its label (the labels topic's, or map_labels(the camera's pose in the map))
+    and its camera pose in the survey's frame (the map frame's plus `origin`); (frames, images without a
+    pose)."""
     labels: dict[int, Path] = {}
     if labels_topic:
         for m in src.messages([labels_topic]):
@@ -187,6 +205,9 @@ def _write_frames(src: BagSource, ts, image_topic: str, labels_topic: str | None
             bgr = _decode(msg, src.path, image_topic)
             cv2.imwrite(str(path), remap(bgr, maps) if maps is not None else bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
         camera = mounting.camera_pose(got.pose)
+        if map_labels is not None:
+            labels[stamp] = tmp / f"label_{len(frames):06d}.png"
+            cv2.imwrite(str(labels[stamp]), map_labels(camera))
         frames.append((len(frames), stamp, Pose(camera.q, camera.t + origin), path, labels.get(stamp)))
     return frames, without_pose
 
