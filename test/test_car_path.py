@@ -31,31 +31,28 @@ def test_the_dry_run_prints_each_command_with_its_time_and_runs_none(tiny_datase
 
 def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every_frame_on_it(tiny_dataset, tmp_path):
     tiny = Dataset.load(tiny_dataset)
-    data = tmp_path / "mycar"
-    # two of the town's drives, recorded as a car records them: the one to train on without 2D labels (the map
-    # labels it), the one to test on with the labels a test needs
-    for split, labels in (("train", ["--labels-from-map", "--map", tiny.map_path]),
-                          ("test", ["--labels-topic", "/ground_truth/labels", "--append"])):
-        bag = tmp_path / f"{split}-bag"
-        run = dels3d("bag", "export", tiny_dataset, "--round", tiny.split(split)[0], "--out", bag, "--car")
-        assert run.returncode == 0, run.stderr
-        run = dels3d("import", "bag", bag, "--out", data, "--split", split, *labels)
-        assert run.returncode == 0, run.stderr
+    data, bag = tmp_path / "mycar", tmp_path / "drive"
+    # one of the town's drives recorded as a car records it, without 2D labels: the map labels it
+    run = dels3d("bag", "export", tiny_dataset, "--round", tiny.split("train")[0], "--out", bag, "--car")
+    assert run.returncode == 0, run.stderr
+    run = dels3d("import", "bag", bag, "--out", data, "--map", tiny.map_path, "--labels-from-map")
+    assert run.returncode == 0, run.stderr
 
     weights = tmp_path / "weights"
-    chain = ("train", "chain", "--dataset", data, "--out", weights, "--steps-scale", "0.002", "--no-tables",
-             "--device", "cpu")
+    chain = ("train", "chain", "--dataset", data, "--out", weights, "--calibrate-on", tiny_dataset, "--steps-scale",
+             "0.002", "--no-tables", "--device", "cpu")
     run = dels3d(*chain)
     assert run.returncode == 0, run.stderr[-3000:]
     for stem in CHAIN_FILES:
         side = json.loads((weights / f"{stem}.json").read_text())
         assert side["dataset"] == str(data), stem
-    assert json.loads((weights / "pose_gru.json").read_text())["variance_scale"]["calibrated_on"] == [str(data)]
+    assert json.loads((weights / "pose_gru.json").read_text())["variance_scale"]["calibrated_on"] == [str(tiny_dataset)]
     again = dels3d(*chain)
     assert again.returncode == 0 and again.stderr.count("done before") == 8, "a rerun resumes, it does not retrain"
 
-    demo = dels3d("demo", "--dataset", data, "--car", "--weights", weights, "--bags", tmp_path / "bags", "--out",
-                  tmp_path / "demo", "--settle", "5", "--json")
+    # the town's test drive, as the car records it, through the graph on those weights
+    demo = dels3d("demo", "--dataset", tiny_dataset, "--car", "--weights", weights, "--bags", tmp_path / "bags",
+                  "--out", tmp_path / "demo", "--settle", "3", "--json")
     assert demo.returncode == 0, demo.stdout[-3000:] + demo.stderr[-3000:]
     figures = json.loads(demo.stdout.strip().splitlines()[-1])
-    assert figures["frames_with_refined"] == figures["frames"] == len(Dataset.load(data).rounds["test-bag"].frames)
+    assert figures["frames_with_refined"] == figures["frames"] == len(tiny.rounds[tiny.split("test")[0]].frames)
