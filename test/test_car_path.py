@@ -27,6 +27,10 @@ def test_the_dry_run_prints_each_command_with_its_time_and_runs_none(tiny_datase
     assert "not held out: give --calibrate-on" in run.stdout, "the calibration on the test rounds is said"
     assert f"dels3d train pose-cnn {tiny_dataset} --out {tmp_path}/w.work/pose_cnn --steps 12000" in run.stdout
     assert not (tmp_path / "w").exists() and not (tmp_path / "w.work").exists()
+    bad = dels3d("train", "chain", "--dataset", tiny_dataset, "--calibrate-on", tmp_path / "nowhere", "--out",
+                 tmp_path / "w")
+    assert bad.returncode == 2 and f"--calibrate-on: {tmp_path}/nowhere/dataset.yaml: missing" in bad.stderr
+    assert not (tmp_path / "w.work").exists(), "nothing is written before the inputs are checked"
 
 
 def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every_frame_on_it(tiny_dataset, tmp_path):

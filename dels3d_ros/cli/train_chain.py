@@ -121,9 +121,18 @@ def estimated_s(step: Step) -> float | None:
 
 
 def cmd_train_chain(args: argparse.Namespace) -> int:
+    from ..core.datasets.format import Dataset, DatasetError
+
     if not args.steps_scale > 0:
         print(f"error: --steps-scale must be > 0, got {args.steps_scale}", file=sys.stderr)
         return 2
+    for option, paths in (("--dataset", args.dataset), ("--calibrate-on", args.calibrate_on or [])):
+        for path in paths:
+            try:
+                Dataset.load(path)
+            except DatasetError as e:           # before anything is written or trained
+                print(f"error: {option}: {e}", file=sys.stderr)
+                return 2
     chain, work = plan(args), _work(args)
     done_path = work / DONE_FILE
     done = set(json.loads(done_path.read_text())) if done_path.is_file() else set()
