@@ -44,7 +44,7 @@ def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every
 
     weights = tmp_path / "weights"
     chain = ("train", "chain", "--dataset", data, "--out", weights, "--calibrate-on", tiny_dataset, "--steps-scale",
-             "0.002", "--no-tables", "--device", "cpu")
+             "0.002", "--no-tables", "--device", "cpu", "--threads", "1")     # a core left to the suite's other tests
     run = dels3d(*chain)
     assert run.returncode == 0, run.stderr[-3000:]
     for stem in CHAIN_FILES:

@@ -55,6 +55,8 @@ def add_parser(tsub) -> None:
                    help="every step count and simulation count times this (e.g. 0.01 for a quick run; default 1: "
                         "the shipped weights' budget)")
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=0,
+                   help="torch threads of every step (default: every core; fewer leave cores to a graph beside it)")
     add_device_argument(c)
     c.add_argument("--dry-run", action="store_true", help="print the commands and their estimated time, run none")
     c.add_argument("--no-tables", action="store_true", help="stop after the calibration")
@@ -67,7 +69,7 @@ def plan(args: argparse.Namespace) -> list[Step]:
     steps = {k: str(max(1, math.ceil(v * args.steps_scale))) for k, v in BUDGET.items()}
     sims = {k: str(max(1, round(v * args.steps_scale))) for k, v in SIMULATIONS.items()}
     every = {k: str(max(1, min(int(v), 500 if k == "pose_cnn" else 250))) for k, v in steps.items()}
-    common = ("--seed", str(args.seed), "--device", args.device)
+    common = ("--seed", str(args.seed), "--device", args.device, "--threads", str(args.threads))
     pose_cnn = f"{work}/pose_cnn/pose_cnn.safetensors"
     gru = ("train", "pose-gru", *data, "--variant", "cnn", "--pose-cnn", pose_cnn, "--sequence-cache",
            f"{work}/sequences", "--simulations", sims["gru"], "--length", str(_window(args.dataset)))
@@ -97,11 +99,12 @@ def plan(args: argparse.Namespace) -> list[Step]:
         Step("the GRU's variances, on " + ("the held-out datasets" if args.calibrate_on else
                                            f"{data[0]}'s test rounds (not held out: give --calibrate-on)"),
              ("train", "calibrate", *calibrate_on, "--weights", out, "--simulations", sims["calibrate"], "--seed",
-              str(args.seed))),
+              str(args.seed), "--threads", str(args.threads))),
     ]
     if not args.no_tables:
         chain += [Step("Table 1", ("eval", "pose", "--dataset", data[0], "--weights", out, "--method",
-                                   *TABLE1_METHODS, "--simulations", sims["eval"], "--device", args.device)),
+                                   *TABLE1_METHODS, "--simulations", sims["eval"], "--device", args.device,
+                                   "--threads", str(args.threads))),
                   Step("Table 2", ("eval", "seg", "--dataset", data[0], "--weights", out, "--simulations",
                                    sims["eval"], "--device", args.device))]
     return chain
