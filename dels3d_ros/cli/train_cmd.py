@@ -203,33 +203,28 @@ MAX_SHIPPED_BYTES = 10 * 2**20
 def cmd_train_pose_cnn(args: argparse.Namespace) -> int:
     from ..core.training.recipes.pose_cnn import PoseCNNRecipe, train_pose_cnn
 
-    def recipe():
-        return PoseCNNRecipe(
-            tuple(args.dataset), args.out, args.variant, args.architecture, parse_size(args.size),
-            tuple(args.camera_jitter), args.camera_jitter_share, args.turn_fraction, args.batch_size, args.workers,
-            args.init, _train_config(args), not args.quiet, _command_line())
-    return _train_and_write(lambda: train_pose_cnn(recipe()), "--init")
+    return _train_and_write(train_pose_cnn, lambda: PoseCNNRecipe(
+        tuple(args.dataset), args.out, args.variant, args.architecture, parse_size(args.size),
+        tuple(args.camera_jitter), args.camera_jitter_share, args.turn_fraction, args.batch_size, args.workers,
+        args.init, _train_config(args), not args.quiet, _command_line()), "--init")
 
 
 def cmd_train_pose_gru(args: argparse.Namespace) -> int:
     from ..core.training.recipes.pose_gru import PoseGRURecipe, train_pose_gru
 
-    def recipe():
-        return PoseGRURecipe(
-            tuple(args.dataset), args.out, args.name, args.variant, args.pose_cnn, args.iterations, args.odometry,
-            args.without_odometry, args.sequence_cache, args.simulations, args.batch_size, args.length,
-            args.rotation_weight, _train_config(args), not args.quiet, _command_line())
-    return _train_and_write(lambda: train_pose_gru(recipe()))
+    return _train_and_write(train_pose_gru, lambda: PoseGRURecipe(
+        tuple(args.dataset), args.out, args.name, args.variant, args.pose_cnn, args.iterations, args.odometry,
+        args.without_odometry, args.sequence_cache, args.simulations, args.batch_size, args.length,
+        args.rotation_weight, _train_config(args), not args.quiet, _command_line()))
 
 
 def cmd_train_seg(args: argparse.Namespace) -> int:
     from ..core.training.recipes.segnet import SegCNNRecipe, train_segnet
 
-    def recipe():
-        return SegCNNRecipe(args.dataset, args.out, args.model, args.prior, args.init, args.weights,
-                            args.simulations, parse_size(args.size), parse_size(args.crop), args.batch_size,
-                            _train_config(args), not args.quiet, _command_line())
-    return _train_and_write(lambda: train_segnet(recipe()))
+    return _train_and_write(train_segnet, lambda: SegCNNRecipe(
+        args.dataset, args.out, args.model, args.prior, args.init, args.weights, args.simulations,
+        parse_size(args.size), parse_size(args.crop), args.batch_size, _train_config(args), not args.quiet,
+        _command_line()))
 
 
 def _train_config(args: argparse.Namespace):
@@ -243,15 +238,16 @@ def _command_line() -> str:
     return " ".join(["dels3d", *sys.argv[1:]])
 
 
-def _train_and_write(trained_by, weights_option: str | None = None) -> int:
-    """Run a recipe; write its weights and sidecar (rank 0 of torchrun's) and print its figures as JSON. 2 with the
-    reason for an input that does not fit (a WeightsError put down to `weights_option`)."""
+def _train_and_write(train, recipe, weights_option: str | None = None) -> int:
+    """train(recipe()), the recipe made here so that its checks are reported alike; its weights and sidecar
+    written (rank 0 of torchrun's), its figures printed as JSON. 2 with the reason for an input that does not fit
+    (a WeightsError put down to `weights_option`)."""
     from ..core.datasets.format import DatasetError
     from ..core.training.loop import is_main_process
     from ..core.weights import WeightsError, save_weights
 
     try:
-        trained = trained_by()
+        trained = train(recipe())
     except (DatasetError, ValueError) as e:          # WeightsError too, a ValueError
         named = f"{weights_option}: " if weights_option and isinstance(e, WeightsError) else ""
         print(f"error: {named}{e}", file=sys.stderr)
