@@ -56,7 +56,7 @@ def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every
 
     # the town's test drive, as the car records it, through the graph on those weights
     demo = dels3d("demo", "--dataset", tiny_dataset, "--car", "--weights", weights, "--bags", tmp_path / "bags",
-                  "--out", tmp_path / "demo", "--settle", "3", "--json")
+                  "--out", tmp_path / "demo", "--settle", "3", "--rate", "0", "--json")   # lockstep, no pacing
     assert demo.returncode == 0, demo.stdout[-3000:] + demo.stderr[-3000:]
     figures = json.loads(demo.stdout.strip().splitlines()[-1])
     assert figures["frames_with_refined"] == figures["frames"] == len(tiny.rounds[tiny.split("test")[0]].frames)

@@ -67,7 +67,8 @@ def demo(tiny_dataset, bags, tmp_path_factory):
     client = start_foxglove_client(viewer, VIEWED)
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
-        run = run_cli(["demo", "--dataset", str(tiny_dataset), "--out", str(out), "--bags", str(bags), "--json"],
+        run = run_cli(["demo", "--dataset", str(tiny_dataset), "--out", str(out), "--bags", str(bags), "--rate", "0",
+                       "--json"],
                       300, cwd=ROOT)
         if client is not None:
             try:

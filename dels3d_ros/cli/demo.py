@@ -37,7 +37,8 @@ def add_parser(sub) -> None:
                                    "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
     add_drive_arguments(p)
     add_car_arguments(p)
-    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time)")
+    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time; 0: as fast as the "
+                   "lockstep lets it, the GNSS between two frames at once)")
     p.add_argument("--realtime", action="store_true",
                    help="play at the bag's pace, as a car would, whatever the graph keeps up with; default: lockstep, "
                         "each frame sent once the graph has answered the one before (its refined pose and "
