@@ -137,6 +137,12 @@ train: setup
 	$(DELS3D) train ship --models $(ALL_MODELS) --to data/weights
 	cp dels3d_ros/weights/pose_gru.json dels3d_ros/weights/pose_gru_align.json data/weights/
 
+# The docs site (docs/, Sphinx + MyST) into build/docs; a warning (a broken link, a missing page or image) fails.
+docs: setup
+	$(PY) docs/generate_reference.py --check
+	$(VENV)/bin/sphinx-build -q -W --keep-going -b html docs build/docs
+	@echo "docs: build/docs/index.html"
+
 lint: setup
 	$(VENV)/bin/ruff check .
 

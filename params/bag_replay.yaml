@@ -15,6 +15,7 @@ bag_replay:
     ready_timeout: 60.0
     initial_pose_from: ""     # e.g. /gnss_imu/pose: its first message goes out on /initialpose while waiting
     queue_depth: 100
+    progress_period: 5.0      # s between progress lines; 0: none
     publish_clock: false
     lockstep_topic: ""        # e.g. /camera/image_raw: its next message waits until lockstep_answers answered it
     lockstep_answers: [""]    # e.g. ["/dels3d/pose/refined", "/dels3d/segmentation"] (what dels3d demo waits for)

@@ -4,16 +4,16 @@
 restart: false
 nodes:
   - name: map_server
-    params: params/map_server.yaml
+    params: map_server.yaml
   - name: renderer
-    params: params/renderer.yaml
+    params: renderer.yaml
   - name: pose_cnn        # image + coarse label map -> CNN pose -> aligned pose
-    params: params/pose_cnn.yaml
+    params: pose_cnn.yaml
     parameters:
       align: true
   - name: pose_gru        # aligned poses over time -> refined pose with covariance
-    params: params/pose_gru.yaml
+    params: pose_gru.yaml
     parameters:
       weights: dels3d_ros/weights/pose_gru_align.safetensors
   - name: segmenter
-    params: params/segmenter.yaml
+    params: segmenter.yaml

@@ -37,8 +37,9 @@ def add_parser(sub) -> None:
                                    "mIoU, the frame rate and the latencies; writes OUT/report.html. Exits by itself.")
     add_drive_arguments(p)
     add_car_arguments(p)
-    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default %(default)s: real time; 0: as fast as the "
-                   "lockstep lets it, the GNSS between two frames at once)")
+    p.add_argument("--rate", type=float, default=1.0,
+                   help="replay speed factor (default %(default)s: real time; 0: as fast as the lockstep lets it, "
+                        "the GNSS between two frames at once)")
     p.add_argument("--realtime", action="store_true",
                    help="play at the bag's pace, as a car would, whatever the graph keeps up with; default: lockstep, "
                         "each frame sent once the graph has answered the one before (its refined pose and "
@@ -56,7 +57,8 @@ def add_drive_arguments(p, bags: bool = True) -> None:
     """--dataset, --params, --weights and --bags: the graph and the drive of every command that plays one into it."""
     p.add_argument("--dataset", type=Path, default=Path("data/synthtown-small"),
                    help="SynthTown dataset folder (generated as preset small when missing; default %(default)s)")
-    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--params", type=Path, default=None,
+                   help="stack file (default: the package's params/stack.yaml, wherever this runs from)")
     p.add_argument("--weights", type=Path, default=None,
                    help="a weights folder every network loads from (`train chain --out`; default: the stack file's)")
     if bags:

@@ -162,7 +162,7 @@ def cmd_eval_restarts(args: argparse.Namespace) -> int:
     victims = args.nodes or [s.name for s in config.nodes]
     unknown = set(victims) - {s.name for s in config.nodes}
     if unknown:
-        print(f"error: --nodes: {sorted(unknown)} not in {args.params}", file=sys.stderr)
+        print(f"error: --nodes: {sorted(unknown)} not in {args.params or 'the stack file'}", file=sys.stderr)
         return 2
     results: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="dels3d-restarts-") as tmp:

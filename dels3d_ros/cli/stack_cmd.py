@@ -13,7 +13,15 @@ from pathlib import Path
 import yaml
 
 from ..launch.processes import StopTimeouts
-from ..launch.stack import BringUpError, ProcessStack, StackConfig, merged_params_file, node_class, with_weights
+from ..launch.stack import (
+    BringUpError,
+    ProcessStack,
+    StackConfig,
+    merged_params_file,
+    node_class,
+    with_overrides,
+    with_weights,
+)
 
 
 def add_parser(sub) -> None:
@@ -21,10 +29,14 @@ def add_parser(sub) -> None:
                        description="Start the nodes listed in a stack file, each with its params file. Logs are "
                                    "prefixed by node name; Ctrl-C stops everything cleanly; a node that dies stops "
                                    "the stack with a non-zero exit (or is restarted, with restart: true).")
-    p.add_argument("--params", type=Path, default=Path("params/stack.yaml"), help="stack file (default %(default)s)")
+    p.add_argument("--params", type=Path, default=None,
+                   help="stack file (default: the package's params/stack.yaml, wherever this runs from)")
     p.add_argument("--weights", type=Path, default=None,
                    help="a weights folder (`dels3d train chain --out`) every network loads from, each file named as "
                         "the stack file names it, or as the package does (default: the stack file's)")
+    p.add_argument("overrides", nargs="*", metavar="NODE.PARAM:=VALUE",
+                   help="a parameter for this run, over the stack file's (the value read as YAML, as ros2 launch "
+                        "reads key:=value), e.g. pose_cnn.image_transport:=compressed")
     p.add_argument("--single-process", action="store_true", help="all nodes in this process, multi-threaded")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     p.add_argument("--sigterm-timeout", type=float, default=StopTimeouts.sigterm_s,
@@ -72,6 +84,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
         config = StackConfig.load(args.params)
         if args.weights is not None:
             config = with_weights(config, args.weights)
+        config = with_overrides(config, args.overrides)
     except (OSError, ValueError, yaml.YAMLError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,7 +15,24 @@ from pathlib import Path
 
 import yaml
 
-from .processes import LIFECYCLE_NODES, StopTimeouts, held_signals, node_executable, ros_env, stop_all
+from .processes import LIFECYCLE_NODES, PACKAGE, StopTimeouts, held_signals, node_executable, ros_env, stop_all
+
+
+def shipped_params(name: str = "stack.yaml") -> Path:
+    """A params file the package installs (share/dels3d_ros/params/NAME), else the source tree's."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    try:
+        return Path(get_package_share_directory(PACKAGE)) / "params" / name
+    except (PackageNotFoundError, ValueError):
+        return Path(__file__).resolve().parents[2] / "params" / name
+
+
+def _params_path(written: str, stack_file: Path) -> Path:
+    """A stack file's params path: beside the stack file (as the package's name theirs), else from the working
+    directory."""
+    beside = stack_file.parent / written
+    return beside if beside.is_file() or Path(written).is_absolute() else Path(written)
 
 
 @dataclass
@@ -31,9 +48,11 @@ class StackConfig:
     restart: bool = False             # restart a node that dies instead of stopping the stack
 
     @classmethod
-    def load(cls, path: Path) -> StackConfig:
-        """Validate a stack YAML (keys: nodes [name, params, parameters], restart); ValueError names the field."""
-        doc = yaml.safe_load(Path(path).read_text())
+    def load(cls, path: Path | None = None) -> StackConfig:
+        """Validate a stack YAML (default: the package's params/stack.yaml; keys: nodes [name, params, parameters],
+        restart); ValueError names the field."""
+        path = Path(path) if path is not None else shipped_params()
+        doc = yaml.safe_load(path.read_text())
         if not isinstance(doc, dict) or not isinstance(doc.get("nodes"), list) or not doc["nodes"]:
             raise ValueError(f"{path}: expected a mapping with a non-empty list 'nodes'")
         unknown = set(doc) - {"nodes", "restart"}
@@ -43,10 +62,11 @@ class StackConfig:
         for i, n in enumerate(doc["nodes"]):
             if not isinstance(n, dict) or "name" not in n or set(n) - {"name", "params", "parameters"}:
                 raise ValueError(f"{path}: nodes[{i}]: expected keys name, params (file), parameters (mapping)")
-            params = n.get("params")
-            if params is not None and not Path(params).is_file():
-                raise ValueError(f"{path}: nodes[{i}].params: {params} does not exist")
-            nodes.append(NodeSpec(str(n["name"]), Path(params) if params else None, dict(n.get("parameters") or {})))
+            params = _params_path(str(n["params"]), path) if n.get("params") else None
+            if params is not None and not params.is_file():
+                raise ValueError(f"{path}: nodes[{i}].params: {n['params']} does not exist (neither beside the "
+                                 "stack file nor from the working directory)")
+            nodes.append(NodeSpec(str(n["name"]), params, dict(n.get("parameters") or {})))
         return cls(nodes, bool(doc.get("restart", False)))
 
 
@@ -83,6 +103,30 @@ def with_weights(config: StackConfig, folder: Path) -> StackConfig:
     if problems:
         raise ValueError(f"--weights {folder}: its models do not fit together: {'; '.join(problems)}")
     return replace(config, nodes=nodes)
+
+
+def with_overrides(config: StackConfig, overrides: list[str]) -> StackConfig:
+    """The stack with `node.parameter:=value` overrides on top, each value read as YAML (as `ros2 launch` reads
+    `key:=value`); ValueError names the item that is not of that form, or names no node or parameter of it."""
+    nodes = {spec.name: replace(spec, parameters=dict(spec.parameters)) for spec in config.nodes}
+    for item in overrides:
+        key, sep, text = item.partition(":=")
+        name, dot, param = key.partition(".")
+        if not sep or not dot or not name or not param:
+            raise ValueError(f"{item!r}: expected node.parameter:=value (e.g. pose_cnn.image_transport:=compressed)")
+        if name not in nodes:
+            raise ValueError(f"{item!r}: no node {name!r} in the stack ({', '.join(nodes)})")
+        known = merged_params(nodes[name])
+        if nodes[name].params_file is not None and param not in known:
+            raise ValueError(f"{item!r}: {name} has no parameter {param!r} (its params file "
+                             f"{nodes[name].params_file} names {', '.join(known)})")
+        try:
+            value = yaml.safe_load(text) if text else ""
+        except yaml.YAMLError as e:
+            raise ValueError(f"{item!r}: the value is not YAML: {e}") from None
+        # a string parameter keeps its text (a frame named 1, a topic named true), as the params file types it
+        nodes[name].parameters[param] = text if isinstance(known.get(param), str) else value
+    return replace(config, nodes=list(nodes.values()))
 
 
 def merged_params_file(spec: NodeSpec, folder: Path, managed: bool = False) -> Path:

@@ -23,7 +23,7 @@ from ..core.bags import BagError, BagSource
 from ..core.stamps import serialized_header_stamp_ns
 from .diagnostics import Diagnostics
 from .qos import LATCHED
-from .runner import GuardedNode, StartupError, declare, run_node
+from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 
 
 def message_class(msgtype: str):
@@ -50,44 +50,56 @@ def frames_marked(messages, topic: str):
     yield from ((h, False) for h in held)
 
 
+PARAMS = (
+    Param("bag_path", "", "rosbag2 directory or .mcap file to play"),
+    Param("rate", 1.0, "playback speed factor; 0 plays as fast as possible", (0.0, 1000.0)),
+    Param("loop", False, "start again at the end"),
+    Param("start_offset", 0.0, "seconds into the bag to start at", (0.0, 1e9)),
+    Param("duration", 0.0, "seconds to play; 0 plays to the end", (0.0, 1e9)),
+    Param("topics", [""], "topics to play; empty plays all"),
+    Param("remap", [""], "list of 'from:=to' topic renames"),
+    Param("wait_for_subscribers", 0, "wait until every topic has this many subscribers", (0, 1000)),
+    Param("topic_subscribers", [""], "list of 'topic:=n': wait until that topic has n subscribers matched (a "
+          "graph's known readers: a drive started before one matched loses that reader its first frames)"),
+    Param("topic_readers", [""], "list of 'topic:=node,node': wait until each named node subscribes to that topic "
+          "and is matched (a count alone is met by a viewer beside the graph)"),
+    Param("wait_timeout", 30.0, "seconds to wait for the subscribers", (0.0, 3600.0)),
+    Param("wait_for_ready", "", "latched std_msgs/Bool topic that must read true before the first message (e.g. "
+          "/dels3d/render/ready); empty: no wait"),
+    Param("ready_timeout", 60.0, "seconds to wait for wait_for_ready", (0.0, 3600.0)),
+    Param("initial_pose_from", "", "a PoseWithCovarianceStamped topic of the bag whose first message in the window "
+          "goes out on /initialpose (every second) while waiting for wait_for_ready, so the stack loads the map "
+          "there"),
+    Param("queue_depth", 100, "publisher history depth", (1, 10000)),
+    Param("progress_period", 5.0, "seconds between progress lines; 0: none", (0.0, 3600.0)),
+    Param("publish_clock", False, "publish /clock from the bag's log times"),
+    Param("lockstep_topic", "", "a topic of the bag (the camera's) whose next message goes out only once every "
+          "lockstep_answers topic has answered the last one (same header stamp); empty: play at the bag's pace"),
+    Param("lockstep_answers", [""], "the graph's topics that answer each lockstep_topic message (with its stamp)"),
+    Param("lockstep_timeout", 10.0, "seconds to wait for the answers before sending the next frame anyway "
+          "(counted as a timeout)", (0.0, 3600.0)),
+)
+
+
 class BagReplay(GuardedNode):
     def __init__(self) -> None:
         super().__init__("bag_replay")
 
-        path = declare(self, "bag_path", "", "rosbag2 directory or .mcap file to play")
-        self.rate = float(declare(self, "rate", 1.0, "playback speed factor; 0 plays as fast as possible"))
-        self.loop = bool(declare(self, "loop", False, "start again at the end"))
-        self.start_offset = float(declare(self, "start_offset", 0.0, "seconds into the bag to start at"))
-        self.duration = float(declare(self, "duration", 0.0, "seconds to play; 0 plays to the end"))
-        topics = [t for t in declare(self, "topics", [""], "topics to play; empty plays all") if t]
-        remap = dict(r.split(":=", 1) for r in declare(self, "remap", [""], "list of 'from:=to' topic renames") if r)
-        self.wait_subs = int(declare(self, "wait_for_subscribers", 0,
-                                     "wait until every topic has this many subscribers"))
-        self.topic_subs = {t: int(n) for t, n in (r.split(":=", 1) for r in declare(
-            self, "topic_subscribers", [""], "list of 'topic:=n': wait until that topic has n subscribers matched "
-                                           "(a graph's known readers: a drive started before one matched loses "
-                                           "that reader its first frames)") if r)}
-        self.topic_readers = {t: [n for n in names.split(",") if n] for t, names in (r.split(":=", 1) for r in declare(
-            self, "topic_readers", [""], "list of 'topic:=node,node': wait until each named node subscribes to that "
-                                         "topic and is matched (a count alone is met by a viewer beside the graph)")
-            if r)}
-        self.wait_timeout = float(declare(self, "wait_timeout", 30.0, "seconds to wait for the subscribers"))
-        self.ready_topic = declare(self, "wait_for_ready", "", "latched std_msgs/Bool topic that must read true "
-                                   "before the first message (e.g. /dels3d/render/ready); empty: no wait")
-        self.ready_timeout = float(declare(self, "ready_timeout", 60.0, "seconds to wait for wait_for_ready"))
-        self.initial_pose_from = declare(self, "initial_pose_from", "", "a PoseWithCovarianceStamped topic of the bag "
-                                         "whose first message in the window goes out on /initialpose (every second) "
-                                         "while waiting for wait_for_ready, so the stack loads the map there")
-        depth = int(declare(self, "queue_depth", 100, "publisher history depth"))
-        self.progress_period = float(declare(self, "progress_period", 5.0, "seconds between progress lines; 0: none"))
-        publish_clock = bool(declare(self, "publish_clock", False, "publish /clock from the bag's log times"))
-        self.lockstep_topic = declare(self, "lockstep_topic", "", "a topic of the bag (the camera's) whose next "
-                                      "message goes out only once every lockstep_answers topic has answered the "
-                                      "last one (same header stamp); empty: play at the bag's pace")
-        self.lockstep_answers = [t for t in declare(self, "lockstep_answers", [""], "the graph's topics that "
-                                                    "answer each lockstep_topic message (with its stamp)") if t]
-        self.lockstep_timeout = float(declare(self, "lockstep_timeout", 10.0, "seconds to wait for the answers "
-                                              "before sending the next frame anyway (counted as a timeout)"))
+        p = declare_params(self, PARAMS)
+        path, topics, depth = p["bag_path"], [t for t in p["topics"] if t], int(p["queue_depth"])
+        self.rate, self.loop = float(p["rate"]), bool(p["loop"])
+        self.start_offset, self.duration = float(p["start_offset"]), float(p["duration"])
+        remap = dict(r.split(":=", 1) for r in p["remap"] if r)
+        self.wait_subs = int(p["wait_for_subscribers"])
+        self.topic_subs = {t: int(n) for t, n in (r.split(":=", 1) for r in p["topic_subscribers"] if r)}
+        self.topic_readers = {t: [n for n in names.split(",") if n]
+                              for t, names in (r.split(":=", 1) for r in p["topic_readers"] if r)}
+        self.wait_timeout, self.ready_timeout = float(p["wait_timeout"]), float(p["ready_timeout"])
+        self.ready_topic, self.initial_pose_from = p["wait_for_ready"], p["initial_pose_from"]
+        self.progress_period = float(p["progress_period"])
+        publish_clock = bool(p["publish_clock"])
+        self.lockstep_topic, self.lockstep_timeout = p["lockstep_topic"], float(p["lockstep_timeout"])
+        self.lockstep_answers = [t for t in p["lockstep_answers"] if t]
         if self.lockstep_topic and not self.lockstep_answers:
             raise StartupError("bag_replay: parameter lockstep_topic needs lockstep_answers (the topics that answer)")
         try:

@@ -12,16 +12,21 @@ from sensor_msgs.msg import Image
 
 from . import conversions as conv
 from .diagnostics import Diagnostics
-from .runner import GuardedNode, declare, run_node
+from .runner import GuardedNode, Param, declare_params, run_node
+
+PARAMS = (
+    Param("input", "/camera/image_raw", "image topic to take in"),
+    Param("output", "/dels3d/image_relay", "topic the images go out on"),
+    Param("queue_depth", 10, "history depth", (1, 10000)),
+)
 
 
 class ImageRelay(GuardedNode):
     def __init__(self) -> None:
         super().__init__("image_relay")
-        src = declare(self, "input", "/camera/image_raw", "image topic to take in")
-        dst = declare(self, "output", "/dels3d/image_relay", "topic the images go out on")
-        qos = QoSProfile(depth=int(declare(self, "queue_depth", 10, "history depth")),
-                         reliability=ReliabilityPolicy.RELIABLE)
+        p = declare_params(self, PARAMS)
+        src, dst = p["input"], p["output"]
+        qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
         self.stats = Diagnostics(self).group("relay")
         self.pub = self.create_publisher(Image, dst, qos)
         self.create_subscription(Image, src, self.on_image, qos)

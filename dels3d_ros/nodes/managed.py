@@ -11,12 +11,17 @@ import traceback
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy
 
-from .runner import GuardedNode, StartupError, declare
+from .runner import GuardedNode, Param, StartupError, declare_params
 
 # the Node property listing each kind of entity -> its destroy method
 ENTITY_KINDS = {"publishers": "destroy_publisher", "subscriptions": "destroy_subscription",
                 "services": "destroy_service", "timers": "destroy_timer", "clients": "destroy_client",
                 "guards": "destroy_guard_condition"}
+
+
+# what every lifecycle node declares besides its own PARAMS
+MANAGED_PARAMS = (Param("autostart", True, "configure and activate at start; false: wait for a lifecycle manager "
+                                           "(dels3d stack) to do it"),)
 
 
 class ManagedNode(GuardedNode, LifecycleNode):
@@ -26,8 +31,7 @@ class ManagedNode(GuardedNode, LifecycleNode):
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
-        self.autostart = bool(declare(self, "autostart", True, "configure and activate at start; false: wait for "
-                                                               "a lifecycle manager (dels3d stack) to do it"))
+        self.autostart = bool(declare_params(self, MANAGED_PARAMS)["autostart"])
         self.active = False
         self.configure_error = ""
         self._made: tuple[list, set[str]] = ([], set())     # entities and attributes that configure made

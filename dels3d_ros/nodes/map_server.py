@@ -17,20 +17,24 @@ from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
 from .qos import LATCHED
-from .runner import StartupError, declare, run_node
+from .runner import Param, StartupError, declare_params, run_node
+
+PARAMS = (
+    Param("map_path", "", "Map folder (map.yaml + tiles/) to serve"),
+    Param("viewer_voxel_size", 0.5, "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all",
+          (0.0, 100.0)),
+    Param("viewer_max_points", 1_000_000, "Upper bound on points published on /dels3d/map/points", (0, 10**9)),
+    Param("tile_cache_points", CACHE_POINTS, "Points of the most recently served tiles kept in memory (the rest is "
+          "read from disk when asked for)", (0, 10**10)),
+)
 
 
 class MapServer(ManagedNode):
     def __init__(self) -> None:
         super().__init__("map_server")
-        self.map_path = declare(self, "map_path", "", "Map folder (map.yaml + tiles/) to serve")
-        self.voxel = declare(self, "viewer_voxel_size", 0.5,
-                             "Voxel edge (m) of the downsampled cloud on /dels3d/map/points; 0 keeps all")
-        self.max_points = declare(self, "viewer_max_points", 1_000_000,
-                                  "Upper bound on points published on /dels3d/map/points")
-        self.cache_points = declare(self, "tile_cache_points", CACHE_POINTS,
-                                    "Points of the most recently served tiles kept in memory (the rest is read "
-                                    "from disk when asked for)")
+        p = declare_params(self, PARAMS)
+        self.map_path, self.voxel = p["map_path"], p["viewer_voxel_size"]
+        self.max_points, self.cache_points = p["viewer_max_points"], p["tile_cache_points"]
 
     def configure(self) -> None:
         map_path, voxel, max_points = self.map_path, self.voxel, self.max_points

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..core.bags import BagSink, typestore_with
 from .diagnostics import Diagnostics
-from .runner import GuardedNode, StartupError, declare, run_node
+from .runner import GuardedNode, Param, StartupError, declare_params, run_node
 from .topic_tap import TopicTap
 
 
@@ -23,13 +23,19 @@ def interface_msg_dirs() -> list[Path]:
         return []
 
 
+PARAMS = (
+    Param("output", "", "rosbag2 directory to create"),
+    Param("topics", [""], "topics to record"),
+    Param("queue_depth", 100, "subscription history depth", (1, 10000)),
+)
+
+
 class Recorder(GuardedNode):
     def __init__(self) -> None:
         super().__init__("recorder")
 
-        out = declare(self, "output", "", "rosbag2 directory to create")
-        self.wanted = [t for t in declare(self, "topics", [""], "topics to record") if t]
-        depth = int(declare(self, "queue_depth", 100, "subscription history depth"))
+        p = declare_params(self, PARAMS)
+        out, self.wanted, depth = p["output"], [t for t in p["topics"] if t], int(p["queue_depth"])
         if not out or not self.wanted:
             raise StartupError("recorder: parameters output and topics are required")
         try:

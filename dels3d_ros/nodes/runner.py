@@ -19,11 +19,6 @@ from ..launch.processes import end_with_parent
 from .dds import use_project_profile
 
 
-def declare(node: Node, name: str, default, description: str):
-    """Declare a parameter with its description (so `ros2 param describe` explains it); its value."""
-    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value
-
-
 @dataclass(frozen=True)
 class Param:
     """A node parameter, written once: its name, default, description and (for numbers) inclusive range."""
