@@ -80,8 +80,8 @@ def alive(procs: list) -> list:
 
 
 class NodeProcess:
-    def __init__(self, name: str, params: dict):
-        self.p = start_node(name, params, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    def __init__(self, name: str, params: dict, params_file=None):
+        self.p = start_node(name, params, params_file, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.lines: list[str] = []
         threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True).start()
 

@@ -165,3 +165,41 @@ def test_a_camera_of_another_aspect_is_refused_at_configure_and_else_at_its_firs
         ex.shutdown()
         node.destroy_node()
         rclpy.shutdown()
+
+
+def test_a_compressed_only_bag_through_the_default_params_gets_the_transport_to_set_in_diagnostics(tiny_dataset,
+                                                                                                     tmp_path):
+    from node_process import run_cli
+
+    from dels3d_ros.launch.stack import StackConfig
+
+    ds = Dataset.load(tiny_dataset)
+    bag = tmp_path / "car"            # as a car records it: JPEG on /camera/image_raw/compressed only
+    run = run_cli(["bag", "export", str(tiny_dataset), "--round", ds.split("test")[0], "--out", str(bag), "--car"],
+                  120)
+    assert run.returncode == 0, run.stderr
+    default = {s.name: s.params_file for s in StackConfig.load().nodes}["segmenter"]     # the stack's own file
+    rclpy.init()
+    node = rclpy.create_node("transport_hint_test")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    hints: list[DiagnosticStatus] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: hints.extend(
+        s for s in m.status if s.name == "segmenter: camera" and s.level == DiagnosticStatus.WARN), 10)
+    segmenter = NodeProcess("segmenter", {}, default)
+    replay = None
+    try:
+        assert segmenter.wait_for("segment CNN from", 60), segmenter.output
+        replay = NodeProcess("bag_replay", {"bag_path": str(bag), "loop": True})
+        assert spin_until(ex, lambda: hints, 30), segmenter.output
+        assert "image_transport: compressed" in hints[-1].message, hints[-1].message
+        assert "dels3d stack segmenter.image_transport:=compressed" in hints[-1].message
+        assert segmenter.output.count("nothing publishes /camera/image_raw") == 1, "said once, kept in /diagnostics"
+        assert segmenter.p.poll() is None
+    finally:
+        if replay is not None:
+            stop(replay.p)
+        stop(segmenter.p)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.shutdown()

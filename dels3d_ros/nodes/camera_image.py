@@ -62,9 +62,39 @@ class Rectifier:
         return remap(rgb, self._maps)
 
 
-def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100) -> Rectifier:
+class TransportHint:
+    """Says which image_transport to set when nothing publishes the image topic this node reads while the other
+    transport's topic has a publisher (a car's bag often holds only the compressed one): logged once each time it
+    starts, and a WARN in /diagnostics until a publisher of the node's own topic appears."""
+
+    def __init__(self, node, transport: str, group, period_s: float = 2.0) -> None:
+        self.node, self.group, self.transport = node, group, transport
+        self.other = "compressed" if transport == "raw" else "raw"
+        self.topics = {"raw": IMAGE_TOPIC, "compressed": IMAGE_TOPIC + "/compressed"}
+        self.said = False
+        node.create_timer(period_s, self.check)
+
+    def check(self) -> None:
+        mine, theirs = self.topics[self.transport], self.topics[self.other]
+        others = self.node.count_publishers(theirs)
+        if self.node.count_publishers(mine) or not others:
+            if self.said:
+                self.group.clear_condition()
+                self.said = False
+            return
+        if not self.said:
+            why = (f"nothing publishes {mine} (image_transport: {self.transport}), but {theirs} has {others} "
+                   f"publisher(s): set image_transport: {self.other} (its params file, or `dels3d stack "
+                   f"{self.node.get_name()}.image_transport:={self.other}`)")
+            self.node.get_logger().warning(why)
+            self.group.set_condition(DiagnosticStatus.WARN, why)
+            self.said = True
+
+
+def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100, hints=None) -> Rectifier:
     """The camera image subscription (of that queue depth) the parameters ask for, and camera_info's when they
-    rectify (a bad one goes to drop(why)); the Rectifier for the images. StartupError naming a bad parameter."""
+    rectify (a bad one goes to drop(why)); the Rectifier for the images. With a diagnostics group `hints`, a
+    TransportHint in it. StartupError naming a bad parameter."""
     try:
         qos = camera_qos(str(params["camera_reliability"]))
     except ValueError as e:
@@ -77,6 +107,8 @@ def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100)
         node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, images)
     else:
         raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
+    if hints is not None:
+        TransportHint(node, transport, hints)
     rectifier = Rectifier()
     if params["rectify"]:
         def on_camera_info(msg: CameraInfo) -> None:

@@ -117,7 +117,8 @@ class PoseCNNNode(ManagedNode):
         # the renderer picks the frames (the newest when it falls behind) and this node follows: its label maps
         # newest first, the images queued (each waits in the pairer for its label map)
         self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
-                                              lambda why: self.stats.drop(self.get_logger(), why))
+                                              lambda why: self.stats.drop(self.get_logger(), why),
+                                              hints=self.diag.group("camera"))
         self.create_subscription(LabelMap, "/dels3d/render/coarse",
                                  self.fresh.only(lambda m: self.on_input("render", m)), self.fresh.depth)
         self.get_logger().info(f"pose CNN from {path}, input {self.corrector.input_size[0]}x"

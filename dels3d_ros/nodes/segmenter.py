@@ -79,7 +79,8 @@ class SegmenterNode(ManagedNode):
         # the renderer picks the frames and this node follows: its label maps newest first, the images queued
         # (each waits in the pairer for its label map, which comes after the pose CNN and the GRU)
         self.rectify = subscribe_camera_image(self, p, self.fresh.only(lambda m: self.on_input("image", m)),
-                                              lambda why: self.stats.drop(self.get_logger(), why))
+                                              lambda why: self.stats.drop(self.get_logger(), why),
+                                              hints=self.diag.group("camera"))
         self.create_subscription(LabelMap, "/dels3d/render/refined",
                                  self.fresh.only(lambda m: self.on_input("render", m)),
                                  self.fresh.depth)
