@@ -1,4 +1,6 @@
+import re
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
@@ -18,7 +20,8 @@ NODES = {
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    # package.xml's, which CHANGELOG.rst follows
+    version=re.search(r"<version>([^<]+)</version>", Path("package.xml").read_text()).group(1),
     packages=find_packages(include=[PACKAGE, PACKAGE + ".*"]),
     package_data={PACKAGE + ".nodes": ["fastdds.xml", "fastdds_large_images.xml", "foxglove_layout.json"],
                   PACKAGE: ["weights/*.safetensors", "weights/*.json"]},

@@ -14,6 +14,6 @@ nodes:
   - name: pose_gru        # aligned poses over time -> refined pose with covariance
     params: pose_gru.yaml
     parameters:
-      weights: dels3d_ros/weights/pose_gru_align.safetensors
+      weights: pose_gru_align.safetensors   # a bare name: the package's file of that name
   - name: segmenter
     params: segmenter.yaml

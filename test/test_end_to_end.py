@@ -1,9 +1,11 @@
 """The whole graph end to end: `dels3d demo` replays a tiny SynthTown drive (a town the weights never saw)
 through map_server, renderer, pose_cnn, pose_gru and segmenter as real processes over real DDS, records
-their outputs and reports; the planner example listens beside it; evo reads the recording."""
+their outputs and reports; the planner example listens beside it; evo reads the recording. The demo is the one
+the docs' quick start runs, as it is written there, from a folder of the user's."""
 
 import json
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -19,6 +21,7 @@ from evo.tools import file_interface
 from mcap_ros2.reader import read_ros2_messages
 from node_process import NodeProcess, alive, run_cli, wait_until
 from rosbags.rosbag2 import Reader
+from test_docs import quick_start
 
 from dels3d_ros.core.datasets.format import Dataset
 from dels3d_ros.core.evaluation.drive_report import RECORDED_TOPICS, DriveRecording
@@ -56,8 +59,12 @@ def start_foxglove_client(viewer: NodeProcess, topics: list[str]) -> subprocess.
 
 
 @pytest.fixture(scope="module")
-def demo(tiny_dataset, bags, tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
+def demo(tiny_dataset, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("user")
+    command = next(line for block in quick_start(folder, tiny_dataset) for line in block.splitlines()
+                   if line.startswith("dels3d demo"))
+    args = [*shlex.split(command)[1:], "--json"]
+    out = folder / args[args.index("--out") + 1]
     lines: list[str] = []
     planner = subprocess.Popen([sys.executable, str(ROOT / "examples/planner_client.py")], cwd=ROOT, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -67,9 +74,7 @@ def demo(tiny_dataset, bags, tmp_path_factory):
     client = start_foxglove_client(viewer, VIEWED)
     try:
         assert wait_until(lambda: any("listening" in line for line in lines), 30), lines
-        run = run_cli(["demo", "--dataset", str(tiny_dataset), "--out", str(out), "--bags", str(bags), "--rate", "0",
-                       "--json"],
-                      300, cwd=ROOT)
+        run = run_cli(args, 300, cwd=folder)
         if client is not None:
             try:
                 client.wait(10)         # it ends once it has decoded every topic; else it says what it got

@@ -31,7 +31,9 @@ def test_the_alignment_stack_turns_pose_cnns_alignment_on_and_gives_pose_gru_wei
     assert set(specs) == plain
     cnn, gru = merged_params(specs["pose_cnn"]), merged_params(specs["pose_gru"])
     assert cnn["align"] is True and cnn["map_path"]
-    weights = Path(gru["weights"])
+    from dels3d_ros.core.weights import weights_path
+
+    weights = Path(weights_path(gru["weights"], "pose_gru.safetensors"))
     assert weights.is_file() and "align" in json.loads(weights.with_suffix(".json").read_text())["variant"]
 
 

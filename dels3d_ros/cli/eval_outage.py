@@ -199,14 +199,14 @@ def replay_offline(ds, round_name: str, frames: list[dict], window: tuple[int, i
     from ..core.localization.pose_path import GraphPosePath
     from ..core.map.semantic_map import SemanticMap
     from ..core.render.renderer import renderer_for_map
-    from ..core.weights import SHIPPED_WEIGHTS
+    from ..core.weights import weights_path
     from ..launch.stack import merged_params
     from ..nodes import conversions as conv
     from ..nodes.pose_gru import outage_tracker
 
     cnn = merged_params(next(n for n in config.nodes if n.name == "pose_cnn"))
-    corrector = PoseCorrector(cnn.get("weights") or SHIPPED_WEIGHTS / "pose_cnn.safetensors")
-    smoother = PoseSmoother(gru["weights"] or SHIPPED_WEIGHTS / "pose_gru.safetensors", 0,
+    corrector = PoseCorrector(weights_path(cnn.get("weights", ""), "pose_cnn.safetensors"))
+    smoother = PoseSmoother(weights_path(gru["weights"], "pose_gru.safetensors"), 0,
                             StreamPolicy(float(gru["max_gap_s"]), float(gru["max_jump_m"])))
     smap = SemanticMap.load(Path(cnn["map_path"]))
     renderer = renderer_for_map(smap)

@@ -104,6 +104,16 @@ def init_from_narrower(model: nn.Module, path: Path) -> list[str]:
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights"
 
 
+def weights_path(param: str, default: str) -> str:
+    """A node's weights parameter as a file: empty, the shipped `default`; a bare file name that is not in the
+    working directory, the shipped file of that name (so a stack file works from anywhere); else as given."""
+    if not param:
+        return str(SHIPPED_WEIGHTS / default)
+    if Path(param).name == param and not Path(param).exists():
+        return str(SHIPPED_WEIGHTS / param)
+    return param
+
+
 def folder_mismatches(paths: list[Path]) -> list[str]:
     """What keeps these weights from running together, naming the model and the field: another class table
     (config num_classes), or another image aspect (input_size) than the first model's."""

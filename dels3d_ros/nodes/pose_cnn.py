@@ -27,7 +27,7 @@ from ..core.map.map_store import TileWindow, open_map
 from ..core.pairing import ExactStampPairer
 from ..core.render.renderer import map_splat_table, open_renderer
 from ..core.stamps import stamp_ns
-from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from ..core.weights import WeightsError, weights_path
 from . import conversions as conv
 from .camera_image import (
     CAMERA_IMAGE_PARAMS,
@@ -73,7 +73,7 @@ class PoseCNNNode(ManagedNode):
 
     def configure(self) -> None:
         p = self.params
-        path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_cnn.safetensors")
+        path = weights_path(p["weights"], "pose_cnn.safetensors")
         try:
             self.corrector = PoseCorrector(path, int(p["threads"]), str(p["device"]))
         except (WeightsError, ValueError) as e:
@@ -92,7 +92,7 @@ class PoseCNNNode(ManagedNode):
                 raise StartupError(f"map_path {p['map_path']}: {e}") from None
         self.segmenter = self.track = None
         if self.align:
-            seg_path = p["segmenter_weights"] or str(SHIPPED_WEIGHTS / "segnet.safetensors")
+            seg_path = weights_path(p["segmenter_weights"], "segnet.safetensors")
             try:
                 self.segmenter = Segmenter(seg_path, int(p["threads"]), str(p["device"]))
             except (WeightsError, ValueError) as e:

@@ -20,7 +20,7 @@ from ..core.localization.inference import PoseSmoother, StreamPolicy
 from ..core.localization.odometry import OdometryNoise
 from ..core.localization.outage import CoarsePoseSource, DeadReckoningFilter, OutageDrift, OutagePolicy, OutageTracker
 from ..core.stamps import stamp_ns
-from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from ..core.weights import WeightsError, weights_path
 from . import conversions as conv
 from .diagnostics import Diagnostics
 from .managed import ManagedNode
@@ -77,7 +77,7 @@ class PoseGRUNode(ManagedNode):
 
     def configure(self) -> None:
         p = self.params
-        path = p["weights"] or str(SHIPPED_WEIGHTS / "pose_gru.safetensors")
+        path = weights_path(p["weights"], "pose_gru.safetensors")
         try:
             self.smoother = PoseSmoother(path, int(p["threads"]),
                                          StreamPolicy(float(p["max_gap_s"]), float(p["max_jump_m"])), str(p["device"]))

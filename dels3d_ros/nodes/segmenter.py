@@ -18,7 +18,7 @@ from ..core.labels import DEFAULT_TABLE
 from ..core.localization.inference import Segmenter
 from ..core.pairing import ExactStampPairer
 from ..core.stamps import stamp_ns
-from ..core.weights import SHIPPED_WEIGHTS, WeightsError
+from ..core.weights import WeightsError, weights_path
 from . import conversions as conv
 from .camera_image import (
     CAMERA_IMAGE_PARAMS,
@@ -58,8 +58,8 @@ class SegmenterNode(ManagedNode):
 
     def configure(self) -> None:
         p = self.params
-        paths = (p["weights"] or str(SHIPPED_WEIGHTS / "segnet_pose_rnn.safetensors"),
-                 p["fallback_weights"] or str(SHIPPED_WEIGHTS / "segnet.safetensors"))
+        paths = (weights_path(p["weights"], "segnet_pose_rnn.safetensors"),
+                 weights_path(p["fallback_weights"], "segnet.safetensors"))
         try:
             self.with_prior, self.image_only = (Segmenter(path, int(p["threads"]), str(p["device"])) for path in paths)
         except (WeightsError, ValueError) as e:
