@@ -43,6 +43,7 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_does(tmp_path):
     result, best = train(resumed, batch_at, mse, lambda m: mse(m, VAL).item(),
                          TrainConfig(steps=60, lr=0.1, validate_every=10), tmp_path / "b.pt", show_progress=False)
     assert result.step == 60 and [h[0] for h in result.history] == [10, 20, 30, 40, 50, 60]
+    assert (result.resumed_at, result.steps_this_run, whole.steps_this_run) == (30, 30, 60), "what the sidecar says"
     assert torch.equal(resumed.weight, model_a.weight) and torch.equal(resumed.bias, model_a.bias)
     assert result.history == whole.history
     assert mse(resumed, VAL).item() < 0.1 * mse(fresh_model(), VAL).item()       # it learned

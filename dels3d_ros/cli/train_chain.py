@@ -110,15 +110,18 @@ def plan(args: argparse.Namespace) -> list[Step]:
     return chain
 
 
-def estimated_s(step: Step) -> float | None:
-    """Seconds, from the shipped weights' sidecars (their steps and time on SynthTown small, 2 cores)."""
+def estimated_s(step: Step) -> tuple[float, bool] | None:
+    """Seconds, from the shipped weights' sidecars (their last run's steps and time on SynthTown small, 2 cores),
+    and whether that is all of it: a sidecar without steps_this_run may come from a resumed run, whose time it
+    spreads over every step."""
     from ..core.weights import SHIPPED_WEIGHTS
 
     if step.trains is None:
         return None
     try:
         side = json.loads((SHIPPED_WEIGHTS / f"{step.trains}.json").read_text())
-        return float(side["seconds_this_run"]) / float(side["steps"]) * int(step.argv[step.argv.index("--steps") + 1])
+        per_step = float(side["seconds_this_run"]) / float(side.get("steps_this_run", side["steps"]))
+        return per_step * int(step.argv[step.argv.index("--steps") + 1]), "steps_this_run" in side
     except (OSError, KeyError, ValueError, ZeroDivisionError):
         return None
 
@@ -141,14 +144,15 @@ def cmd_train_chain(args: argparse.Namespace) -> int:
     done = set(json.loads(done_path.read_text())) if done_path.is_file() else set()
     key = lambda s: " ".join(s.argv)        # noqa: E731
     if args.dry_run:
-        total = 0.0
+        total, exact = 0.0, True
         for i, s in enumerate(chain, 1):
-            t = estimated_s(s)
-            total += t or 0.0
+            t, whole = estimated_s(s) or (None, True)
+            total, exact = total + (t or 0.0), exact and whole
             state = " (done)" if key(s) in done else (f" (~{t / 60:.0f} min)" if t else "")
             print(f"[{i}/{len(chain)}] {s.what}{state}\n  dels3d {key(s)}")
-        print(f"about {total / 60:.0f} min of training on 2 CPU cores, from the shipped weights' sidecars (SynthTown "
-              "small); the calibration and the tables come on top")
+        print(f"{'about' if exact else 'at least'} {total / 60:.0f} min of training on 2 CPU cores, from the shipped "
+              "weights' sidecars (SynthTown small)" + ("" if exact else ": some come from resumed runs and give only "
+              "their last run's time") + "; the calibration and the tables come on top")
         return 0
     work.mkdir(parents=True, exist_ok=True)
     for i, s in enumerate(chain, 1):

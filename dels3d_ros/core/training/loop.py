@@ -48,6 +48,11 @@ class TrainResult:
     best_step: int
     best_validation: float                       # lower is better
     history: list[tuple[int, float, float]] = field(default_factory=list)   # (step, train loss, validation)
+    resumed_at: int = 0                          # the checkpoint's step this run started from
+
+    @property
+    def steps_this_run(self) -> int:
+        return self.step - self.resumed_at
 
 
 @dataclass
@@ -135,7 +140,7 @@ def train(model: nn.Module, batch_at: Callable[[int], object], loss_of: Callable
         opt.load_state_dict(state["optimizer"])
         best = state["best"]
         result = TrainResult(int(state["step"]), int(state["best_step"]), float(state["best_validation"]),
-                             [tuple(h) for h in state["history"].tolist()])
+                             [tuple(h) for h in state["history"].tolist()], resumed_at=int(state["step"]))
     bar = tqdm(total=config.steps, initial=result.step, desc="train", unit="step",
                disable=None if show_progress and ranks.rank == 0 else True)
     model.train()

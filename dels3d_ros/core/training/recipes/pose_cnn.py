@@ -189,4 +189,5 @@ def _sidecar(recipe: PoseCNNRecipe, model_config, samples_config, extra: dict, r
             "command": recipe.command, "dataset": ", ".join(map(str, recipe.datasets)), "seed": recipe.train.seed,
             "commit": git_commit(), "steps": result.step, "best_step": result.best_step, **figures,
             "history": [list(h) for h in result.history], "train_frames": int(train_frames),
-            "validation_frames": int(validation_frames), "seconds_this_run": round(seconds, 1)}
+            "validation_frames": int(validation_frames),
+            "steps_this_run": result.steps_this_run, "seconds_this_run": round(seconds, 1)}

@@ -122,7 +122,8 @@ def train_pose_gru(recipe: PoseGRURecipe) -> TrainedModel:
                "command": recipe.command, "dataset": ", ".join(map(str, recipe.datasets)), "seed": recipe.train.seed,
                "commit": git_commit(), "steps": result.step, "best_step": result.best_step, **figures,
                "history": [list(h) for h in result.history], "train_drives": int(len(train_ids)),
-               "validation_drives": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+               "validation_drives": int(len(val_ids)),
+               "steps_this_run": result.steps_this_run, "seconds_this_run": round(time.monotonic() - t0, 1)}
     return TrainedModel(stem, out / f"{stem}.safetensors", best, sidecar, figures, result)
 
 

@@ -116,7 +116,8 @@ def train_segnet(recipe: SegCNNRecipe) -> TrainedModel:
                "commit": git_commit(), "steps": result.step, "best_step": result.best_step,
                "validation_loss": figures["validation_loss"], "validation_scores_percent": scores,
                "history": [list(h) for h in result.history], "train_frames": int(len(train_ids)),
-               "validation_frames": int(len(val_ids)), "seconds_this_run": round(time.monotonic() - t0, 1)}
+               "validation_frames": int(len(val_ids)),
+               "steps_this_run": result.steps_this_run, "seconds_this_run": round(time.monotonic() - t0, 1)}
     return TrainedModel(recipe.stem, out / f"{recipe.stem}.safetensors", best, sidecar, figures, result)
 
 
