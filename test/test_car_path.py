@@ -50,6 +50,7 @@ def test_a_car_drive_imported_trains_the_whole_chain_and_the_graph_refines_every
     for stem in CHAIN_FILES:
         side = json.loads((weights / f"{stem}.json").read_text())
         assert side["dataset"] == str(data), stem
+        assert side["command"].startswith("dels3d train ") and "chain" not in side["command"], "the step's command"
     assert json.loads((weights / "pose_gru.json").read_text())["variance_scale"]["calibrated_on"] == [str(tiny_dataset)]
     again = dels3d(*chain)
     assert again.returncode == 0 and again.stderr.count("done before") == 8, "a rerun resumes, it does not retrain"

@@ -1,14 +1,14 @@
 """`dels3d train chain`: every network the graph runs, trained on a user's datasets into one weights folder, as
 the `dels3d` commands a user could type one by one (the dry run prints them), then Table 1 and Table 2 on it.
 A rerun skips the commands that finished with the same arguments and resumes the one that did not. Each
-command runs in a process of its own."""
+command runs in a process of its own, forked from this one."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import subprocess
+import multiprocessing
 import sys
 import time
 from dataclasses import dataclass
@@ -155,14 +155,15 @@ def cmd_train_chain(args: argparse.Namespace) -> int:
               "their last run's time") + "; the calibration and the tables come on top")
         return 0
     work.mkdir(parents=True, exist_ok=True)
+    if any(key(s) not in done for s in chain):
+        _preload()
     for i, s in enumerate(chain, 1):
         if key(s) in done:
             print(f"[chain {i}/{len(chain)}] {s.what}: done before", file=sys.stderr)
             continue
         print(f"[chain {i}/{len(chain)}] {s.what}: dels3d {key(s)}", file=sys.stderr, flush=True)
         t0 = time.monotonic()
-        # a process a step: each one's GL context, torch threads and memory end with it
-        code = subprocess.run([sys.executable, "-m", "dels3d_ros.cli", *s.argv]).returncode
+        code = run_step(s.argv)
         if code:
             print(f"error: the chain stopped at step {i} ({s.what}), exit {code}; a rerun resumes it",
                   file=sys.stderr)
@@ -172,6 +173,33 @@ def cmd_train_chain(args: argparse.Namespace) -> int:
         print(f"[chain {i}/{len(chain)}] {s.what}: {time.monotonic() - t0:.0f} s", file=sys.stderr)
     print(json.dumps({"chain": str(args.out), "models": list(CHAIN_MODELS), "work": str(work)}))
     return 0
+
+
+def _preload() -> None:
+    """What every step imports, once: a step forked after it starts in well under a second instead of a new
+    interpreter's 5-6 s (torch, and the torch._dynamo its first optimizer imports). Nothing here starts a thread,
+    a GL context or CUDA, which a fork could not carry."""
+    import torch._dynamo  # noqa: F401
+
+    from . import eval_cmd, train_cmd  # noqa: F401
+
+
+def _run(argv: tuple[str, ...]) -> None:
+    from .main import main
+
+    sys.argv = [sys.argv[0], *argv]           # what its sidecars record as the command
+    main(list(argv))
+
+
+def run_step(argv: tuple[str, ...]) -> int:
+    """The `dels3d` command in a process of its own (its GL context, torch threads and memory end with it); its
+    exit status."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    step = multiprocessing.get_context("fork").Process(target=_run, args=(argv,))
+    step.start()
+    step.join()
+    return step.exitcode if step.exitcode is not None else 1
 
 
 def _window(datasets: list[Path]) -> int:
