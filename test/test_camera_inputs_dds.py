@@ -1,6 +1,7 @@
 """Camera images over real DDS as a car's camera sends them: JPEG (image_transport's compressed publisher) into the
 segmenter with image_transport compressed, each segmented under its stamp, a JPEG that does not decode dropped
-and counted; and a distorted camera (camera_info's D) rectified before it is segmented, like its ideal twin."""
+and counted, a publisher of an incompatible QoS or only of the other transport named with what to set; and a
+distorted camera (camera_info's D) rectified before it is segmented, like its ideal twin."""
 
 import cv2
 import numpy as np
@@ -61,6 +62,16 @@ def test_jpeg_images_are_segmented_under_their_stamps_and_a_corrupt_one_is_dropp
             truth = cv2.resize(ds.labels(name, frames[k]), ids.shape[::-1], interpolation=cv2.INTER_NEAREST)
             assert ((ids == truth) & (truth > 0)).sum() / (truth > 0).sum() > 0.5
         assert 10**9 - 1 not in seg and segmenter.p.poll() is None
+        # a best-effort driver beside it cannot reach this reliable reader: the node says what to set
+        node.create_publisher(CompressedImage, "/camera/image_raw/compressed",
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+
+        def told() -> list[str]:
+            return [s.message for arr in diag for s in arr.status
+                    if s.name == "segmenter: camera" and s.level == DiagnosticStatus.WARN]
+        assert spin_until(ex, told, 15), segmenter.output
+        assert "set camera_reliability: best_effort" in told()[-1] and "RELIABILITY" in told()[-1], told()[-1]
+        assert segmenter.output.count("offers a QoS this node cannot take") == 1
     finally:
         stop(segmenter.p)
         ex.shutdown()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
@@ -62,10 +63,12 @@ class Rectifier:
         return remap(rgb, self._maps)
 
 
-class TransportHint:
-    """Says which image_transport to set when nothing publishes the image topic this node reads while the other
-    transport's topic has a publisher (a car's bag often holds only the compressed one): logged once each time it
-    starts, and a WARN in /diagnostics until a publisher of the node's own topic appears."""
+class CameraHints:
+    """Says what to set when the camera cannot reach this node: the image_transport, when nothing publishes the
+    image topic it reads while the other transport's topic has a publisher (a car's bag often holds only the
+    compressed one), until one of its own appears; camera_reliability, when a publisher offers a QoS its
+    subscription cannot take (a best-effort driver and a reliable reader). Each is logged once and kept as a WARN
+    in /diagnostics."""
 
     def __init__(self, node, transport: str, group, period_s: float = 2.0) -> None:
         self.node, self.group, self.transport = node, group, transport
@@ -73,6 +76,17 @@ class TransportHint:
         self.topics = {"raw": IMAGE_TOPIC, "compressed": IMAGE_TOPIC + "/compressed"}
         self.said = False
         node.create_timer(period_s, self.check)
+
+    def on_incompatible_qos(self, event) -> None:
+        from rclpy.qos import qos_policy_name_from_kind
+
+        why = (f"a publisher of {self.topics[self.transport]} offers a QoS this node cannot take (policy "
+               f"{qos_policy_name_from_kind(event.last_policy_kind)}, {event.total_count} so far): camera drivers "
+               "publish best_effort; set camera_reliability: best_effort (it takes either)")
+        if event.total_count_change and event.total_count == event.total_count_change:
+            self.node.get_logger().warning(why)
+        self.group.count("incompatible_qos", event.total_count_change)
+        self.group.set_condition(DiagnosticStatus.WARN, why)
 
     def check(self) -> None:
         mine, theirs = self.topics[self.transport], self.topics[self.other]
@@ -93,22 +107,23 @@ class TransportHint:
 
 def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100, hints=None) -> Rectifier:
     """The camera image subscription (of that queue depth) the parameters ask for, and camera_info's when they
-    rectify (a bad one goes to drop(why)); the Rectifier for the images. With a diagnostics group `hints`, a
-    TransportHint in it. StartupError naming a bad parameter."""
+    rectify (a bad one goes to drop(why)); the Rectifier for the images. With a diagnostics group `hints`,
+    CameraHints in it. StartupError naming a bad parameter."""
     try:
         qos = camera_qos(str(params["camera_reliability"]))
     except ValueError as e:
         raise StartupError(str(e)) from None
     transport = params["image_transport"]
     images = camera_qos(str(params["camera_reliability"]), depth)
-    if transport == "raw":
-        node.create_subscription(Image, IMAGE_TOPIC, callback, images)
-    elif transport == "compressed":
-        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, images)
-    else:
+    if transport not in ("raw", "compressed"):
         raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
-    if hints is not None:
-        TransportHint(node, transport, hints)
+    told = CameraHints(node, transport, hints) if hints is not None else None
+    events = SubscriptionEventCallbacks(incompatible_qos=told.on_incompatible_qos) if told else None
+    if transport == "raw":
+        node.create_subscription(Image, IMAGE_TOPIC, callback, images, event_callbacks=events)
+    else:
+        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, images,
+                                 event_callbacks=events)
     rectifier = Rectifier()
     if params["rectify"]:
         def on_camera_info(msg: CameraInfo) -> None:
