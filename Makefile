@@ -9,7 +9,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export CMAKE_PREFIX_PATH := $(CURDIR)/$(VENV)
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup demo test test-unit test-graph test-tools lint train colcon-check clean
+.PHONY: setup demo test test-unit test-graph test-tools lint train docs colcon-check clean
 setup: $(VENV)/.stamp-layout $(VENV)/.stamp-npm $(VENV)/.stamp-browser $(if $(filter 1,$(GPU)),$(VENV)/.stamp-gpu)
 
 # GPU=1: torch from PyTorch's CUDA index instead of the CPU build, the version constraints.txt pins (the nodes,
