@@ -146,9 +146,10 @@ docs: setup
 lint: setup
 	$(VENV)/bin/ruff check .
 
-# Two workers (pytest-xdist), each test file on one of them (a module's fixtures are made once); TEST_WORKERS=0
-# runs the suite in this process.
-TEST_WORKERS ?= 2
+# Three workers (pytest-xdist) on the 2 cores, each test file on one of them (a module's fixtures are made once):
+# a fifth of the suite's time waits on DDS and replays, which a third worker fills (pytest 588 s against 664 s
+# with two, fresh clones on one host); TEST_WORKERS=0 runs the suite in this process.
+TEST_WORKERS ?= 3
 test: lint
 	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 

@@ -119,7 +119,7 @@ def no_process_left_behind(request):
         pytest.fail(f"{request.module.__name__} left processes running: {names}", pytrace=False)
 
 
-# The slowest modules first: with two workers (`make test`), the suite ends when its last long module does.
+# The slowest modules first: with several workers (`make test`), the suite ends when its last long module does.
 SLOW_MODULES_FIRST = ("test_train_cmd.py", "test_restarts.py", "test_end_to_end.py", "test_cli.py", "test_colcon.py",
                       "test_importers.py", "test_pose_nodes_dds.py", "test_synthtown.py", "test_pose_gru.py",
                       "test_two_hosts.py", "test_stack.py", "test_city.py")
