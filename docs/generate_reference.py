@@ -78,11 +78,19 @@ def cli_page() -> str:
     """Markdown: every `dels3d` command's --help."""
     from dels3d_ros.cli.main import build_parser
 
-    os.environ["COLUMNS"] = HELP_WIDTH
     lines = ["# The dels3d command", "",
              "Every subcommand's `--help`, as `dels3d ... --help` prints it.", ""]
-    for prog, parser in _commands(build_parser(), "dels3d"):
-        lines += [f"{'#' * (prog.count(' ') + 2)} {prog}", "", "```text", parser.format_help().rstrip(), "```", ""]
+    columns = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = HELP_WIDTH
+    try:
+        for prog, parser in _commands(build_parser(), "dels3d"):
+            lines += [f"{'#' * (prog.count(' ') + 2)} {prog}", "", "```text", parser.format_help().rstrip(), "```",
+                      ""]
+    finally:                       # the caller's width back (the suite calls this in its own process)
+        if columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = columns
     return "\n".join(lines)
 
 

@@ -31,8 +31,8 @@ def shipped_params(name: str = "stack.yaml") -> Path:
 def _params_path(written: str, stack_file: Path) -> Path:
     """A stack file's params path: beside the stack file (as the package's name theirs), else from the working
     directory."""
-    beside = stack_file.parent / written
-    return beside if beside.is_file() or Path(written).is_absolute() else Path(written)
+    beside = stack_file.parent / written          # an absolute `written` is itself
+    return beside if beside.is_file() else Path(written)
 
 
 @dataclass

@@ -19,6 +19,8 @@ from .qos import CAMERA_RELIABILITY, camera_qos
 from .runner import Param, StartupError
 
 IMAGE_TOPIC = "/camera/image_raw"
+# image_transport's names -> the message and the topic it comes on
+TRANSPORTS = {"raw": (Image, IMAGE_TOPIC), "compressed": (CompressedImage, IMAGE_TOPIC + "/compressed")}
 # ROS's Bayer names -> OpenCV's codes (OpenCV names the pattern from the second row and column: cv_bridge's table)
 BAYER_TO_RGB = {"bayer_rggb8": cv2.COLOR_BayerBG2RGB, "bayer_bggr8": cv2.COLOR_BayerRG2RGB,
                 "bayer_gbrg8": cv2.COLOR_BayerGR2RGB, "bayer_grbg8": cv2.COLOR_BayerGB2RGB}
@@ -72,15 +74,14 @@ class CameraHints:
 
     def __init__(self, node, transport: str, group, period_s: float = 2.0) -> None:
         self.node, self.group, self.transport = node, group, transport
-        self.other = "compressed" if transport == "raw" else "raw"
-        self.topics = {"raw": IMAGE_TOPIC, "compressed": IMAGE_TOPIC + "/compressed"}
-        self.said = False
+        self.other = next(t for t in TRANSPORTS if t != transport)
+        self.said: str | None = None          # the transport hint while it stands
         node.create_timer(period_s, self.check)
 
     def on_incompatible_qos(self, event) -> None:
         from rclpy.qos import qos_policy_name_from_kind
 
-        why = (f"a publisher of {self.topics[self.transport]} offers a QoS this node cannot take (policy "
+        why = (f"a publisher of {TRANSPORTS[self.transport][1]} offers a QoS this node cannot take (policy "
                f"{qos_policy_name_from_kind(event.last_policy_kind)}, {event.total_count} so far): camera drivers "
                "publish best_effort; set camera_reliability: best_effort (it takes either)")
         if event.total_count_change and event.total_count == event.total_count_change:
@@ -89,20 +90,19 @@ class CameraHints:
         self.group.set_condition(DiagnosticStatus.WARN, why)
 
     def check(self) -> None:
-        mine, theirs = self.topics[self.transport], self.topics[self.other]
+        mine, theirs = TRANSPORTS[self.transport][1], TRANSPORTS[self.other][1]
         others = self.node.count_publishers(theirs)
         if self.node.count_publishers(mine) or not others:
-            if self.said:
-                self.group.clear_condition()
-                self.said = False
+            if self.said and self.group.condition == (DiagnosticStatus.WARN, self.said):
+                self.group.clear_condition()          # its own hint only, not a QoS one said since
+            self.said = None
             return
         if not self.said:
-            why = (f"nothing publishes {mine} (image_transport: {self.transport}), but {theirs} has {others} "
-                   f"publisher(s): set image_transport: {self.other} (its params file, or `dels3d stack "
-                   f"{self.node.get_name()}.image_transport:={self.other}`)")
-            self.node.get_logger().warning(why)
-            self.group.set_condition(DiagnosticStatus.WARN, why)
-            self.said = True
+            self.said = (f"nothing publishes {mine} (image_transport: {self.transport}), but {theirs} has {others} "
+                         f"publisher(s): set image_transport: {self.other} (its params file, or `dels3d stack "
+                         f"{self.node.get_name()}.image_transport:={self.other}`)")
+            self.node.get_logger().warning(self.said)
+            self.group.set_condition(DiagnosticStatus.WARN, self.said)
 
 
 def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100, hints=None) -> Rectifier:
@@ -115,15 +115,11 @@ def subscribe_camera_image(node, params: dict, callback, drop, depth: int = 100,
         raise StartupError(str(e)) from None
     transport = params["image_transport"]
     images = camera_qos(str(params["camera_reliability"]), depth)
-    if transport not in ("raw", "compressed"):
-        raise StartupError(f"parameter image_transport: {transport!r} (expected raw or compressed)")
+    if transport not in TRANSPORTS:
+        raise StartupError(f"parameter image_transport: {transport!r} (expected {' or '.join(TRANSPORTS)})")
     told = CameraHints(node, transport, hints) if hints is not None else None
     events = SubscriptionEventCallbacks(incompatible_qos=told.on_incompatible_qos) if told else None
-    if transport == "raw":
-        node.create_subscription(Image, IMAGE_TOPIC, callback, images, event_callbacks=events)
-    else:
-        node.create_subscription(CompressedImage, IMAGE_TOPIC + "/compressed", callback, images,
-                                 event_callbacks=events)
+    node.create_subscription(*TRANSPORTS[transport], callback, images, event_callbacks=events)
     rectifier = Rectifier()
     if params["rectify"]:
         def on_camera_info(msg: CameraInfo) -> None:
