@@ -76,3 +76,32 @@ def test_a_stop_while_a_node_is_being_built_exits_cleanly_without_a_traceback():
     crash = subprocess.run([sys.executable, "-c", STOPPED_WHILE_STARTING.replace("rclpy.try_shutdown()", "pass")],
                            capture_output=True, text=True, timeout=60)
     assert crash.returncode != 0 and "context is invalid" in crash.stderr     # a real failure still says so
+
+
+STOPPED_WHILE_CONFIGURING = '''
+import sys
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from dels3d_ros.nodes.managed import ManagedNode
+from dels3d_ros.nodes.runner import run_node
+
+class Slow(ManagedNode):
+    def __init__(self):
+        super().__init__("slow")
+
+    def configure(self):
+        rclpy.try_shutdown()         # Ctrl-C while the map loads: rclpy's handler invalidates the context
+        self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+sys.exit(run_node(Slow))
+'''
+
+
+def test_a_stop_while_a_lifecycle_node_configures_exits_cleanly_without_a_configure_error():
+    res = subprocess.run([sys.executable, "-c", STOPPED_WHILE_CONFIGURING], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0 and "Traceback" not in res.stderr and "configure failed" not in res.stderr, res.stderr
+    crash = subprocess.run([sys.executable, "-c", STOPPED_WHILE_CONFIGURING.replace("rclpy.try_shutdown()",
+                                                                                    "raise ValueError('bad map')")],
+                           capture_output=True, text=True, timeout=60)
+    assert crash.returncode == 2 and "configure failed" in crash.stderr and "bad map" in crash.stderr

@@ -166,7 +166,7 @@ def test_a_map_without_a_road_prior_is_served_with_the_road_prior_off(ros, small
             (roadless / "tiles" / f"{entry['id']}.road.npy").unlink()
     (roadless / "map.yaml").write_text(yaml.safe_dump(doc))
     proc = NodeProcess("map_server", {"map_path": str(roadless)})
-    assert proc.wait_for("serving"), proc.output
+    assert proc.wait_for(f"serving {roadless}:"), proc.output       # configured (the warning says "serving" too)
     assert "no road prior" in proc.output and "road prior off" in proc.output
     assert stop(proc.p) == 0, proc.output
 

@@ -62,9 +62,13 @@ class ManagedNode(GuardedNode, LifecycleNode):
             self.configure()
             ok = True
         except Exception as e:      # rclpy would turn it into ERROR without a word: say what went wrong
-            self.configure_error = str(e) if isinstance(e, StartupError) else "".join(traceback.format_exception(e))
-            self.get_logger().error(f"configure failed: {self.configure_error}")
             ok = False
+            if not self.context.ok():       # Ctrl-C during configure invalidated the context: a stop, not a fault
+                self.configure_error = "stopped during configure"
+            else:
+                self.configure_error = (str(e) if isinstance(e, StartupError)
+                                        else "".join(traceback.format_exception(e)))
+                self.get_logger().error(f"configure failed: {self.configure_error}")
         made = [(kind, e) for kind in ENTITY_KINDS for e in getattr(self, kind) if id(e) not in before[0][kind]]
         self._made = (made, set(vars(self)) - before[1] - {"configure_error"})
         if not ok:
