@@ -83,23 +83,24 @@ def test_bad_recordings_are_named(car_bag, tmp_path):
     assert not (tmp_path / "ds").exists()
 
 
-def test_without_labels_the_map_rendered_at_each_recorded_pose_labels_the_static_classes_and_leaves_the_rest_void(
+def test_without_labels_the_map_rendered_at_each_recorded_pose_labels_the_static_classes_and_the_sky(
         car_bag, tmp_path):
     ds, name, bag = car_bag
     import_bag(bag, tmp_path / "ds", ds.map_path, BagTopics(), ImportOptions(show_progress=False), name="drive",
                labels_from_map=True)
     back, r = Dataset.load(tmp_path / "ds"), ds.rounds[name]
     assert back.labelled("drive") == list(range(len(r.frames)))
-    agree = labelled = sky = sky_labelled = 0
+    agree = labelled = sky = sky_labelled = sky_right = 0
     for k in range(0, len(r.frames), 5):
         mine, truth = back.labels("drive", k), ds.labels(name, r.frames[k])
         static = DEFAULT_TABLE.map_mask(truth)
         agree += int(np.sum((mine == truth) & static))
         labelled += int(np.sum(static))
         sky += int(np.sum(truth == 1))
-        sky_labelled += int(np.sum((mine > 0) & (truth == 1)))    # no map holds the sky: splats' edges only
+        sky_labelled += int(np.sum(mine == 1))
+        sky_right += int(np.sum((mine == 1) & (truth == 1)))
     assert agree / labelled > 0.75, agree / labelled
-    assert sky_labelled < 0.01 * sky, (sky_labelled, sky)
+    assert sky_right > 0.85 * sky and sky_right > 0.8 * sky_labelled, (sky_right, sky_labelled, sky)
     with pytest.raises(DatasetError, match="not both"):
         import_bag(bag, tmp_path / "ds2", ds.map_path, BagTopics(labels="/ground_truth/labels"),
                    ImportOptions(show_progress=False), labels_from_map=True)

@@ -66,8 +66,9 @@ def add_parser(sub) -> None:
     b.add_argument("--labels-topic", help="mono8 class ids in the rectified camera (default: none)")
     b.add_argument("--labels-from-map", action="store_true",
                    help="label each frame with the map rendered at its recorded pose (for a car without 2D labels: "
-                        "the static classes; movers and the sky, which the map cannot hold, left void, which the "
-                        "segment CNN's loss ignores); as good as the recorded poses are")
+                        "the static classes, and the sky where the map leaves the view open above the horizon; "
+                        "movers, which the map cannot hold, left void, which the segment CNN's loss ignores); as "
+                        "good as the recorded poses are")
     b.add_argument("--base-frame", default="base_link", help="the poses' body frame (default %(default)s)")
     _common(b)
     b.set_defaults(func=cmd_bag)

@@ -5,8 +5,8 @@ dataset's intrinsics, and a map to go with them (`dels3d map import`'s, or the d
 
 Assumed, as REP-105 has it: the poses are of the vehicle frame (their child, `base_frame`) in the map's frame;
 a labels topic (mono8, our class ids) is in the rectified camera, as `dels3d bag export` writes it. A car has
-none: with labels_from_map each frame's label is the map rendered at its recorded pose (what the map cannot
-hold, movers and the sky, left void), the paper's "GT pose" label map used as a label.
+none: with labels_from_map each frame's label is the map rendered at its recorded pose, the paper's "GT pose"
+label map used as a label, with the sky added where the map leaves the view open (map_labels.py).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from ..localization.mounting import Mounting
 from ..localization.pose_track import PoseTrack, TrackLimits
 from ..map.semantic_map import map_origin, map_tile_points
 from ..stamps import stamp_ns
+from . import map_labels
 from .format import DatasetError
 from .importers import ImportOptions, NewRound, id_png_reader, write_dataset
 
@@ -87,7 +88,8 @@ def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = 
         try:
             frames, without_pose = _write_frames(
                 src, ts, image_topic, topics.labels, track, mounting, maps, Path(tmp), origin,
-                renderer and (lambda pose: renderer.render(pose, camera).labels))
+                renderer and (lambda pose: map_labels.labels_from_map(renderer.render(pose, camera).labels, camera,
+                                                                  pose)))
         finally:
             if renderer is not None:
                 renderer.release()
@@ -175,9 +177,9 @@ def _rectified_camera(info, raw: PinholeCamera, lens: Lens) -> PinholeCamera:
 
 
 def _write_frames(src: BagSource, ts, image_topic: str, labels_topic: str | None, track: PoseTrack,
-                  mounting: Mounting, maps, tmp: Path, origin: np.ndarray, map_labels=None):
+                  mounting: Mounting, maps, tmp: Path, origin: np.ndarray, label_of=None):
     """Each image with a pose at its stamp, rectified, as a file under tmp (a compressed image's own bytes when
-    nothing is to be undone), with its label (the labels topic's, or map_labels(the camera's pose in the map))
+    nothing is to be undone), with its label (the labels topic's, or label_of(the camera's pose in the map))
     and its camera pose in the survey's frame (the map frame's plus `origin`); (frames, images without a
     pose)."""
     labels: dict[int, Path] = {}
@@ -205,9 +207,9 @@ def _write_frames(src: BagSource, ts, image_topic: str, labels_topic: str | None
             bgr = _decode(msg, src.path, image_topic)
             cv2.imwrite(str(path), remap(bgr, maps) if maps is not None else bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
         camera = mounting.camera_pose(got.pose)
-        if map_labels is not None:
+        if label_of is not None:
             labels[stamp] = tmp / f"label_{len(frames):06d}.png"
-            cv2.imwrite(str(labels[stamp]), map_labels(camera))
+            cv2.imwrite(str(labels[stamp]), label_of(camera))
         frames.append((len(frames), stamp, Pose(camera.q, camera.t + origin), path, labels.get(stamp)))
     return frames, without_pose
 
