@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>dels3d_ros</name>
-  <version>0.2.0</version>
+  <version>0.2.1</version>
   <description>DeLS-3D: camera localization and segmentation against a semantic 3D map, as ROS 2 nodes.</description>
   <maintainer email="dels3d@example.com">dels3d developers</maintainer>
   <license>Apache-2.0</license>
