@@ -206,4 +206,5 @@ def test_a_demo_stopped_mid_drive_leaves_no_process_behind(tiny_dataset, bags, t
     finally:
         proc.kill()
     stopped = next(line for line in lines if line.startswith("[stack] stopped in "))
-    assert float(stopped.split()[3]) <= 5.0, stopped
+    ended = stopped.strip().split(": ", 1)[1].split(", ")
+    assert len(ended) == 6 and all(how.endswith(" exit 0 after SIGINT") for how in ended), stopped   # none forced
