@@ -143,8 +143,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             if getattr(nodes[0], "autostart", False):      # a lifecycle node without a manager
                 nodes[0].bring_up()
         except StartupError as e:
-            if not rclpy.ok():      # stopped while starting: quiet, as a stop while spinning is
-                return 0
+            if not rclpy.ok():      # stopped while starting: ros_process ends it quietly, as any stop
+                raise
             print(f"error: {e}", file=sys.stderr)
             return 2
         node = nodes[0]

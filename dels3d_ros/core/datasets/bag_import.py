@@ -84,12 +84,12 @@ def import_bag(bag: Path, out: Path, map_path: Path | None, topics: BagTopics = 
         from ..render.renderer import renderer_for_map
 
         renderer = renderer_for_map(load_map(source_map))
+    label_of = renderer and (lambda pose: map_labels.labels_from_map(renderer.render(pose, camera).labels,
+                                                                    camera, pose))
     with tempfile.TemporaryDirectory(prefix="dels3d-bag-import-") as tmp:
         try:
-            frames, without_pose = _write_frames(
-                src, ts, image_topic, topics.labels, track, mounting, maps, Path(tmp), origin,
-                renderer and (lambda pose: map_labels.labels_from_map(renderer.render(pose, camera).labels, camera,
-                                                                  pose)))
+            frames, without_pose = _write_frames(src, ts, image_topic, topics.labels, track, mounting, maps,
+                                                 Path(tmp), origin, label_of)
         finally:
             if renderer is not None:
                 renderer.release()
